@@ -151,6 +151,7 @@ def test_raw_messages_equal_the_object_route():
     tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate)
     out = TrackOutputs(model)
     tmpl = pose_array_template('enu', 17)
+    checked = hidden = 0
     for k in range(0, len(imu), 37):
         q6, q9, q3, _, ev = tr.fusion.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k],
                                              imu.present[k])
@@ -158,6 +159,9 @@ def test_raw_messages_equal_the_object_route():
             tr.solver.on_initial_pose(ev, q6, q9, q3)
         q6 = q6.copy()
         q6[5] = np.nan                                   # a missing segment
+        if k % 2:
+            q9 = q9.copy()
+            q9[5] = np.nan                               # and for B every other frame
         st = int(imu.t[k] * 1e9) + 1
         msg = PoseArray()
         msg.header.frame_id = 'enu'
@@ -169,7 +173,7 @@ def test_raw_messages_equal_the_object_route():
         st2, vals = parse_pose_array(raw)
         assert st2 == st
         np.testing.assert_array_equal(pose_values_to_quats(vals), poses_to_quats(msg))
-        for r in (tr.solver.update(q6, q9), tr.solver.update(q6, q9, 'B')):
+        for r in (tr.solver.update(q6, q9, 'M2'), tr.solver.update(q6, q9, 'B')):
             stamp = msg.header.stamp
             assert _same_poses(out.fingertips_raw(st, r), out.fingertips(stamp, r))
             js = out.joint_states(stamp, r)
@@ -177,6 +181,29 @@ def test_raw_messages_equal_the_object_route():
             assert list(back.name) == list(js.name) and back.header == js.header
             assert np.array(back.position).tobytes() == np.array(js.position).tobytes()
             assert len(back.velocity) == len(back.effort) == 0
+            if bool(r.aligned):
+                checked += 1
+                mk = out.markers(stamp, r)
+                back = deserialize_message(out.markers_raw(st, r), type(mk))
+                assert back == mk
+                bones, tips = back.markers
+                # fixed layout: every bone and tip, the invalid ones transparent
+                assert len(bones.points) == len(bones.colors) == 42
+                assert len(tips.points) == len(tips.colors) == 5
+                alpha = np.array([c.a for c in bones.colors])
+                pts = np.array([(p.x, p.y, p.z) for p in bones.points])
+                assert np.isfinite(pts).all()
+                # an invalid finger (F2: its segment made missing above) is hidden
+                assert r.valid[[0, 2, 3, 4]].all()
+                hidden += int(not r.valid[1])
+                per_bone = alpha.reshape(-1, 2)
+                assert (per_bone[:, 0] == per_bone[:, 1]).all()
+                np.testing.assert_array_equal(per_bone[1:, 0].reshape(5, 4) == 1,
+                                              np.repeat(r.valid[:, None], 4, 1))
+                assert np.abs(pts[alpha == 1]).max() > 0.05 and not pts[alpha == 0].any()
+                tip_alpha = np.array([c.a for c in tips.colors])
+                np.testing.assert_array_equal(tip_alpha == 1, r.valid)
+    assert checked > 10 and 0 < hidden < checked
 
 
 def test_method_parameter_change_is_validated():

@@ -36,7 +36,8 @@ from ..driver.stream import DriverStream, Sample
 from ..driver.transport import TransportEOF, TransportError, open_transport
 from .fusion_node import STRIPS, declare_initial_pose
 from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
-                      latched_qos, method_change, output_qos, run_node, StartupError)
+                      latched_qos, method_change, output_qos, run_node, set_realtime,
+                      StartupError)
 from .solver_node import TrackOutputs
 
 __all__ = ['HandComposedNode', 'main']
@@ -81,6 +82,10 @@ class HandComposedNode(Node):
                                  'to (re)open the port', read_only=True, lo=0.01, hi=60.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.rt_priority = declare(self, 'realtime_priority', 0, 'SCHED_FIFO priority of '
+                                   'the reader thread (port -> fingertips), 1-99; 0: normal '
+                                   'scheduling. Needs CAP_SYS_NICE or an rtprio limit',
+                                   read_only=True, lo=0, hi=99)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
                                f'(known: {", ".join(METHODS)})')
@@ -104,6 +109,7 @@ class HandComposedNode(Node):
         self.last_present = np.ones(NSEG, dtype=bool)
         self.last_valid = np.zeros(5, dtype=bool)
         self.proc_ns: list[int] = []
+        self.scheduling = 'other'
         self._last_marker = 0
         self._win = (time.monotonic(), 0)
 
@@ -150,6 +156,7 @@ class HandComposedNode(Node):
         log = self.get_logger()
         tr = self.transport
         clock = self.get_clock()
+        self.scheduling = set_realtime(self.rt_priority, log)
         while not self._stop.is_set():
             if not tr.is_open:
                 try:
@@ -233,7 +240,7 @@ class HandComposedNode(Node):
         if self.marker_rate > 0 and bool(r.aligned) and \
                 s.stamp_ns - self._last_marker >= 1e9 / self.marker_rate:
             self._last_marker = s.stamp_ns
-            self.pub_markers.publish(self.out.markers(stamp, r))
+            self.pub_markers.publish(self.out.markers_raw(s.stamp_ns, r))
         self.frames += 1
         self.last_present = s.present
         self.last_valid = r.valid
@@ -259,6 +266,7 @@ class HandComposedNode(Node):
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,
                   'missing_strips_now': ' '.join(missing) or 'none', 'state': state,
                   'method': self.method, 'aligned': self.solver.aligned,
+                  'scheduling': self.scheduling,
                   'fingers_valid_now': ' '.join(f for f, v in zip(FINGERS, self.last_valid)
                                                 if v) or 'none',
                   'processing_ms_p50': float(np.percentile(proc, 50)) if len(proc) else 0.0,

@@ -25,7 +25,8 @@ from typing import Any
 import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
-__all__ = ['parse_imu', 'parse_mag', 'parse_pose_array', 'RawTemplate', 'RawFormatError']
+__all__ = ['parse_imu', 'parse_mag', 'parse_pose_array', 'RawLayout', 'RawTemplate',
+           'RawFormatError']
 
 _STAMP = {True: struct.Struct('<iII'), False: struct.Struct('>iII')}   # sec, nsec, len(frame)
 _D3 = {True: struct.Struct('<3d'), False: struct.Struct('>3d')}
@@ -125,3 +126,73 @@ class RawTemplate:
     def decode(self, data: bytes):
         """The message object of bytes (for checks and tests)."""
         return deserialize_message(data, self.type)
+
+
+class RawLayout:
+    """Serialised messages with several stamps and numeric blocks at fixed offsets (a
+    MarkerArray of fixed point counts): the generalisation of :class:`RawTemplate`.
+
+    ``msg``: the template; ``stamps``: the builtin_interfaces/Time objects inside it that
+    carry the message stamp; ``blocks``: (setter(msg, values), n, dtype) per block of n
+    contiguous float64 or float32 values (a sequence of Points, of ColorRGBA). The template
+    is serialised once with sentinel stamps and values to find the offsets;
+    :meth:`encode` then writes the stamp and each block's values into a copy.
+    """
+
+    _SEC, _NSEC = 0x3141592, 0x2718281
+
+    def __init__(self, msg: Any, stamps: list, blocks: list) -> None:
+        for st in stamps:
+            st.sec, st.nanosec = self._SEC, self._NSEC
+        keys = []
+        for k, (setter, n, dtype) in enumerate(blocks):
+            dt = np.dtype(dtype)
+            tiny = 1.0e-300 if dt == np.float64 else 1.0e-36
+            sentinel = (tiny * (1000.0 * (k + 1) + np.arange(n) + 3.0)).astype(dt)
+            setter(msg, sentinel)
+            keys.append((sentinel.astype(dt.newbyteorder('<')).tobytes(), n, dt))
+        raw = bytearray(serialize_message(msg))
+        if raw[:2] != b'\x00\x01':
+            raise RawFormatError('layout: not little-endian CDR')
+        st_key = struct.pack('<iI', self._SEC, self._NSEC)
+        self.stamp_offsets = _find_all(bytes(raw), st_key)
+        if len(self.stamp_offsets) != len(stamps):
+            raise RawFormatError(f'layout: {len(self.stamp_offsets)} stamps found, '
+                                 f'{len(stamps)} expected')
+        self.blocks = []
+        for key, n, dt in keys:
+            found = _find_all(bytes(raw), key)
+            if len(found) != 1:
+                raise RawFormatError(f'layout: a block of {n} {dt} found {len(found)} times')
+            self.blocks.append((found[0], n, dt.newbyteorder('<')))
+        self._buf = raw
+        self._view = np.frombuffer(self._buf, dtype=np.uint8)
+        self.type = type(msg)
+
+    def encode(self, stamp_ns: int, *values: np.ndarray) -> bytes:
+        """Bytes of the template with this stamp and these values, one array per block."""
+        if len(values) != len(self.blocks):
+            raise ValueError(f'expected {len(self.blocks)} blocks, got {len(values)}')
+        buf = self._buf
+        sec, nsec = divmod(int(stamp_ns), 1_000_000_000)
+        for off in self.stamp_offsets:
+            struct.pack_into('<iI', buf, off, sec, nsec)
+        for (off, n, dt), v in zip(self.blocks, values):
+            v = np.ascontiguousarray(v, dtype=dt).reshape(-1)
+            if v.size != n:
+                raise ValueError(f'expected {n} values, got {v.size}')
+            self._view[off:off + v.nbytes] = v.view(np.uint8)
+        return bytes(buf)
+
+    def decode(self, data: bytes):
+        """The message object of bytes (for checks and tests)."""
+        return deserialize_message(data, self.type)
+
+
+def _find_all(data: bytes, key: bytes) -> list[int]:
+    out = []
+    i = data.find(key)
+    while i >= 0:
+        out.append(i)
+        i = data.find(key, i + 1)
+    return out

@@ -10,6 +10,7 @@ ends within one ``poll`` interval with the usual clean-up (destroy_node, try_shu
 from __future__ import annotations
 
 import gc
+import os
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,6 +73,22 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def set_realtime(priority: int, log=None) -> str:
+    """Put the calling thread under SCHED_FIFO at ``priority`` (1-99; 0 leaves it alone).
+    Returns the policy now in force ('fifo:N' or 'other'); a refusal (no CAP_SYS_NICE, no
+    rtprio limit) is logged and the thread goes on under normal scheduling."""
+    if priority <= 0:
+        return 'other'
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(int(priority)))
+    except (PermissionError, OSError, AttributeError) as exc:
+        if log is not None:
+            log.warning(f'realtime_priority {priority}: not allowed ({exc}); normal '
+                        f'scheduling')
+        return 'other'
+    return f'fifo:{int(priority)}'
 
 
 class StartupError(RuntimeError):

@@ -17,8 +17,7 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
-from builtin_interfaces.msg import Time
-from std_msgs.msg import Header
+from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
 from ..core.alignment import IpaEvent
@@ -28,7 +27,7 @@ from ..core.pipeline import METHODS, SolverStage, TrackResult
 from ..core.quaternion import dq_translation_part, qrotate
 from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
-from .rawmsg import RawFormatError, RawTemplate, parse_pose_array
+from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
 from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       method_change, output_qos, run_node, StartupError)
 
@@ -77,6 +76,51 @@ def _set_joint_positions(msg: JointState, values: np.ndarray) -> None:
     msg.position = [float(v) for v in values]
 
 
+def _bones() -> np.ndarray:
+    """(NBONES, 2) node indices of the skeleton's lines; nodes: 0 the WCS origin, 1 + s the
+    origin of segment s, 18 + f the base of finger f on the hand (see skeleton)."""
+    pairs = [(0, 1 + 1)]                                   # WCS origin -> hand
+    for f in range(len(FINGERS)):
+        chain = [18 + f] + [1 + s_ for s_ in (2 + 3 * f, 3 + 3 * f, 4 + 3 * f)]
+        pairs.append((0, 18 + f))
+        pairs += list(zip(chain[:-1], chain[1:]))
+    return np.array(pairs)
+
+
+_BONES = _bones()
+_BONE_RGBA = np.array([0.2, 0.6, 1.0, 1.0])
+_TIP_RGBA = np.array([1.0, 0.3, 0.2, 1.0])
+
+
+def _marker_array_template(ns: str) -> MarkerArray:
+    out = MarkerArray()
+    for mid, kind, scale in ((0, Marker.LINE_LIST, (0.004, 0.0, 0.0)),
+                             (1, Marker.SPHERE_LIST, (0.01, 0.01, 0.01))):
+        m = Marker()
+        m.header.frame_id = 'wcs'
+        m.ns = ns
+        m.id = mid
+        m.type = kind
+        m.action = Marker.ADD
+        m.pose.orientation.w = 1.0
+        m.scale.x, m.scale.y, m.scale.z = scale
+        rgba = _BONE_RGBA if mid == 0 else _TIP_RGBA
+        m.color.r, m.color.g, m.color.b, m.color.a = (float(np.float32(c)) for c in rgba)
+        out.markers.append(m)
+    return out
+
+
+def _set_points(m: Marker, v: np.ndarray) -> None:
+    v = np.asarray(v, dtype=float).reshape(-1, 3)
+    m.points = [Point(x=float(a), y=float(b), z=float(c)) for a, b, c in v]
+
+
+def _set_colors(m: Marker, v: np.ndarray) -> None:
+    v = np.asarray(v, dtype=np.float32).reshape(-1, 4)
+    m.colors = [ColorRGBA(r=float(a), g=float(b), b=float(c), a=float(d))
+                for a, b, c, d in v]
+
+
 class TrackOutputs:
     """Conversion of a TrackResult into the output messages (reused message objects);
     shared by the solver node and the composed node."""
@@ -96,6 +140,7 @@ class TrackOutputs:
         js.name = list(DOF_NAMES)
         self._raw_joints = RawTemplate(js, len(DOF_NAMES), _set_joint_positions)
         self._tip_vals = np.empty((len(FINGERS), 7))
+        self._raw_markers: RawLayout | None = None
 
     def fingertips_raw(self, stamp_ns: int, r: TrackResult) -> bytes:
         """The serialised :meth:`fingertips` message."""
@@ -130,47 +175,55 @@ class TrackOutputs:
         msg.position = [float(v) for v in r.joint_angles]
         return msg
 
-    def markers(self, stamp, r: TrackResult) -> MarkerArray:
-        """Skeleton: bones as a LINE_LIST, fingertips as a SPHERE_LIST (frame 'wcs')."""
+    def skeleton(self, r: TrackResult):
+        """The skeleton's geometry: bone end points (2 * NBONES, 3) in pairs, their
+        visibility (2 * NBONES,), fingertips (5, 3) and theirs (5,). Invisible parts (an
+        invalid finger, a non-finite pose) are at the origin; the layout never changes, so that markers can
+        be serialised from a fixed template."""
         poses = r.poses
         org = dq_translation_part(poses)                        # (17, 3) segment origins
         hand = poses[1]
         bases = dq_translation_part(hand)[None] + qrotate(hand[:4], self.kin.base)
-        bones = Marker()
-        bones.header.frame_id = 'wcs'
+        nodes = np.concatenate([np.zeros((1, 3)), org, bases])  # 0, segments 1.., bases 18..
+        pts = nodes[_BONES].reshape(-1, 3)
+        valid = np.asarray(r.valid, dtype=bool)
+        ok = np.isfinite(nodes[_BONES]).all(axis=(1, 2)) & np.concatenate(
+            [[True], np.repeat(valid, 4)])                      # an invalid finger: hidden
+        ok = np.repeat(ok, 2)
+        pts = np.where(ok[:, None], pts, 0.0)
+        tip_ok = valid & np.isfinite(r.fingertips).all(-1)
+        tips = np.where(tip_ok[:, None], r.fingertips, 0.0)
+        return pts, ok, tips, tip_ok
+
+    def markers(self, stamp, r: TrackResult) -> MarkerArray:
+        """Skeleton: bones as a LINE_LIST (id 0), fingertips as a SPHERE_LIST (id 1), frame
+        'wcs', per-point colours; a part that is not valid has alpha 0 (same point
+        count always)."""
+        pts, ok, tips, tip_ok = self.skeleton(r)
+        out = _marker_array_template(self.marker_ns)
+        bones, tip = out.markers
         bones.header.stamp = stamp
-        bones.ns = self.marker_ns
-        bones.id = 0
-        bones.type = Marker.LINE_LIST
-        bones.action = Marker.ADD
-        bones.pose.orientation.w = 1.0
-        bones.scale.x = 0.004
-        bones.color.r, bones.color.g, bones.color.b, bones.color.a = 0.2, 0.6, 1.0, 1.0
-        pts = []
-        segs = [(np.zeros(3), org[1])]
-        for i in range(5):
-            chain = [bases[i]] + [org[s] for s in (2 + 3 * i, 3 + 3 * i, 4 + 3 * i)]
-            segs.append((np.zeros(3), bases[i]))
-            segs += list(zip(chain[:-1], chain[1:]))
-        for a, b in segs:
-            if np.isfinite(a).all() and np.isfinite(b).all():
-                pts += [Point(x=float(a[0]), y=float(a[1]), z=float(a[2])),
-                        Point(x=float(b[0]), y=float(b[1]), z=float(b[2]))]
-        bones.points = pts
-        tips = Marker()
-        tips.header = bones.header
-        tips.ns = self.marker_ns
-        tips.id = 1
-        tips.type = Marker.SPHERE_LIST
-        tips.action = Marker.ADD
-        tips.pose.orientation.w = 1.0
-        tips.scale.x = tips.scale.y = tips.scale.z = 0.01
-        tips.color.r, tips.color.g, tips.color.b, tips.color.a = 1.0, 0.3, 0.2, 1.0
-        tips.points = [Point(x=float(p[0]), y=float(p[1]), z=float(p[2]))
-                       for p, v in zip(r.fingertips, r.valid) if v]
-        out = MarkerArray()
-        out.markers = [bones, tips]
+        tip.header.stamp = stamp
+        _set_points(bones, pts.reshape(-1))
+        _set_colors(bones, np.where(ok[:, None], _BONE_RGBA, 0.0).reshape(-1))
+        _set_points(tip, tips.reshape(-1))
+        _set_colors(tip, np.where(tip_ok[:, None], _TIP_RGBA, 0.0).reshape(-1))
         return out
+
+    def markers_raw(self, stamp_ns: int, r: TrackResult) -> bytes:
+        """The serialised :meth:`markers` message (from a fixed template)."""
+        if self._raw_markers is None:
+            ma = _marker_array_template(self.marker_ns)
+            b, t = ma.markers
+            self._raw_markers = RawLayout(ma, [b.header.stamp, t.header.stamp], [
+                (lambda m, v: _set_points(m.markers[0], v), 3 * len(_BONES) * 2, np.float64),
+                (lambda m, v: _set_colors(m.markers[0], v), 4 * len(_BONES) * 2, np.float32),
+                (lambda m, v: _set_points(m.markers[1], v), 3 * len(FINGERS), np.float64),
+                (lambda m, v: _set_colors(m.markers[1], v), 4 * len(FINGERS), np.float32)])
+        pts, ok, tips, tip_ok = self.skeleton(r)
+        return self._raw_markers.encode(
+            stamp_ns, pts, np.where(ok[:, None], _BONE_RGBA, 0.0),
+            tips, np.where(tip_ok[:, None], _TIP_RGBA, 0.0))
 
 
 class HandSolverNode(Node):
@@ -301,8 +354,7 @@ class HandSolverNode(Node):
             now = self._now()
             if now - self._last_marker >= 1.0 / self.marker_rate and bool(r.aligned):
                 self._last_marker = now
-                stamp = Time(sec=st // 1_000_000_000, nanosec=st % 1_000_000_000)
-                self.pub_markers.publish(self.out.markers(stamp, r))
+                self.pub_markers.publish(self.out.markers_raw(st, r))
 
     # ---------------------------------------------------------------- diagnostics
     def _on_diag(self) -> None:

@@ -32,6 +32,7 @@ import numpy as np
 from .live_chain import (ChainRecorder, LiveChain, load_send_log, map_stamps,
                          save_session_npz)
 from .synthetic import synthetic_session
+from ..nodes.runtime import set_realtime
 
 __all__ = ['main', 'run_one']
 
@@ -55,12 +56,14 @@ def _node_argv(module: str, params: dict, profile: Path | None) -> list[str]:
 
 
 def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
-            profile: str | None = None, executor_note: str = '', rest: float = 4.0) -> dict:
+            profile: str | None = None, executor_note: str = '', rest: float = 4.0,
+            realtime: int = 0) -> dict:
     """One measurement; returns the row of the table (and the profile path, if any).
 
     ``rest``: seconds of still initial pose at the start of the session; with the default
     (longer than the 3 s the detector needs) the chain aligns and the solver does its full
-    work for the rest of the run."""
+    work for the rest of the run. ``realtime``: SCHED_FIFO priority of the composed node's
+    reader thread and of this process's receiving thread (0: normal scheduling)."""
     mag_every = max(1, int(round(rate / 100.0)))
     session = synthetic_session(duration, rate, rest=rest, seed=1, mag_every=mag_every,
                                 noise=True)
@@ -70,9 +73,14 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     prof_path = None
     rec = None
     row = {'mode': mode, 'rate': rate}
+    if realtime:
+        row['mode'] = f'{mode}/rt'
     with LiveChain(domain, workdir / f'logs_{mode}_{int(rate)}') as chain:
         try:
-            rec = ChainRecorder(domain, raw=False, raw_stamps=False)
+            rec = ChainRecorder(domain, fes_only=True)
+            sched = os.sched_getparam(0).sched_priority, os.sched_getscheduler(0)
+            if realtime:
+                set_realtime(realtime)
             if mode == 'separate':
                 nodes = [('driver', {'port': str(link), 'reconnect_interval': 0.05,
                                      'expected_rate': rate}),
@@ -82,7 +90,7 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
             else:
                 nodes = [('composed', {'port': str(link), 'reconnect_interval': 0.05,
                                        'rate': rate, 'mag_rate': rate / mag_every,
-                                       'method': 'M2'})]
+                                       'method': 'M2', 'realtime_priority': realtime})]
             for key, params in nodes:
                 pp = None
                 if profile == key:
@@ -101,15 +109,20 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
                                ['--loop', '--run-time', str(duration + 0.5)])
             rec.spin_for(1.5)
             chain.cpu_mark()
+            # CPU over the session's middle, while the device still plays (it stops at
+            # duration + 0.5 s after its start, 1.5 s before the mark)
+            cpu_at = time.monotonic() + duration - 2.0
             deadline = time.monotonic() + duration + 10.0
             while chain.alive('virtual_device') and time.monotonic() < deadline:
                 rec.spin_for(0.2)
-                if time.monotonic() > deadline - 9.0 and 'cpu' not in row:
+                if time.monotonic() > cpu_at and 'cpu' not in row:
                     row['cpu'] = chain.cpu_share()
             if 'cpu' not in row:
                 row['cpu'] = chain.cpu_share()
             rec.spin_for(1.0)
         finally:
+            if realtime:
+                os.sched_setscheduler(0, sched[1], os.sched_param(sched[0]))
             if rec is not None:
                 rec.close()
     log = load_send_log(send_log)
@@ -126,6 +139,8 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     row['sent'] = sent
     row['delivered'] = len(np.unique(idx))
     lat = (recv - log['send_mono_ns'][idx]) * 1e-6
+    np.savez(workdir / f'latency_{mode}_{int(rate)}.npz', frame=idx, stamp_ns=st, latency_ms=lat,
+             send_mono_ns=log['send_mono_ns'][idx], recv_ns=recv)
     row['p50'] = float(np.percentile(lat, 50))
     row['p99'] = float(np.percentile(lat, 99))
     row['max'] = float(lat.max())
@@ -136,10 +151,10 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
 
 def _fmt_row(r: dict) -> str:
     if 'error' in r:
-        return f"{r['mode']:9s} {r['rate']:7.0f}  {r['error']}"
+        return f"{r['mode']:11s} {r['rate']:7.0f}  {r['error']}"
     cpu = ', '.join(f'{k} {v:.0f}%' for k, v in sorted(r['cpu'].items()))
     loss = r['sent'] - r['delivered']
-    return (f"{r['mode']:9s} {r['rate']:7.0f} {r['delivered']:6d}/{r['sent']:<6d} "
+    return (f"{r['mode']:11s} {r['rate']:7.0f} {r['delivered']:6d}/{r['sent']:<6d} "
             f"{loss:6d} {r['p50']:8.2f} {r['p99']:8.2f} {r['max']:8.1f} {r['valid']:6.2f}   "
             f"{cpu}")
 
@@ -156,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--rest', type=float, default=4.0,
                     help='still initial pose at the start, s (default 4: the chain aligns '
                     'after 3 s; below 3 s the solver never aligns and idles)')
+    ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                    help='also run the composed mode with its reader thread (and the '
+                    'receiving thread here) under SCHED_FIFO at PRIO (needs CAP_SYS_NICE)')
     ap.add_argument('--profile', choices=tuple(MODULES), default=None,
                     help='run this node under cProfile (first run that has it)')
     ap.add_argument('--workdir', default=None, help='keep logs and send logs here')
@@ -164,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
     work.mkdir(parents=True, exist_ok=True)
     print(f'handtrack-bench-live: 17 IMUs, {opt.duration:g} s per run, '
           f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}')
-    print(f"{'mode':9s} {'rate Hz':>7s} {'delivered/sent':>13s} {'lost':>6s} "
+    print(f"{'mode':11s} {'rate Hz':>7s} {'delivered/sent':>13s} {'lost':>6s} "
           f"{'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'valid':>6s}   CPU (% of one core)")
     rows = []
     profiled = None
@@ -172,11 +190,15 @@ def main(argv: list[str] | None = None) -> int:
         for rate in opt.rates:
             prof = opt.profile if profiled is None and (
                 (mode == 'composed') == (opt.profile == 'composed')) else None
-            r = run_one(mode, rate, opt.duration, opt.domain, work, prof, rest=opt.rest)
-            if r.get('profile'):
-                profiled = r['profile']
-            rows.append(r)
-            print(_fmt_row(r), flush=True)
+            runs = [0] + ([opt.realtime] if opt.realtime and mode == 'composed' else [])
+            for rt in runs:
+                r = run_one(mode, rate, opt.duration, opt.domain, work, prof, rest=opt.rest,
+                            realtime=rt)
+                if r.get('profile'):
+                    profiled = r['profile']
+                    prof = None
+                rows.append(r)
+                print(_fmt_row(r), flush=True)
     if profiled is not None and Path(profiled).exists():
         print(f'\ncProfile of {opt.profile} ({profiled}), top 25 by internal time:')
         pstats.Stats(str(profiled)).sort_stats('tottime').print_stats(25)

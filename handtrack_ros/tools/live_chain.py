@@ -100,12 +100,16 @@ class LiveChain:
         t = time.monotonic()
         self._cpu0 = {n: (t, proc_cpu_seconds(p.pid)) for n, p in self.procs.items()
                       if p.poll() is None}
+        self._cpu0['this process'] = (t, time.process_time())
 
     def cpu_share(self) -> dict[str, float]:
         """CPU use of each process since :meth:`cpu_mark`, in % of one core."""
         t = time.monotonic()
         out = {}
         for n, (t0, c0) in self._cpu0.items():
+            if n == 'this process':
+                out[n] = 100.0 * (time.process_time() - c0) / max(t - t0, 1e-9)
+                continue
             p = self.procs[n]
             if p.poll() is None:
                 out[n] = 100.0 * (proc_cpu_seconds(p.pid) - c0) / max(t - t0, 1e-9)
@@ -186,10 +190,14 @@ class ChainRecorder:
 
     ``raw``: also record all 34 raw IMU topics (for the offline twin), else only the
     forearm ``data_raw`` stamps (frame order); ``raw_stamps``: record those at all.
+    ``fes_only``: subscribe to ``fingertips`` only, taking the serialised message
+    (:func:`~handtrack_ros.nodes.rawmsg.parse_pose_array`), as a lean FES controller would:
+    what the latency benchmark measures is then the chain, not this recorder's Python
+    deserialisation of joint_states and diagnostics.
     """
 
     def __init__(self, domain_id: int, namespace: str = '/hand', raw: bool = False,
-                 raw_stamps: bool = True) -> None:
+                 raw_stamps: bool = True, fes_only: bool = False) -> None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
         from rclpy.experimental import EventsExecutor
@@ -201,7 +209,23 @@ class ChainRecorder:
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.data = Recorded()
-        self._subscribe(raw, raw_stamps)
+        if fes_only:
+            self._subscribe_fes()
+        else:
+            self._subscribe(raw, raw_stamps)
+
+    def _subscribe_fes(self) -> None:
+        from geometry_msgs.msg import PoseArray
+        from ..nodes.rawmsg import parse_pose_array
+        from ..nodes.runtime import output_qos
+        tips = self.data.tips
+
+        def on_tips(data):
+            recv = time.perf_counter_ns()
+            st, v = parse_pose_array(data)
+            tips.append((st, recv, v[:, :3], np.isfinite(v[:, 0])))
+        self.subs = [self.node.create_subscription(PoseArray, 'fingertips', on_tips,
+                                                   output_qos(100), raw=True)]
 
     def _subscribe(self, raw: bool, raw_stamps: bool) -> None:
         from diagnostic_msgs.msg import DiagnosticArray

@@ -4,7 +4,7 @@ import pytest
 
 from test_forward_model import independent_forward, joint_trajectories, rx, ry, rz
 
-from handtrack_ros.core.m3 import HeadingCorrector, M3Params
+from handtrack_ros.core.m3 import HeadingCorrector
 from handtrack_ros.core.model import JOINTS, SEG_INDEX, load_subject
 from handtrack_ros.core.quaternion import qfrom_matrix, qmul, qz
 
@@ -43,7 +43,7 @@ def run(model, q, moving=True):
     n = len(q)
     gyr = np.full((n, 17, 3), 0.5 if moving else 0.0)
     acc = np.zeros((n, 17, 3))
-    hc = HeadingCorrector(model, RATE, M3Params(axis_calibration=0.0))
+    hc = HeadingCorrector(model, RATE)
     hc.on_initial_pose(q[40], np.array([1.0, 0, 0, 0]))
     return np.degrees(hc.batch(q, gyr, acc, np.ones((n, 17), dtype=bool), start=40))
 
@@ -78,3 +78,95 @@ def test_vertical_hinge_axis_is_uninformative():
     d = run(model, corrupt(q, {'F2m': 10.0}))
     for nm in ('F2_pip', 'F2_dip', 'F3_pip', 'F3_dip'):
         assert abs(d[-1, NAMES.index(nm)]) < 0.2, nm
+
+
+def _inputs(n, seed=5):
+    """Rates and specific forces that pass the motion gates, with a strip out for a while."""
+    rng = np.random.default_rng(seed)
+    gyr = 0.5 + 0.3 * rng.standard_normal((n, 17, 3))
+    acc = 2.0 * rng.standard_normal((n, 17, 3))
+    valid = np.ones((n, 17), dtype=bool)
+    valid[n // 3:n // 3 + 200, SEG_INDEX['F3m']] = False
+    return gyr, acc, valid
+
+
+@pytest.mark.parametrize('rate', [100.0, 500.0, 1000.0])
+def test_streaming_equals_batch_at_any_rate(rate):
+    """Above measure_rate every d-th sample is measured (dω/dt over d samples); batch and
+    streaming measure the same samples in the same blocks and give the same Delta."""
+    n, start = max(4000, int(10 * rate)), 40          # at least 10 windows
+    model, q = scene(n=n)
+    q = corrupt(q, {'F2m': 6.0, 'F1m': -5.0, 'hand': 4.0})
+    gyr, acc, valid = _inputs(n)
+    wcs = np.array([1.0, 0, 0, 0])
+    hb = HeadingCorrector(model, rate)
+    assert hb.d == int(round(rate / 100.0)) and hb.span == hb.W * hb.d
+    hb.on_initial_pose(q[start], wcs)
+    d_batch = hb.batch(q, gyr, acc, valid, start=start)
+    hs = HeadingCorrector(model, rate)
+    d_stream = np.empty_like(d_batch)
+    for k in range(n):
+        if k < start:
+            hs.track(gyr[k], valid[k])
+            continue
+        if k == start:
+            hs.on_initial_pose(q[start], wcs)
+        d_stream[k - start] = hs.update(q[k], gyr[k], acc[k], valid[k])
+    np.testing.assert_allclose(d_stream, d_batch, rtol=0, atol=1e-12)
+    assert np.abs(d_batch[-1]).max() > np.radians(0.3)      # it did correct something
+    np.testing.assert_allclose(hs.bias, hb.bias, rtol=0, atol=1e-12)
+
+
+def test_hinge_estimate_does_not_depend_on_the_rate():
+    """The same motion sampled at 100 Hz and at 1 kHz: the same offset is found (at 1 kHz
+    every 10th sample is measured, so a window holds as much information as at 100 Hz)."""
+    out = {}
+    for rate, n in ((100.0, 6000), (1000.0, 60000)):
+        model, q = scene(n=n)
+        q = corrupt(q, {'F2m': 10.0}, start=int(0.4 * rate) + 1)
+        n = len(q)
+        hc = HeadingCorrector(model, rate)
+        start = int(0.4 * rate)
+        hc.on_initial_pose(q[start], np.array([1.0, 0, 0, 0]))
+        d = np.degrees(hc.batch(q, np.full((n, 17, 3), 0.5), np.zeros((n, 17, 3)),
+                                np.ones((n, 17), dtype=bool), start=start))
+        out[rate] = d[:, NAMES.index('F2_pip')]
+    assert out[100.0][-1] == pytest.approx(-10.0, abs=1.0)
+    assert out[1000.0][-1] == pytest.approx(-10.0, abs=1.0)
+    # the estimate after each second of motion agrees (same windows in time)
+    a = out[100.0][100::100][:50]
+    b = out[1000.0][1000::1000][:50]
+    assert np.abs(a - b).max() < 1.0
+
+
+def test_mounting_calibration_removes_finger_imu_misalignment():
+    """IMUs mounted with 5-10 deg misalignment: with the initial pose held exactly, the
+    calibrated orientations qa ⊗ c equal the true segment orientations at any later time
+    (the hand IMU is the reference); a segment without data keeps the identity."""
+    from handtrack_ros.core.m3 import mounting_calibration
+    from handtrack_ros.core.quaternion import qfrom_axis_angle
+    from handtrack_ros.core.model import SEGMENTS
+    from handtrack_ros.sim.sensors import random_misalignment
+    rng = np.random.default_rng(11)
+    model = load_subject()
+    expected = model.initial_pose_relative()
+    mis = random_misalignment(rng, 17, (5.0, 10.0))
+    mis[SEG_INDEX['hand']] = [1.0, 0, 0, 0]
+    hand0 = qfrom_axis_angle(np.array([0.3, -0.5, 0.8]) / np.sqrt(0.98), 0.7)
+    seg0 = qmul(hand0, expected)                      # the exact initial pose
+    c = mounting_calibration(qmul(seg0, mis), expected)
+    axes = rng.normal(size=(17, 3))
+    axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
+    later = qmul(qfrom_axis_angle(axes, rng.uniform(0, 1.5, 17)), seg0)
+    got = qmul(qmul(later, mis), c)
+    fingers = np.array([s[0] == 'F' for s in SEGMENTS])
+    np.testing.assert_allclose(np.abs(np.sum(got[fingers] * later[fingers], -1)), 1.0,
+                               atol=1e-12)
+    # forearm and hand are not calibrated here (the WCS takes the forearm's, see Alignment)
+    np.testing.assert_array_equal(c[~fingers], [[1.0, 0, 0, 0]] * int((~fingers).sum()))
+    segs = np.ones(17, dtype=bool)
+    segs[SEG_INDEX['F3m']] = False
+    c2 = mounting_calibration(qmul(seg0, mis), expected, segs)
+    np.testing.assert_array_equal(c2[SEG_INDEX['F3m']], [1.0, 0, 0, 0])
+    np.testing.assert_allclose(c2[SEG_INDEX['F2m']], c[SEG_INDEX['F2m']], atol=1e-15)
+    assert np.degrees(2 * np.arccos(min(1.0, abs(c[SEG_INDEX['F2m'], 0])))) > 4.9

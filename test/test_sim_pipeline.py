@@ -15,7 +15,9 @@ def _rmse(res, s):
 
 
 def test_clean_lab_session_is_tracked_exactly():
-    s = simulate('AF-F2', 'lab', seed=0, sensors=SensorParams.clean())
+    """Ideal sensors, no misalignment and an exactly held initial pose: M1 and M2 are
+    exact up to the joint-constraint projection."""
+    s = simulate('AF-F2', 'lab', seed=0, sensors=SensorParams.clean(), pose_sd_deg=0.0)
     res = run_batch(s.imu, subject_from_dict(s.subject), ipa_window=s.initial_pose)
     for m in ('M1', 'M2'):
         assert np.all(_rmse(res[m], s) < 3e-3), m

@@ -134,3 +134,23 @@ def test_typed_errors():
     s = simulate('P1', seed=0)
     with pytest.raises(SimulationError):
         simulate('P1', model=subject_from_dict(s.subject), side='right')
+
+
+def test_initial_pose_deviation():
+    """pose_sd_deg: the subject holds the initial pose only approximately; the truth joint
+    angles over the initial-pose window are the nominal ones plus the recorded deviation,
+    and the other random streams (sensors, field) are unchanged."""
+    exact = simulate('A-F2', seed=4)
+    dev = simulate('A-F2', seed=4, pose_sd_deg=2.0)
+    a, b = exact.initial_pose
+    sel = (exact.imu.t >= a) & (exact.imu.t <= b)
+    d = np.radians([dev.meta['initial_pose_deviation_deg'][n] for n in DOF_NAMES])
+    assert np.abs(np.degrees(d)).max() > 1.0 and np.abs(np.degrees(d)).max() <= 2.0 * 2 * 2.5
+    np.testing.assert_allclose(dev.truth.joint_angles[sel],
+                               exact.truth.joint_angles[sel] + d, atol=1e-5)
+    assert not np.any(list(exact.meta['initial_pose_deviation_deg'].values()))
+    assert exact.meta['imu_misalignment_wxyz'] == dev.meta['imu_misalignment_wxyz']
+    assert exact.meta['gyr_bias_rad_s'] == dev.meta['gyr_bias_rad_s']
+    for bad in (-1.0, float('nan'), 50.0):
+        with pytest.raises(SimulationError):
+            simulate('A-F2', seed=4, pose_sd_deg=bad)

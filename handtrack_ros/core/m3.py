@@ -26,11 +26,14 @@ Constraints (each gives, per sample, a residual f(Delta) and its slope J = df/dD
   the joint centre accelerates: ``f = (u × Rz(Delta) v)_z`` with u, v the horizontal
   joint-centre accelerations.
 
-The axes are calibrated in the initial pose (the child's axes are the parent's mapped
-through the relative orientation measured there), so the correction's reference is the
-alignment, not the IMU's unknowable true heading.
+Before that, the initial pose calibrates each finger IMU's mounting rotation
+(:func:`mounting_calibration`: the segment must have its known orientation relative to
+the hand there; the hand IMU's tilt comes from gravity when the hand lies flat), so that
+the joint axes are the segments' axes; the child axes are the parent's mapped through the
+relative orientation measured there. The correction's reference is the alignment, not
+the IMU's unknowable true heading.
 
-Estimation is causal: samples are gated (the joint must move / the joint centre must
+Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the joint must move / the joint centre must
 accelerate), accumulated over windows of ``window`` seconds into a Gauss-Newton step with
 its information, and a Kalman filter per joint (random-walk model of the heading
 drift) takes the step only when the window is informative enough. A hand held still gets no
@@ -46,7 +49,7 @@ import numpy as np
 from .model import JOINTS, SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import cross, qangle, qconj, qmul, qrotate
 
-__all__ = ['M3Params', 'HeadingCorrector']
+__all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration']
 
 G = 9.81
 NJ = len(JOINTS)
@@ -57,9 +60,8 @@ HINGE = _KIND == 1
 TWO_DOF = _KIND == 2
 WRIST = np.array([j.name == 'wrist' for j in JOINTS])
 ACC_JOINTS = np.array([j.name in ('wrist', 'F1_cmc') for j in JOINTS])
-# segments whose dorsal axis is vertical in a flat initial pose (not the thumb, not forearm)
-FLAT_SEGMENTS = np.array([s_ == 'hand' or s_[:2] in ('F2', 'F3', 'F4', 'F5')
-                          for s_ in SEGMENTS])
+NSEG_ALL = len(SEGMENTS)
+FINGER_SEGMENTS_MASK = np.array([s_[:1] == 'F' for s_ in SEGMENTS])
 PARENT = np.array([SEG_INDEX[j.parent] for j in JOINTS])
 CHILD = np.array([SEG_INDEX[j.child] for j in JOINTS])
 
@@ -67,6 +69,11 @@ CHILD = np.array([SEG_INDEX[j.child] for j in JOINTS])
 @dataclass
 class M3Params:
     window: float = 1.0            # s, accumulation window
+    # Hz: samples are measured at about this rate, every d-th with d = round(rate /
+    # measure_rate) >= 1 (0: every sample), so that what a window learns (its information,
+    # the noise of dω/dt over d samples) and the cost per second of data do not depend on
+    # the sensors' rate; at 100 Hz every sample is measured
+    measure_rate: float = 100.0
     sigma_hinge: float = 0.08      # rad, model error of the hinge-axis constraint
     sigma_2dof: float = 0.08       # rad, model error of the no-axial-rotation constraint
     sigma_acc: float = 0.4         # m/s^2, error of the joint-centre accelerations
@@ -74,21 +81,75 @@ class M3Params:
     min_acc: float = 0.8           # m/s^2, horizontal joint-centre acceleration needed
     min_excursion: float = 0.15    # rad, a segment must turn this far within a window
     min_horizontal: float = 0.2    # min horizontal share of a hinge axis / 2-DoF slope
-    correlated: float = 20.0       # samples per effectively independent measurement
+    correlated: float = 20.0       # measured samples per effectively independent one
     min_information: float = 25.0  # 1/rad^2, a window below this is not used
     drift: float = 0.004           # rad/sqrt(s), random-walk density of the heading drift
     max_step: float = 0.1          # rad, largest step one window may propose
     acc_offset_prior: float = 0.2  # rad, prior std of the acceleration constraint's offset
-    # Axis refinements, off by default: on four simulated 20-minute sessions neither made
-    # M3 better (see README, "M3"): gravity gives the tilt of the dorsal axes exactly, but
-    # the in-palm rotation psi found from motion is limited by the 6D orientation errors.
-    tilt_from_gravity: bool = False  # dorsal axes from gravity in a flat initial pose
+    # Mounting calibration at the initial pose (see mounting_calibration): each finger
+    # IMU's rotation relative to its segment is taken such that, in the initial pose, the
+    # segment has exactly its known orientation relative to the hand
+    mounting_calibration: bool = True
+    # ... and the hand IMU's tilt from gravity when the hand lies flat (dorsum up) in it
+    hand_tilt_from_gravity: bool = True
     flat_tolerance: float = 0.5    # rad, the hand counts as flat within this tilt
-    axis_calibration: float = 0.0  # s of motion after the initial pose to find psi
-    max_psi: float = 0.35          # rad, largest accepted MCP axis rotation in the palm
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
+
+
+def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
+    """Body-frame rotation c with c ⊗ up_seg ⊗ c* = the measured up direction (acc, IMU
+    frame, at rest), the smallest such rotation (none about the vertical); identity if the
+    measured up is more than ``tolerance`` rad from up_seg (the hand is not flat)."""
+    n = np.linalg.norm(acc)
+    if not np.isfinite(n) or n < 1.0:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    v = acc / n
+    cos_a = float(np.clip(np.dot(up_seg, v), -1.0, 1.0))
+    if np.arccos(cos_a) > tolerance:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    ax = np.cross(up_seg, v)
+    s_ = np.linalg.norm(ax)
+    if s_ < 1e-12:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    half = 0.5 * np.arctan2(s_, cos_a)
+    return np.concatenate([[np.cos(half)], np.sin(half) * ax / s_])
+
+
+def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
+                         segments: np.ndarray | None = None, acc: np.ndarray | None = None,
+                         up_hand: np.ndarray | None = None,
+                         flat_tolerance: float = 0.5) -> np.ndarray:
+    """Body-frame corrections c (17, 4) from the aligned orientations qa (17, 4) at the
+    initial pose: ``qa_j ⊗ c_j = qa_hand ⊗ expected_j`` for the finger segments, identity
+    for the forearm, the hand and segments without data.
+
+    M2 keeps each IMU's 5-10° mounting misalignment (only headings are aligned, Section
+    2.4.2), which turns into joint-angle errors of that size, and biases M3's constraints
+    (their axes are the segments' axes). In the initial pose the orientation of every
+    finger segment relative to the hand is known, so the tilt part of the misalignment
+    relative to the hand can be removed too; what remains is how far the subject's pose
+    was from the nominal one (a few degrees) and the hand IMU's own misalignment.
+
+    With ``acc`` (17, 3), the specific force at the initial pose, and ``up_hand``, the
+    hand's upward axis in its own frame when it lies flat (dorsum up: +x for a left, -x for
+    a right hand), the hand IMU's tilt is taken from gravity as well (its heading
+    misalignment stays unknown), and the fingers are calibrated against that hand."""
+    c = np.zeros((NSEG_ALL, 4))
+    c[:, 0] = 1.0
+    hand = SEG_INDEX['hand']
+    if acc is not None and up_hand is not None:
+        c[hand] = _tilt_correction(np.asarray(acc[hand], dtype=float), up_hand,
+                                   flat_tolerance)
+    ref = qmul(qmul(qa[hand], c[hand]), expected)
+    cal = qmul(qconj(qa), ref)
+    ok = np.isfinite(cal).all(-1) & FINGER_SEGMENTS_MASK
+    if segments is not None:
+        ok &= np.asarray(segments, dtype=bool) & bool(np.asarray(segments)[hand])
+    cal = cal / np.linalg.norm(np.where(ok[:, None], cal, 1.0), axis=-1, keepdims=True)
+    c[ok] = np.where(cal[ok, :1] < 0, -cal[ok], cal[ok])
+    return c
 
 
 class HeadingCorrector:
@@ -102,8 +163,11 @@ class HeadingCorrector:
         self.model = model
         self.rate = float(rate)
         self.p = params or M3Params()
-        self.W = max(1, int(round(self.p.window * rate)))
-        self.sub = max(1, min(self.W, 50))      # samples measured together (see update)
+        mr = self.p.measure_rate
+        self.d = max(1, int(round(rate / mr))) if mr > 0 else 1     # decimation
+        self.W = max(1, int(round(self.p.window * rate / self.d)))  # measured per window
+        self.span = self.W * self.d                                 # samples per window
+        self.sub = max(1, min(self.W, 50))      # measured samples taken together (update)
         names = [j.name for j in JOINTS]
         for n in tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints):
             if n not in names:
@@ -135,73 +199,35 @@ class HeadingCorrector:
         self.active = False
         self.axis_p = np.tile(EZ, (NJ, 1))       # parent-frame axis (hinge axis / flexion)
         self.axis_c = np.tile(EZ, (NJ, 1))       # child-frame axis (hinge: z, 2-DoF: x)
-        self._psi_m = np.zeros((2, 2))
-        self._psi_basis = None
-        self._cal_left = 0
-        self.psi = 0.0
         self._n = 0
-        self._prev_gyr = None
+        self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
+        self._g = 0                                      # samples seen in all
         self.informative = np.zeros(NJ, dtype=bool)
 
     # ---------------------------------------------------------------- calibration
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
                         acc: np.ndarray | None = None) -> None:
-        """Calibrate at the initial pose: qa (17, 4) aligned 6D orientations, wcs (4,),
-        acc (17, 3) the specific force measured there (optional).
+        """Calibrate at the initial pose: qa (17, 4) aligned (and mounting-calibrated, see
+        :func:`mounting_calibration`) orientations, wcs (4,); ``acc`` is accepted for the
+        caller's convenience and not used.
 
-        Joint axes in the IMU frames: the model's (hinge and flexion axes = segment z,
-        abduction = segment x), except that, when the initial pose is held with the hand
-        flat (its measured gravity within ``flat_tolerance`` of the dorsal axis), the
-        dorsal axis x of the hand and of F2-F5 is taken from gravity and the z axes are
-        made perpendicular to it: this removes the tilt part of each IMU's mounting
-        misalignment. The child axes are the parent's seen through the relative
-        orientation at the initial pose (joint angles zero there)."""
+        Joint axes in the segment frames: the model's (hinge and flexion axes = segment
+        z, abduction = segment x); the child axes are the parent's seen through the
+        relative orientation at the initial pose (joint angles zero there)."""
         qp, qc = self._pairs(qa[None], wcs)
         rel = qmul(qconj(qp[0]), qc[0])
-        dorsal = np.tile(EX, (17, 1))
-        if acc is not None and self.p.tilt_from_gravity:
-            up = acc / np.maximum(np.linalg.norm(acc, axis=-1, keepdims=True), 1e-9)
-            up = up * self.model.sign           # x is dorsal (left) / palmar (right)
-            flat = np.sum(up * EX, -1) > np.cos(self.p.flat_tolerance)
-            use = FLAT_SEGMENTS & flat & np.isfinite(up).all(-1)
-            if flat[SEG_INDEX['hand']]:
-                dorsal[use] = up[use]
-        xp = dorsal[PARENT]
-        z = EZ - np.sum(EZ * xp, -1, keepdims=True) * xp
-        z = z / np.linalg.norm(z, axis=-1, keepdims=True)
+        xp = np.tile(EX, (NJ, 1))
+        z = np.tile(EZ, (NJ, 1))
         self.axis_p = z
         # child axis: hinge axis (hinge), abduction axis = parent's dorsal axis (2-DoF)
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
-        # rotation of the MCP flexion axis about the hand's dorsal axis: found from the
-        # first ``axis_calibration`` seconds of motion (psi, see _measure)
-        xh = dorsal[SEG_INDEX['hand']]
-        a0 = z[TWO_DOF & ~WRIST][0] if (TWO_DOF & ~WRIST).any() else EZ
-        self._psi_basis = (a0, np.cross(xh, a0))
-        self._psi_m = np.zeros((2, 2))
-        self._cal_left = int(round(self.p.axis_calibration * self.rate / self.W))
         self.delta[:] = 0.0
         self.bias[:] = 0.0
         self.P = self._p0()
         self._n = 0
         self.active = True
         self.wcs = wcs
-
-    def _finish_axis_calibration(self) -> None:
-        """The MCP flexion axis direction in the palm plane from the collected motion: the
-        axis a(psi) = cos(psi) a0 + sin(psi) b0 that keeps the children's abduction axes
-        perpendicular to it, i.e. the eigenvector of the smallest eigenvalue of
-        sum [a0.v, b0.v]^T [a0.v, b0.v]."""
-        m = self._psi_m
-        if np.trace(m) > self.p.min_information:
-            w, v = np.linalg.eigh(m)
-            c, s_ = v[:, 0] * np.sign(v[0, 0] if v[0, 0] != 0 else 1.0)
-            psi = np.arctan2(s_, c)
-            if abs(psi) <= self.p.max_psi:
-                a0, b0 = self._psi_basis
-                mcp = TWO_DOF & ~WRIST
-                self.axis_p[mcp] = np.cos(psi) * a0 + np.sin(psi) * b0
-                self.psi = float(psi)
 
     def _p0(self) -> np.ndarray:
         """Initial covariance of (Delta, bias) per joint: Delta is zero at the initial
@@ -252,21 +278,7 @@ class HeadingCorrector:
         bh = rz(b[..., :2], delta)
         f2 = a[..., 0] * bh[..., 0] + a[..., 1] * bh[..., 1] + a[..., 2] * b[..., 2]
         J2 = -a[..., 0] * bh[..., 1] + a[..., 1] * bh[..., 0]
-        calibrating = self._cal_left > 0
-        if calibrating:
-            # child abduction axes in the parent IMU frame -> psi normal equations
-            bg = np.concatenate([bh, b[..., 2:]], -1)
-            v = qrotate(qconj(qp), bg)
-            a0, b0 = self._psi_basis
-            al_, be_ = np.sum(v * a0, -1), np.sum(v * b0, -1)
-            usep = ok & moving & self.rot2 & np.isfinite(al_) & np.isfinite(be_)
-            al_ = np.where(usep, al_, 0.0)
-            be_ = np.where(usep, be_, 0.0)
-            self._psi_m += np.array([[np.sum(al_ * al_), np.sum(al_ * be_)],
-                                     [np.sum(al_ * be_), np.sum(be_ * be_)]]) \
-                / p.sigma_2dof ** 2
-        use2 = (ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
-                & (not calibrating))
+        use2 = ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
         w2 = np.where(use2, 1.0 / p.sigma_2dof ** 2, 0.0)
         A += np.sum(np.where(use2, w2 * J2 * J2, 0.0), 0)
         B += np.sum(np.where(use2, w2 * J2 * f2, 0.0), 0)
@@ -274,7 +286,7 @@ class HeadingCorrector:
         Aa = np.zeros(NJ)
         Ba = np.zeros(NJ)
         if prev_gyr is not None:
-            dgyr = (gyr - prev_gyr) * self.rate
+            dgyr = (gyr - prev_gyr) * (self.rate / self.d)     # over the d samples
             ap = self._centre_acc(acc[:, PARENT], gp, dgyr[:, PARENT], self.r_par)
             ac = self._centre_acc(acc[:, CHILD], gc, dgyr[:, CHILD], self.r_chi)
             # the accelerations are measured in the IMU frames: rotate them with the IMU
@@ -334,10 +346,6 @@ class HeadingCorrector:
         return acc + cross(dw, r) + cross(w, cross(w, r))
 
     def _window_update(self, A, B, Aa, Ba) -> None:
-        if self._cal_left > 0:
-            self._cal_left -= 1
-            if self._cal_left == 0:
-                self._finish_axis_calibration()
         self._kalman(A, B, Aa, Ba)
 
     def _kalman(self, A, B, Aa, Ba) -> None:
@@ -351,7 +359,7 @@ class HeadingCorrector:
         """
         p = self.p
         P = self.P.copy()
-        P[:, 0, 0] += p.drift ** 2 * (self.W / self.rate)
+        P[:, 0, 0] += p.drift ** 2 * (self.span / self.rate)
         x = np.stack([self.delta, self.bias], -1)
         inform = np.zeros(NJ, dtype=bool)
         for A_, B_, H in ((A, B, np.array([1.0, 0.0])), (Aa, Ba, np.array([1.0, 1.0]))):
@@ -374,39 +382,48 @@ class HeadingCorrector:
                valid: np.ndarray) -> np.ndarray:
         """One sample after the initial pose; returns the Delta (16,) for this sample.
 
-        The correction is constant within a window and each sample's measurement depends
-        only on it and the sample, so samples are buffered and measured ``sub`` at a time
-        (the same vectorised code and blocks as batch, a fraction of the cost)."""
+        The correction is constant within a window (``span`` samples) and each measured
+        sample's contribution depends only on it, the rate d samples before and the
+        correction, so measured samples are buffered and taken ``sub`` at a time (the same
+        vectorised code and blocks as batch, a fraction of the cost)."""
         out = self.delta.copy()
-        prev = self._prev_gyr
-        self._prev_gyr = np.where(valid[:, None], gyr, np.nan)
+        prev = self._push(gyr, valid)
         if not self.active:
             return out
         i = self._n
-        if i == 0:
-            self._buf = (np.empty((self.W, 17, 4)), np.empty((self.W, 17, 3)),
-                         np.empty((self.W, 17, 3)), np.full((self.W, 17, 3), np.nan),
-                         np.zeros((self.W, 17), dtype=bool))
-        bq, bg, ba, bp, bv = self._buf
-        bq[i], bg[i], ba[i], bv[i] = qa, gyr, acc, valid
-        bp[i] = np.nan if prev is None else prev
+        if i % self.d == 0:
+            j = i // self.d                         # measured sample in the window
+            if j == 0:
+                self._buf = (np.empty((self.W, 17, 4)), np.empty((self.W, 17, 3)),
+                             np.empty((self.W, 17, 3)), np.full((self.W, 17, 3), np.nan),
+                             np.zeros((self.W, 17), dtype=bool))
+            bq, bg, ba, bp, bv = self._buf
+            bq[j], bg[j], ba[j], bv[j], bp[j] = qa, gyr, acc, valid, prev
+            m = j + 1
+            if m % self.sub == 0 or m == self.W:
+                a = (m - 1) // self.sub * self.sub
+                if a == 0:
+                    self._ref = self._pairs(bq[:1], self.wcs)
+                part = self._measure(bq[a:m], bg[a:m], ba[a:m], bp[a:m], bv[a:m],
+                                     self.delta, self.bias, self._ref)
+                self._tot = part if a == 0 else self._add(self._tot, part)
         self._n += 1
-        n = self._n
-        if n % self.sub == 0 or n == self.W:
-            a = (n - 1) // self.sub * self.sub
-            if a == 0:
-                self._ref = self._pairs(bq[:1], self.wcs)
-            part = self._measure(bq[a:n], bg[a:n], ba[a:n], bp[a:n], bv[a:n], self.delta,
-                                 self.bias, self._ref)
-            self._tot = part if a == 0 else self._add(self._tot, part)
-        if n == self.W:
+        if self._n == self.span:
             self._finish(*self._tot)
             self._n = 0
         return out
 
+    def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Remember this sample's rates; returns those of d samples before (NaN: none)."""
+        k = self._g % self.d
+        prev = self._ring[k].copy()
+        self._ring[k] = np.where(valid[:, None], gyr, np.nan)
+        self._g += 1
+        return prev
+
     def track(self, gyr: np.ndarray, valid: np.ndarray) -> None:
-        """Before the initial pose: only remember the last rate (for dω/dt)."""
-        self._prev_gyr = np.where(valid[:, None], gyr, np.nan)
+        """Before the initial pose: only remember the rates (for dω/dt)."""
+        self._push(gyr, valid)
 
     # ---------------------------------------------------------------- batch
     def batch(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray, valid: np.ndarray,
@@ -414,12 +431,14 @@ class HeadingCorrector:
         """Samples ``start`` .. N-1 (the first one after the initial-pose sample); returns
         Delta (N - start, 16) applied to each of them."""
         n = qa.shape[0]
-        prev = np.where(valid[:, :, None], gyr, np.nan)
+        d = self.d
+        prev = np.full(gyr.shape, np.nan)
+        prev[d:] = np.where(valid[:-d, :, None], gyr[:-d], np.nan)
         out = np.zeros((n - start, NJ))
-        for a in range(start, n, self.W):
-            b = min(n, a + self.W)
+        for a in range(start, n, self.span):
+            b = min(n, a + self.span)
             out[a - start:b - start] = self.delta
-            if b - a == self.W:
-                self._measure_window(qa[a:b], gyr[a:b], acc[a:b], prev[a - 1:b - 1],
-                                     valid[a:b])
+            if b - a == self.span:
+                sel = slice(a, b, d)
+                self._measure_window(qa[sel], gyr[sel], acc[sel], prev[sel], valid[sel])
         return out

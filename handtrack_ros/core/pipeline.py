@@ -40,9 +40,9 @@ from .constraints import JointConstraintTable
 from .fusion import FusionOutput, SegmentFusion, finite3, valid_samples
 from .kinematics import (JOINT_CHILD, JOINT_PARENT, LEVEL_ORDER, LEVEL_SLICES, SLOT_SEGMENT,
                          Kinematics, outer4, qmul_c, qmul_hinge_c, quadratic_forms)
-from .m3 import HeadingCorrector, M3Params
+from .m3 import HeadingCorrector, M3Params, mounting_calibration
 from .model import SEG_INDEX, SEGMENTS, HandModel
-from .quaternion import IDENTITY, qconj, qmul
+from .quaternion import IDENTITY, qconj, qmul, qrotate
 from .session import ImuStreams
 
 __all__ = ['METHODS', 'MethodSpec', 'FusionStage', 'SolverStage', 'HandTracker',
@@ -166,8 +166,10 @@ class FusionStage:
     """Per-segment fusion plus the initial-pose detector (bias at the initial pose), and
     M3's heading correction (:mod:`.m3`), which needs the raw rates and so lives here: it
     replaces the magnetometer's heading correction by one from the joint constraints and
-    gives a third set of orientations, ``q_m3 = qz(h) ⊗ q6`` with per-segment headings h
-    accumulated along the chain (``m3=False`` switches it off).
+    gives a third set of orientations, ``q_m3 = qz(h) ⊗ q6 ⊗ c`` with per-segment
+    headings h accumulated along the chain and the mounting calibration c of the initial
+    pose (:func:`.m3.mounting_calibration`; identity if switched off in M3Params;
+    ``m3=False`` switches M3 off).
 
 ``ipa_window``: (t_start, t_end) of a known initial pose in session time, which then
     replaces detection (the event fires at the last sample with t <= t_end).
@@ -193,6 +195,8 @@ class FusionStage:
         self._win_done = False
         self.m3 = HeadingCorrector(model, rate, m3_params) if m3 else None
         self.alignment: Alignment | None = None
+        self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
+        self._mount_inv = self.mount.copy()
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
@@ -210,7 +214,21 @@ class FusionStage:
     def _m3_start(self, ev: IpaEvent, q6: np.ndarray, acc: np.ndarray) -> None:
         self.alignment = al = initial_alignment(q6, self.expected, ev.segments)
         if self.m3 is not None:
-            self.m3.on_initial_pose(rotate_heading(al.cos_col, al.sin_col, q6), al.wcs, acc)
+            qa = rotate_heading(al.cos_col, al.sin_col, q6)
+            p = self.m3.p
+            if p.mounting_calibration:
+                up = (self.model.sign * np.array([1.0, 0.0, 0.0])
+                      if p.hand_tilt_from_gravity else None)
+                self.mount = mounting_calibration(qa, self.expected, ev.segments, acc, up,
+                                                  p.flat_tolerance)
+            else:
+                self.mount = np.tile(IDENTITY, (NSEG, 1))
+            self._mount_inv = qconj(self.mount)
+            self.m3.on_initial_pose(qmul(qa, self.mount), al.wcs, self._in_segment(acc))
+
+    def _in_segment(self, v: np.ndarray) -> np.ndarray:
+        """IMU-frame vectors (..., 17, 3) in the calibrated segment frames (c* v c)."""
+        return qrotate(self._mount_inv, v)
 
     # ---------------------------------------------------------------- streaming
     def update(self, t: float, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray,
@@ -243,9 +261,10 @@ class FusionStage:
         if self.m3 is not None:
             if self.m3.active:
                 al = self.alignment
-                corr = self.m3.update(rotate_heading(al.cos_col, al.sin_col, q6), gyr, acc,
+                qa = qmul(rotate_heading(al.cos_col, al.sin_col, q6), self.mount)
+                corr = self.m3.update(qa, self._in_segment(gyr), self._in_segment(acc),
                                       valid)
-                q3 = rotate_heading_by(chain_headings(corr), q6)
+                q3 = qmul(rotate_heading_by(chain_headings(corr), q6), self.mount)
             else:
                 self.m3.track(gyr, valid)
                 q3 = q6
@@ -295,9 +314,15 @@ class FusionStage:
                 k = ev.index
                 self._m3_start(ev, out.quat6d[k], a[k])
                 al = self.alignment
-                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d)
-                corr = self.m3.batch(qa, g, a, out.valid, start=k)
-                q3[k:] = rotate_heading_by(chain_headings(corr), out.quat6d[k:])
+                qa = qmul(rotate_heading(al.cos_col, al.sin_col, out.quat6d), self.mount)
+                # rates and specific forces in the calibrated frames from the initial pose
+                # on (before it, as streaming saw them: only dω/dt looks back)
+                gs, as_ = g.copy(), a.copy()
+                gs[k:] = self._in_segment(g[k:])
+                as_[k:] = self._in_segment(a[k:])
+                corr = self.m3.batch(qa, gs, as_, out.valid, start=k)
+                q3[k:] = qmul(rotate_heading_by(chain_headings(corr), out.quat6d[k:]),
+                              self.mount)
         return FusionBatch(out, events, q3)
 
 

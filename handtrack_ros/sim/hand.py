@@ -63,9 +63,13 @@ class ContactTarget:
 class VirtualHand:
     """Forward kinematics of the virtual hand in joint-angle space."""
 
-    def __init__(self, model: HandModel) -> None:
+    def __init__(self, model: HandModel, initial_deviation: np.ndarray | None = None) -> None:
         self.model = model
         self.kin = Kinematics(model)
+        # how far the subject's initial pose is from the nominal one (23,) rad: a motion
+        # starts (and holds its initial pose) at initial_angles() + initial_deviation
+        self.initial_deviation = (np.zeros(len(DOF_NAMES)) if initial_deviation is None
+                                  else np.asarray(initial_deviation, dtype=float))
 
     # ---------------------------------------------------------------- poses
     def initial_angles(self) -> np.ndarray:

@@ -77,8 +77,10 @@ class MotionBuilder:
     def __init__(self, hand: VirtualHand, wcs0, max_rate: float = MAX_RATE,
                  max_speed: float = 0.6) -> None:
         self.hand = hand
-        self.fingers = Track(hand.initial_angles())
-        self.wrist = Track(np.zeros(2))
+        start = hand.initial_angles() + hand.initial_deviation     # the held initial pose
+        self.wrist = Track(start[list(WRIST_DOF)].copy())
+        start[list(WRIST_DOF)] = 0.0
+        self.fingers = Track(start)
         self.wcs = Track(np.asarray(wcs0, dtype=float))
         self.max_rate = max_rate
         self.max_speed = max_speed

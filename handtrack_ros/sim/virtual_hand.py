@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.kinematics import Kinematics
-from ..core.model import SEGMENTS, HandModel, load_subject
+from ..core.model import DOF_NAMES, SEGMENTS, HandModel, load_subject
 from ..core.quaternion import (dq_translation_part, qconj, qmul, qrotate)
 from ..core.session import GroundTruth, ImuStreams, OpticalReference, Session
 from .field import FieldModel, clinic_field, lab_field
@@ -26,6 +26,7 @@ from .sensors import (SensorParams, gyro_from_quats, mag_rows, random_misalignme
                       specific_force)
 
 __all__ = ['simulate', 'simulate_suite', 'list_protocols', 'SimulationError', 'SUITES',
+           'initial_pose_deviation', 'POSE_SD_DEG',
            'truth_at', 'sensor_poses']
 
 NSEG = len(SEGMENTS)
@@ -141,12 +142,32 @@ def _resolve_model(model: HandModel | None, side: str | None) -> HandModel:
     return model
 
 
+# default: the nominal initial pose exactly (as the paper's methods assume); 1.5 is a
+# realistic "flat on the table" figure (see initial_pose_deviation and README, "M3")
+POSE_SD_DEG = 0.0
+
+
+def initial_pose_deviation(rng: np.random.Generator, sd_deg: float) -> np.ndarray:
+    """Joint angles (23,) rad by which a subject's held initial pose differs from the
+    nominal one (fingers straight and together flat on the table, thumb at its known CMC
+    angles, wrist neutral): N(0, sd) per finger DoF (the table keeps the fingers straight),
+    2 sd for the three thumb CMC angles (a prescribed thumb angle is hard to hold), 4/3 sd
+    for the wrist, clipped at 2.5 sd. A method that takes the initial pose as exact
+    carries these errors."""
+    sd = np.full(len(DOF_NAMES), float(sd_deg))
+    sd[[DOF_NAMES.index(n) for n in ('f1_cmc_flexion', 'f1_cmc_abduction',
+                                     'f1_cmc_rotation')]] *= 2.0
+    sd[[DOF_NAMES.index(n) for n in ('wrist_flexion', 'wrist_deviation')]] *= 4.0 / 3.0
+    dev = np.clip(rng.standard_normal(len(DOF_NAMES)), -2.5, 2.5) * sd
+    return np.radians(dev)
+
+
 def simulate(protocol: str, setting: str | None = None, seed: int = 0,
              model: HandModel | None = None, rate: float = 100.0,
              duration: float | None = None, side: str | None = None,
              sensors: SensorParams | None = None, field: FieldModel | None = None,
              trial: int = 1, optical: bool | None = None,
-             optical_gaps: bool = True) -> Session:
+             optical_gaps: bool = True, pose_sd_deg: float | None = None) -> Session:
     """Simulate one recording of ``protocol`` and return it as a Session.
 
     protocol: one of :func:`list_protocols`; setting: 'lab' (homogeneous field; forearm
@@ -156,7 +177,9 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     the same arguments; rate: gyro/acc rate in Hz (magnetometer at most 100 Hz);
     duration: length of the LONG session in s (default 1200); sensors: error model
     (default MPU-9250-like; ``SensorParams.clean()`` for ideal sensors); field: override
-    the field model; optical: attach the optical reference (default: lab Table 4).
+    the field model; optical: attach the optical reference (default: lab Table 4);
+    pose_sd_deg: how exactly the subject holds the initial pose (default
+    ``POSE_SD_DEG``; see :func:`initial_pose_deviation`; 0: exactly the nominal pose).
     """
     if protocol not in PROTOCOLS:
         raise SimulationError(f'unknown protocol {protocol!r} (known: {", ".join(PROTOCOLS)})')
@@ -182,7 +205,12 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     ss = np.random.SeedSequence([int(seed), proto_index, int(trial), 0 if setting == 'lab' else 1])
     r_motion, r_sensor, r_field, r_opt = [np.random.default_rng(s) for s in ss.spawn(4)]
 
-    hand = VirtualHand(model)
+    pose_sd_deg = POSE_SD_DEG if pose_sd_deg is None else float(pose_sd_deg)
+    if not (np.isfinite(pose_sd_deg) and 0.0 <= pose_sd_deg <= 20.0):
+        raise SimulationError(f'pose_sd_deg must be in [0, 20] degrees, got {pose_sd_deg!r}')
+    (r_pose,) = [np.random.default_rng(s) for s in ss.spawn(1)]   # 5th stream: others same
+    deviation = initial_pose_deviation(r_pose, pose_sd_deg)
+    hand = VirtualHand(model, deviation)
     kin = hand.kin
     motion = build_motion(protocol, hand, r_motion, setting, duration, trial)
     if field is None:
@@ -239,6 +267,8 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
         'acc_bias_m_s2': b_acc.tolist(), 'mag_bias_T': b_mag.tolist(),
         'gyr_bias_final_rad_s': (b_gyr + rw[-1] + warm[-1] * k_temp).tolist(),
         'sync_event_s': motion.sync_event,
+        'initial_pose_deviation_deg': dict(zip(DOF_NAMES, np.degrees(deviation).round(3)
+                                               .tolist())),
     }
     meta.update(motion.extra)
     opt = None
@@ -255,7 +285,7 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
 def simulate_suite(kind: str, seeds=(0,), model: HandModel | None = None,
                    rate: float = 100.0, side: str | None = None,
                    long_minutes: float = 20.0, sensors: SensorParams | None = None,
-                   protocols=None) -> list[Session]:
+                   protocols=None, pose_sd_deg: float | None = None) -> list[Session]:
     """The evaluation sets: 'lab' = Table 4 (+ wrist calibration) in the homogeneous field,
     'clinic' = Table 5 with P1-P3 twice (two trials) and P4 once (Section 3.2.2), 'long' =
     one long mixed session per seed (``long_minutes``)."""
@@ -267,13 +297,16 @@ def simulate_suite(kind: str, seeds=(0,), model: HandModel | None = None,
     for seed in seeds:
         if kind == 'lab':
             for p in protocols or LAB_PROTOCOLS:
-                out.append(simulate(p, 'lab', seed, model, rate, side=side, sensors=sensors))
+                out.append(simulate(p, 'lab', seed, model, rate, side=side, sensors=sensors,
+                                    pose_sd_deg=pose_sd_deg))
         elif kind == 'clinic':
             for p in protocols or CLINIC_PROTOCOLS:
                 for trial in ((1, 2) if p != 'P4' else (1,)):
                     out.append(simulate(p, 'clinic', seed, model, rate, side=side,
-                                        sensors=sensors, trial=trial))
+                                        sensors=sensors, trial=trial,
+                                        pose_sd_deg=pose_sd_deg))
         else:
             out.append(simulate(LONG_PROTOCOL, 'clinic', seed, model, rate,
-                                duration=60.0 * long_minutes, side=side, sensors=sensors))
+                                duration=60.0 * long_minutes, side=side, sensors=sensors,
+                                pose_sd_deg=pose_sd_deg))
     return out

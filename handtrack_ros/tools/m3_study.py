@@ -4,14 +4,21 @@ For each seed it simulates (or loads from ``--cache``) a long session with gyros
 random walk, warm-up drift and clinic magnetic disturbances, runs all methods offline and
 prints, against the simulator's truth:
 
-* fingertip RMSE per window (default 5 min) per finger F1-F3 and method;
-* the drift during the session's long rest and its rest with tremor: the change of the
-  fingertip error from the first to the last 10 s of the rest (mean over F1-F3).
+* fingertip RMSE per window (default 5 min) per finger F1-F5 and method;
+* the drift during the session's long rest and its rest with tremor: how far the
+  estimate wandered relative to the truth, |mean error vector over the last 10 s − mean
+  error vector over the first 10 s| per fingertip (mean over F1-F5). (The change of the
+  error's magnitude would depend on the error the rest starts with.)
+
+Row ``M3-nc`` is M3 without the mounting calibration of the initial pose
+(``M3Params(mounting_calibration=False)``), to separate its effect from the heading
+correction's. ``--pose-sd DEG`` simulates a subject who holds the initial pose only within
+N(0, DEG) per joint angle (see ``sim.virtual_hand.initial_pose_deviation``).
 
 M3's computational cost is reported by ``handtrack-bench-core``.
 
 Usage: ``python -m handtrack_ros.tools.m3_study [--seeds 0,1,2,3] [--minutes 20]
-[--window 300] [--cache DIR]``
+[--window 300] [--cache DIR] [--pose-sd DEG]``
 """
 from __future__ import annotations
 
@@ -22,21 +29,24 @@ from pathlib import Path
 import numpy as np
 
 from ..core.model import subject_from_dict
+from ..core.m3 import M3Params
 from ..core.pipeline import run_batch
 from ..core.session import Session
 
 METHODS = ('B', 'M1', 'M2', 'M3')
+ROWS = METHODS + ('M3-nc',)
 FINGERS3 = ('F1', 'F2', 'F3')
 
 
-def _session(seed: int, minutes: float, cache: Path | None) -> Session:
+def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0) -> Session:
     from ..io.npz import load_npz, save_npz
     from ..sim.virtual_hand import simulate
     if cache is not None:
-        p = cache / f'long_{minutes:g}min_s{seed}.npz'
+        tag = f'_pose{pose_sd:g}' if pose_sd else ''
+        p = cache / f'long_{minutes:g}min_s{seed}{tag}.npz'
         if p.exists():
             return load_npz(p)
-    s = simulate('LONG', seed=seed, duration=minutes * 60.0)
+    s = simulate('LONG', seed=seed, duration=minutes * 60.0, pose_sd_deg=pose_sd)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
         save_npz(s, p)
@@ -51,17 +61,20 @@ def _rms(x: np.ndarray) -> float:
 def study(session: Session, window: float) -> dict:
     model = subject_from_dict(session.subject)
     res = run_batch(session.imu, model, METHODS, ipa_window=session.initial_pose)
+    res['M3-nc'] = run_batch(session.imu, model, ('M3',), ipa_window=session.initial_pose,
+                             m3_params=M3Params(mounting_calibration=False))['M3']
     t = session.imu.t
-    truth = session.truth.fingertips[:, :3]
+    truth = session.truth.fingertips
     out = {'windows': {}, 'rests': {}}
-    for m in METHODS:
+    for m in ROWS:
         r = res[m]
-        e = np.linalg.norm(r.fingertips[:, :3] - truth, axis=-1)
-        e[~np.asarray(r.aligned, dtype=bool)] = np.nan
+        ev = r.fingertips - truth
+        ev[~np.asarray(r.aligned, dtype=bool)] = np.nan
+        e = np.linalg.norm(ev, axis=-1)
         rows = []
         for a in np.arange(0.0, t[-1], window):
             sel = (t >= a) & (t < a + window)
-            rows.append([_rms(e[sel, f]) for f in range(3)])
+            rows.append([_rms(e[sel, f]) for f in range(5)])
         out['windows'][m] = rows
         for rest in session.meta.get('rests', []):
             if rest['t_end'] - rest['t_start'] < 60.0:
@@ -69,7 +82,8 @@ def study(session: Session, window: float) -> dict:
             kind = 'rest+tremor' if rest.get('tremor') else 'rest'
             first = (t >= rest['t_start']) & (t < rest['t_start'] + 10.0)
             last = (t > rest['t_end'] - 10.0) & (t <= rest['t_end'])
-            d = float(np.nanmean(e[last]) - np.nanmean(e[first]))
+            d = float(np.mean(np.linalg.norm(np.nanmean(ev[last], axis=0)
+                                             - np.nanmean(ev[first], axis=0), axis=-1)))
             out['rests'].setdefault(kind, {})[m] = (d, rest['t_end'] - rest['t_start'])
     return out
 
@@ -81,28 +95,43 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--window', type=float, default=300.0)
     ap.add_argument('--cache', type=Path, default=None,
                     help='folder to keep/reuse the simulated sessions (.npz)')
+    ap.add_argument('--pose-sd', type=float, default=0.0, metavar='DEG',
+                    help='initial pose held within N(0, DEG) per joint angle (default 0)')
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(',') if s.strip()]
-    print(f'fingertip RMSE vs truth per {args.window:g} s window, cm (F1 / F2 / F3)')
+    print(f'fingertip RMSE vs truth per {args.window:g} s window, cm (F1/F2/F3/F4/F5); '
+          f'initial pose held within {args.pose_sd:g} deg')
     drift = []
+    worst = {m: [] for m in ROWS}
     for seed in seeds:
-        s = _session(seed, args.minutes, args.cache)
+        s = _session(seed, args.minutes, args.cache, args.pose_sd)
         r = study(s, args.window)
         print(f'\nseed {seed} ({s.meta.get("name", "")}, {len(s.imu) / s.imu.rate / 60:.1f} min)')
         nwin = len(r['windows']['M2'])
-        head = '  '.join(f'{int(i * args.window / 60):>3d}-{int(min((i + 1) * args.window, len(s.imu) / s.imu.rate) / 60):<3d}min' for i in range(nwin))
+        span = len(s.imu) / s.imu.rate
+        head = '  '.join(f'{int(i * args.window / 60):>7d}-'
+                         f'{int(min((i + 1) * args.window, span) / 60):<3d}min'
+                         for i in range(nwin))
         print(f'  method  {head}')
-        for m in METHODS:
+        for m in ROWS:
             cells = '  '.join('/'.join(f'{100 * v:.1f}' for v in w) for w in r['windows'][m])
             print(f'  {m:6s}  {cells}')
+            worst[m].append(np.array(r['windows'][m]))
         for kind, per in r['rests'].items():
             dur = next(iter(per.values()))[1]
-            print(f'  drift during {kind} ({dur:.0f} s), change of mean error, cm: '
-                  + '  '.join(f'{m} {100 * v[0]:+.2f}' for m, v in per.items()))
+            print(f'  drift during {kind} ({dur:.0f} s), cm: '
+                  + '  '.join(f'{m} {100 * v[0]:.2f}' for m, v in per.items()))
             drift.append((kind, {m: v[0] for m, v in per.items()}))
+    print('\nover all seeds and windows, F1-F5: worst window / windows <= 1.0 cm / mean')
+    for m in ROWS:
+        w = np.concatenate(worst[m]) * 100
+        print(f'  {m:6s}  {np.nanmax(w):.1f} cm / {np.sum(w <= 1.0)} of {w.size} / '
+              f'{np.nanmean(w):.2f} cm')
     if drift:
         print('\nrests: M3 drifted no more than M2 (+0.1 mm tolerance) in '
-              f'{sum(d["M3"] <= d["M2"] + 1e-4 for _, d in drift)} of {len(drift)} rests')
+              f'{sum(d["M3"] <= d["M2"] + 1e-4 for _, d in drift)} of {len(drift)} rests; '
+              f'M3 - M2 ranges {100 * min(d["M3"] - d["M2"] for _, d in drift):+.2f} .. '
+              f'{100 * max(d["M3"] - d["M2"] for _, d in drift):+.2f} cm')
     return 0
 
 

@@ -51,6 +51,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--rate', type=float, default=100.0, help='gyro/acc rate in Hz (<= 2000)')
     p.add_argument('--long-minutes', type=float, default=20.0, help='length of the long session')
     p.add_argument('--side', choices=('left', 'right'), default='left')
+    p.add_argument('--pose-sd', type=float, default=None, metavar='DEG',
+                   help='how exactly the initial pose is held: N(0, DEG) per joint angle '
+                   '(thumb CMC 2x, wrist 4/3x; default 0: exactly the nominal pose; 1.5 is '
+                   'realistic for fingers flat on the table)')
     p.add_argument('--protocols', default=None,
                    help='comma-separated subset of the suite protocols (e.g. P1,P3)')
     p.add_argument('--format', choices=('auto', 'bag', 'npz'), default='auto')
@@ -84,7 +88,8 @@ def main(argv=None) -> int:
                 if not protos:
                     continue
             sessions = simulate_suite(suite, seeds, rate=args.rate, side=args.side,
-                                      long_minutes=args.long_minutes, protocols=protos)
+                                      long_minutes=args.long_minutes, protocols=protos,
+                                      pose_sd_deg=args.pose_sd)
             for s in sessions:
                 path = write_session_file(s, out, args.format)
                 print(f'{path}  ({len(s.imu)} samples, {s.imu.t[-1]:.1f} s)')

@@ -23,3 +23,4 @@
     publish_joint_states: true
     reconnect_interval: 1.0
     diagnostics_period: 1.0
+    realtime_priority: 0

@@ -33,12 +33,13 @@ the joint axes are the segments' axes; the child axes are the parent's mapped th
 relative orientation measured there. The correction's reference is the alignment, not
 the IMU's unknowable true heading.
 
-Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the joint must move / the joint centre must
-accelerate), accumulated over windows of ``window`` seconds into a Gauss-Newton step with
-its information, and a Kalman filter per joint (random-walk model of the heading
-drift) takes the step only when the window is informative enough. A hand held still gets no
-updates and keeps its estimate. The correction found in a window applies from the next
-sample on, in batch exactly as in streaming.
+Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the
+joint must move / the joint centre must accelerate), accumulated over windows of
+``window`` seconds into a Gauss-Newton step with its information, and a Kalman filter
+per joint (random-walk model of the heading drift) takes the step only when the window
+is informative enough. A hand held still gets no updates and keeps its estimate. The
+correction found in a window applies from the next sample on, in batch exactly as in
+streaming.
 """
 from __future__ import annotations
 
@@ -190,6 +191,8 @@ class HeadingCorrector:
             r_chi[j] = centre_child - imu[jt.child]
         self.r_par = r_par
         self.r_chi = r_chi
+        self._acc_idx = np.flatnonzero(self.accj)
+        self.r_par_imu, self.r_chi_imu = r_par, r_chi
         self.reset()
 
     def reset(self) -> None:
@@ -200,20 +203,28 @@ class HeadingCorrector:
         self.axis_p = np.tile(EZ, (NJ, 1))       # parent-frame axis (hinge axis / flexion)
         self.axis_c = np.tile(EZ, (NJ, 1))       # child-frame axis (hinge: z, 2-DoF: x)
         self._n = 0
+        self.mount = np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1))
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
         self._g = 0                                      # samples seen in all
         self.informative = np.zeros(NJ, dtype=bool)
 
     # ---------------------------------------------------------------- calibration
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
-                        acc: np.ndarray | None = None) -> None:
-        """Calibrate at the initial pose: qa (17, 4) aligned (and mounting-calibrated, see
-        :func:`mounting_calibration`) orientations, wcs (4,); ``acc`` is accepted for the
-        caller's convenience and not used.
+                        mount: np.ndarray | None = None) -> None:
+        """Calibrate at the initial pose: qa (17, 4) aligned orientations of the IMUs, wcs
+        (4,), mount (17, 4) the mounting calibration c (:func:`mounting_calibration`;
+        default identity): the corrector works on the segment frames ``qa ⊗ c`` and on
+        rates and specific forces rotated into them, applied per measured block (so a
+        streaming frame only buffers the raw values).
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
         relative orientation at the initial pose (joint angles zero there)."""
+        self.mount = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
+                      else np.asarray(mount, dtype=float))
+        # lever arms (segment frames) seen from the IMUs
+        self.r_par_imu = qrotate(self.mount[PARENT], self.r_par)
+        self.r_chi_imu = qrotate(self.mount[CHILD], self.r_chi)
         qp, qc = self._pairs(qa[None], wcs)
         rel = qmul(qconj(qp[0]), qc[0])
         xp = np.tile(EX, (NJ, 1))
@@ -237,8 +248,11 @@ class HeadingCorrector:
         P[:, 1, 1] = self.p.acc_offset_prior ** 2
         return P
 
-    @staticmethod
-    def _pairs(qa: np.ndarray, wcs: np.ndarray):
+    def _pairs(self, qa: np.ndarray, wcs: np.ndarray, mounted: bool = False):
+        """(parent, child) segment orientations per joint of IMU orientations qa (of
+        segment orientations with ``mounted``)."""
+        if not mounted:
+            qa = qmul(qa, self.mount)
         qp = qa[..., PARENT, :].copy()
         qc = qa[..., CHILD, :]
         qp[..., 0, :] = qmul(qp[..., 0, :], wcs)
@@ -250,7 +264,10 @@ class HeadingCorrector:
         leading (time) axis of the inputs (n, ...): (A_rot, B_rot, A_acc, B_acc), (16,)
         each; the acceleration residuals are taken at ``delta + bias``."""
         p = self.p
-        qp, qc = self._pairs(qa, self.wcs)
+        q_imu = qa
+        qa = qmul(qa, self.mount)                   # IMU -> segment frames
+        qp, qc = self._pairs(qa, self.wcs, mounted=True)
+
         def rz(v, ang):  # rotate horizontal parts (..., 16, 2) by ang (16,)
             c, s_ = np.cos(ang), np.sin(ang)
             return np.stack([c * v[..., 0] - s_ * v[..., 1], s_ * v[..., 0] + c * v[..., 1]],
@@ -285,24 +302,26 @@ class HeadingCorrector:
         # joint-centre acceleration (wrist, thumb CMC)
         Aa = np.zeros(NJ)
         Ba = np.zeros(NJ)
-        if prev_gyr is not None:
+        ja = self._acc_idx
+        if prev_gyr is not None and len(ja):
+            # in the IMU frames (rates, specific forces and the IMUs' orientations as
+            # measured; lever arms rotated into the IMU frames at the initial pose), only
+            # for the joints that use it; the wrist's parent is the forearm IMU, not the WCS
+            jp, jc = PARENT[ja], CHILD[ja]
             dgyr = (gyr - prev_gyr) * (self.rate / self.d)     # over the d samples
-            ap = self._centre_acc(acc[:, PARENT], gp, dgyr[:, PARENT], self.r_par)
-            ac = self._centre_acc(acc[:, CHILD], gc, dgyr[:, CHILD], self.r_chi)
-            # the accelerations are measured in the IMU frames: rotate them with the IMU
-            # orientations (for the wrist the forearm IMU, not the WCS it calibrates)
-            u = qrotate(qa[:, PARENT], ap)[..., :2]
-            v = rz(qrotate(qc, ac)[..., :2], delta + bias)
+            ap = self._centre_acc(acc[:, jp], gyr[:, jp], dgyr[:, jp], self.r_par_imu[ja])
+            ac = self._centre_acc(acc[:, jc], gyr[:, jc], dgyr[:, jc], self.r_chi_imu[ja])
+            u = qrotate(q_imu[:, jp], ap)[..., :2]
+            v = rz(qrotate(q_imu[:, jc], ac)[..., :2], (delta + bias)[ja])
             fa = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
             Ja = np.sum(u * v, -1)
             nu = np.linalg.norm(u, axis=-1)
             nv = np.linalg.norm(v, axis=-1)
-            prev_ok = valid[:, PARENT] & valid[:, CHILD]
-            use3 = (ok & prev_ok & self.accj & (nu > p.min_acc) & (nv > p.min_acc)
-                    & (Ja > 0.0))
+            prev_ok = valid[:, jp] & valid[:, jc]
+            use3 = (ok[:, ja] & prev_ok & (nu > p.min_acc) & (nv > p.min_acc) & (Ja > 0.0))
             w3 = np.where(use3, 1.0 / (p.sigma_acc ** 2 * np.maximum(nu * nv, 1e-9)), 0.0)
-            Aa += np.sum(np.where(use3, w3 * Ja * Ja, 0.0), 0)
-            Ba += np.sum(np.where(use3, w3 * Ja * fa, 0.0), 0)
+            Aa[ja] = np.sum(np.where(use3, w3 * Ja * Ja, 0.0), 0)
+            Ba[ja] = np.sum(np.where(use3, w3 * Ja * fa, 0.0), 0)
         # excursion of the joint's segments from the window's first sample (see _finish)
         r_p, r_c = (qp[:1], qc[:1]) if ref is None else ref
         ex = np.maximum(self._excursion(qp, r_p), self._excursion(qc, r_c))

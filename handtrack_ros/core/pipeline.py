@@ -42,7 +42,7 @@ from .kinematics import (JOINT_CHILD, JOINT_PARENT, LEVEL_ORDER, LEVEL_SLICES, S
                          Kinematics, outer4, qmul_c, qmul_hinge_c, quadratic_forms)
 from .m3 import HeadingCorrector, M3Params, mounting_calibration
 from .model import SEG_INDEX, SEGMENTS, HandModel
-from .quaternion import IDENTITY, qconj, qmul, qrotate
+from .quaternion import IDENTITY, qconj, qmul
 from .session import ImuStreams
 
 __all__ = ['METHODS', 'MethodSpec', 'FusionStage', 'SolverStage', 'HandTracker',
@@ -131,6 +131,13 @@ def initial_alignment(q: np.ndarray, expected: np.ndarray, segments: np.ndarray)
     return Alignment(delta, c)
 
 
+def _right_matrices(c: np.ndarray) -> np.ndarray:
+    """(17, 4, 4) matrices R with ``q ⊗ c = R @ q`` per segment."""
+    w, x, y, z = np.moveaxis(np.asarray(c, dtype=float), -1, 0)
+    return np.stack([np.stack([w, -x, -y, -z], -1), np.stack([x, w, z, -y], -1),
+                     np.stack([y, -z, w, x], -1), np.stack([z, y, -x, w], -1)], -2)
+
+
 def chain_headings(corr: np.ndarray) -> np.ndarray:
     """Per-joint relative heading corrections (..., 16) -> per-segment headings (..., 17),
     accumulated from the forearm along the kinematic chain, one level of joints at a time
@@ -196,7 +203,7 @@ class FusionStage:
         self.m3 = HeadingCorrector(model, rate, m3_params) if m3 else None
         self.alignment: Alignment | None = None
         self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
-        self._mount_inv = self.mount.copy()
+        self._mount_right = _right_matrices(self.mount)
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
@@ -223,12 +230,12 @@ class FusionStage:
                                                   p.flat_tolerance)
             else:
                 self.mount = np.tile(IDENTITY, (NSEG, 1))
-            self._mount_inv = qconj(self.mount)
-            self.m3.on_initial_pose(qmul(qa, self.mount), al.wcs, self._in_segment(acc))
+            self._mount_right = _right_matrices(self.mount)
+            self.m3.on_initial_pose(qa, al.wcs, self.mount)
 
-    def _in_segment(self, v: np.ndarray) -> np.ndarray:
-        """IMU-frame vectors (..., 17, 3) in the calibrated segment frames (c* v c)."""
-        return qrotate(self._mount_inv, v)
+    def _mounted(self, q: np.ndarray) -> np.ndarray:
+        """``q ⊗ c`` for orientations (..., 17, 4) (one matrix product per segment)."""
+        return np.einsum('sij,...sj->...si', self._mount_right, q)
 
     # ---------------------------------------------------------------- streaming
     def update(self, t: float, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray,
@@ -261,10 +268,9 @@ class FusionStage:
         if self.m3 is not None:
             if self.m3.active:
                 al = self.alignment
-                qa = qmul(rotate_heading(al.cos_col, al.sin_col, q6), self.mount)
-                corr = self.m3.update(qa, self._in_segment(gyr), self._in_segment(acc),
+                corr = self.m3.update(rotate_heading(al.cos_col, al.sin_col, q6), gyr, acc,
                                       valid)
-                q3 = qmul(rotate_heading_by(chain_headings(corr), q6), self.mount)
+                q3 = self._mounted(rotate_heading_by(chain_headings(corr), q6))
             else:
                 self.m3.track(gyr, valid)
                 q3 = q6
@@ -314,15 +320,10 @@ class FusionStage:
                 k = ev.index
                 self._m3_start(ev, out.quat6d[k], a[k])
                 al = self.alignment
-                qa = qmul(rotate_heading(al.cos_col, al.sin_col, out.quat6d), self.mount)
-                # rates and specific forces in the calibrated frames from the initial pose
-                # on (before it, as streaming saw them: only dω/dt looks back)
-                gs, as_ = g.copy(), a.copy()
-                gs[k:] = self._in_segment(g[k:])
-                as_[k:] = self._in_segment(a[k:])
-                corr = self.m3.batch(qa, gs, as_, out.valid, start=k)
-                q3[k:] = qmul(rotate_heading_by(chain_headings(corr), out.quat6d[k:]),
-                              self.mount)
+                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d)
+                corr = self.m3.batch(qa, g, a, out.valid, start=k)
+                q3[k:] = self._mounted(rotate_heading_by(chain_headings(corr),
+                                                         out.quat6d[k:]))
         return FusionBatch(out, events, q3)
 
 

@@ -82,6 +82,10 @@ class HandComposedNode(Node):
                                  'to (re)open the port', read_only=True, lo=0.01, hi=60.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.timing_file = declare(self, 'timing_log', '', 'Write per-frame timings (stamp, '
+                                   'bytes read, processing start and end; ns, '
+                                   'CLOCK_MONOTONIC) to this .npy file at shutdown (empty: '
+                                   'off)', read_only=True)
         self.rt_priority = declare(self, 'realtime_priority', 0, 'SCHED_FIFO priority of '
                                    'the reader thread (port -> fingertips), 1-99; 0: normal '
                                    'scheduling. Needs CAP_SYS_NICE or an rtprio limit',
@@ -110,6 +114,9 @@ class HandComposedNode(Node):
         self.last_valid = np.zeros(5, dtype=bool)
         self.proc_ns: list[int] = []
         self.scheduling = 'other'
+        self._timing = np.zeros((1_000_000 if self.timing_file else 0, 4), dtype=np.int64)
+        self._n_timing = 0
+        self._t_read = 0
         self._last_marker = 0
         self._win = (time.monotonic(), 0)
 
@@ -184,6 +191,7 @@ class HandComposedNode(Node):
             if not data:
                 continue
             try:
+                self._t_read = time.perf_counter_ns()
                 for s in self.stream.feed(data, clock.now().nanoseconds):
                     self._on_sample(s)
             except _rclpy.RCLError as exc:
@@ -248,6 +256,11 @@ class HandComposedNode(Node):
             self.incomplete += 1
         if len(self.proc_ns) < 100000:
             self.proc_ns.append(time.perf_counter_ns() - t0)
+        k = self._n_timing
+        if k < len(self._timing):
+            # perf_counter is CLOCK_MONOTONIC on Linux, like the virtual device's send log
+            self._timing[k] = (s.stamp_ns, self._t_read, t0, time.perf_counter_ns())
+            self._n_timing = k + 1
 
     # ---------------------------------------------------------------- diagnostics
     def _on_diag(self) -> None:
@@ -287,6 +300,11 @@ class HandComposedNode(Node):
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
         self.transport.close()
+        if self.timing_file:
+            try:
+                np.save(self.timing_file, self._timing[:self._n_timing])
+            except OSError as exc:
+                self.get_logger().error(f'timing_log {self.timing_file}: {exc}')
         super().destroy_node()
 
 

@@ -73,6 +73,7 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     prof_path = None
     rec = None
     row = {'mode': mode, 'rate': rate}
+    timing = workdir / f'timing_{mode}{"_rt" if realtime else ""}_{int(rate)}.npy'
     if realtime:
         row['mode'] = f'{mode}/rt'
     with LiveChain(domain, workdir / f'logs_{mode}_{int(rate)}') as chain:
@@ -90,7 +91,8 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
             else:
                 nodes = [('composed', {'port': str(link), 'reconnect_interval': 0.05,
                                        'rate': rate, 'mag_rate': rate / mag_every,
-                                       'method': 'M2', 'realtime_priority': realtime})]
+                                       'method': 'M2', 'realtime_priority': realtime,
+                                       'timing_log': str(timing)})]
             for key, params in nodes:
                 pp = None
                 if profile == key:
@@ -145,8 +147,26 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     row['p99'] = float(np.percentile(lat, 99))
     row['max'] = float(lat.max())
     row['valid'] = float(valid.all(axis=1).mean())
+    if mode == 'composed' and timing.exists() and len(st):
+        row['parts'] = _latency_parts(np.load(timing), st, recv, log['send_mono_ns'][idx])
     row['profile'] = prof_path
     return row
+
+
+def _latency_parts(tm: np.ndarray, stamps, recv, sent) -> dict:
+    """Split the composed node's latency per frame (its timing_log joined by stamp):
+    written -> read by the node, read -> processing starts (frames ahead of it in the same
+    read), processing (core, serialising, publishing), published -> received."""
+    if len(tm) == 0:
+        return {}
+    tm = tm[np.argsort(tm[:, 0])]
+    pos = np.clip(np.searchsorted(tm[:, 0], stamps), 0, len(tm) - 1)
+    ok = tm[pos, 0] == stamps
+    t = tm[pos[ok]]
+    parts = {'written->read': t[:, 1] - sent[ok], 'read->start': t[:, 2] - t[:, 1],
+             'processing': t[:, 3] - t[:, 2], 'published->received': recv[ok] - t[:, 3]}
+    return {k: (float(np.percentile(v, 50)) * 1e-6, float(np.percentile(v, 99)) * 1e-6)
+            for k, v in parts.items()}
 
 
 def _fmt_row(r: dict) -> str:
@@ -156,7 +176,9 @@ def _fmt_row(r: dict) -> str:
     loss = r['sent'] - r['delivered']
     return (f"{r['mode']:11s} {r['rate']:7.0f} {r['delivered']:6d}/{r['sent']:<6d} "
             f"{loss:6d} {r['p50']:8.2f} {r['p99']:8.2f} {r['max']:8.1f} {r['valid']:6.2f}   "
-            f"{cpu}")
+            f"{cpu}" + ('' if 'parts' not in r else '\n' + ' ' * 13 + 'p50 / p99 ms: ' +
+                        ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in
+                                  r['parts'].items())))
 
 
 def main(argv: list[str] | None = None) -> int:

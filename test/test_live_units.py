@@ -219,3 +219,24 @@ def test_method_parameter_change_is_validated():
     assert new is None and 'B, M1, M2, M3' in reason and "'M4'" in reason
     new, reason = method_change([P(name='method', value=2)], METHODS)
     assert new is None and reason
+
+
+def test_map_stamps_counts_frames_through_clock_drift_and_losses():
+    """The latency benchmark maps fingertip stamps back to the frames sent: exact even when
+    the driver's clock fit wanders by +-0.6 ms against the send clock over the session (a
+    count from the first stamp is then off by one in places), with frames lost, and in
+    the order given."""
+    from handtrack_ros.tools.live_chain import map_stamps
+    rate = 1000.0
+    n = 8000
+    k = np.arange(n)
+    send = 1_000_000_000 + k * 1_000_000                               # wall ns per frame
+    wander = 0.6e6 * np.sin(2 * np.pi * k / 4000.0)
+    stamps = (send + 150_000 + wander).astype(np.int64)
+    lost = np.array([5, 2041, 2042, 6041, 7000])
+    keep = np.setdiff1d(np.arange(40, n), lost)
+    naive = np.rint((stamps[keep] - stamps[keep][0]) * 1e-6).astype(int) + 40
+    assert (naive != keep).any()                # what the gap count is there for
+    np.testing.assert_array_equal(map_stamps(stamps[keep], send, rate), keep)
+    perm = np.random.default_rng(1).permutation(len(keep))
+    np.testing.assert_array_equal(map_stamps(stamps[keep][perm], send, rate), keep[perm])

@@ -373,14 +373,20 @@ def map_stamps(stamps: np.ndarray, send_wall_ns: np.ndarray, rate: float,
                max_skip: int = 500) -> np.ndarray:
     """Send-log index of each output stamp, also when frames were lost.
 
-    The driver's stamps are a linear function of the device time (its clock fit), so the
-    stamp difference to the earliest stamp, in sample periods, is an exact frame count; the
-    remaining shift is the one that puts the stamps closest to the wall-clock send times
-    (stamps run a fraction of a period, the minimal latency, after them)."""
+    The driver's stamps follow the device time through its running clock fit, so the gap
+    between consecutive stamps, in sample periods, is the number of frames between them
+    (1, or more where frames were lost); counting from gap to gap (rather than from the
+    first stamp, where the fit's slow changes of rate would add up to a frame over
+    thousands) gives each stamp's frame number. The remaining shift is the one that puts
+    the stamps closest to the wall-clock send times (stamps run a fraction of a period,
+    the minimal latency, after them). Returned in the order of ``stamps``."""
     s = np.asarray(stamps, dtype=np.int64)
     if len(s) == 0:
         return np.zeros(0, dtype=np.int64)
-    rel = np.rint((s - s.min()) * 1e-9 * rate).astype(np.int64)
+    order = np.argsort(s, kind='stable')
+    gaps = np.maximum(np.rint(np.diff(s[order]) * 1e-9 * rate), 1).astype(np.int64)
+    rel = np.empty(len(s), dtype=np.int64)
+    rel[order] = np.concatenate([[0], np.cumsum(gaps)])
     n = len(send_wall_ns)
     best, best_j = None, 0
     for j in range(0, min(max_skip, n) + 1):

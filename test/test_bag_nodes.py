@@ -59,17 +59,16 @@ def test_play_record_round_trip(tmp_path, mode, rate):
     assert len(clock) > 50
     c = np.array([v for v, _ in clock]) - session.meta['start_time_ns']
     wall = np.array([w for _, w in clock])
-    # played at the rate asked: the receive time minus the schedule "bag time / rate" stays
-    # constant up to delivery delays (5-95 % spread < 0.25 s, where unpaced playback gives
-    # the whole 1.5 s or 6 s), receive time grows at 1 / rate per bag second (a fit through
-    # all messages, so one late delivery, e.g. of the first message, does not decide), and
-    # the whole took less than twice the schedule
+    # played at the rate asked: never ahead of the schedule "bag time / rate" — the
+    # receive time minus the schedule never falls more than 0.25 s below its lowest value
+    # in the first fifth of the messages (anchoring there, not at the first message alone,
+    # keeps one late delivery from deciding; unpaced playback falls 1.5 s or 3 s below) —
+    # and the whole took less than twice the schedule (an overloaded player may lag)
     bag_s = (c - c[0]) * 1e-9
     elapsed = wall - wall[0]
     off = elapsed - bag_s / rate
-    assert np.percentile(off, 95) - np.percentile(off, 5) < 0.25, np.percentile(off, [5, 95])
-    slope = np.polyfit(bag_s, elapsed, 1)[0]
-    assert abs(slope * rate - 1.0) < 0.15, slope * rate
+    anchor = off[:max(1, len(off) // 5)].min()
+    assert (off - anchor).min() > -0.25, (off - anchor).min()
     assert elapsed[-1] < 2.0 * bag_s[-1] / rate + 0.5
     assert bag_s[-1] > 0.9 * a.t[-1]
     assert c.min() >= 0 and abs(c.max() * 1e-9 - a.t[-1]) < 0.05

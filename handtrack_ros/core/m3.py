@@ -15,8 +15,9 @@ Constraints (each gives, per sample, a residual f(Delta) and its slope J = df/dD
   seen from both segments must point the same way. With u, v the horizontal projections
   of the axis in the global frame from parent and child: ``f = (u × Rz(Delta) v)_z``,
   ``J = u · Rz(Delta) v``. Informative only when the axis is not vertical;
-* two-DoF joints (MCP of F2-F5; the wrist only with ``M3Params.two_dof_joints``, since
-  there the constraint is biased by the hand IMU's misalignment): no axial rotation, i.e.
+* two-DoF joints (MCP of F2-F5 and the wrist, ``M3Params.two_dof_joints``; for the
+  wrist it needs the hand IMU's tilt from gravity, else its misalignment biases it): no
+  axial rotation, i.e.
   the parent's flexion axis z_p is perpendicular to the child's abduction axis x_c:
   ``f = z_p · Rz(Delta) x_c``;
 * joint-centre acceleration (thumb CMC and wrist; Seel, Raisch, Schauer 2014): the
@@ -96,7 +97,7 @@ class M3Params:
     flat_tolerance: float = 0.5    # rad, the hand counts as flat within this tilt
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
-    two_dof_joints: tuple = ('F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
+    two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:

@@ -35,6 +35,7 @@ from handtrack_ros.driver.messages import imu_topic, mag_topic, MessageBuilder
 from handtrack_ros.driver.protocol import FullScale
 from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
+from handtrack_ros.nodes.runtime import check_parameter_keys, StartupError
 from handtrack_ros.driver.transport import (open_transport, RecordingTransport,
                                             TransportEOF, TransportError)
 
@@ -290,10 +291,11 @@ def main(args: list[str] | None = None) -> int:
     rc = 0
     try:
         node = ImuDriverNode()
+        check_parameter_keys(node)
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (CalibrationError, TransportError, ValueError) as exc:
+    except (CalibrationError, TransportError, ValueError, StartupError) as exc:
         # configuration errors (bad calibration file, bad parameter, capture not
         # writable): nothing to retry, say what is wrong and stop
         rclpy.logging.get_logger('imu_driver').fatal(str(exc))

@@ -52,6 +52,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     code = 0
     try:
         node = factory()
+        check_parameter_keys(node)
         ex = make_executor(executor)
         ex.add_node(node)
         # everything allocated at start-up (modules, rclpy, the node) is long-lived: keep
@@ -73,6 +74,19 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def check_parameter_keys(node: Node) -> None:
+    """A parameter given to the node (``--params-file``, ``-p``) that it does not declare
+    is a typo or a key of another node: rclpy would ignore it silently and the node would
+    run on its default. Refuse to start instead, naming the key and the known ones."""
+    given = set(getattr(node, '_parameter_overrides', {}) or {})
+    known = set(node._parameters)
+    unknown = sorted(given - known)
+    if unknown:
+        raise StartupError(
+            f'{node.get_name()}: unknown parameter{"s" if len(unknown) > 1 else ""} '
+            f'{", ".join(unknown)} (known: {", ".join(sorted(known))})')
 
 
 def set_realtime(priority: int, log=None) -> str:

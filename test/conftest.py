@@ -1,23 +1,21 @@
 """Shared fixtures of the test suite."""
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / 'shared'
 
 
 @pytest.fixture(scope='session')
 def broad_dir() -> Path:
-    d = SHARED / 'data' / 'broad'
-    if not d.is_dir():
-        if os.environ.get('HANDTRACK_ALLOW_NO_SHARED'):
-            pytest.skip('shared/data/broad not present')
-        raise FileNotFoundError(f'BROAD data expected at {d} (shared/ beside the project)')
+    """The BROAD subset (CC BY 4.0, see its README) kept with the tests, so that a clone
+    anywhere has it; the same files as the workspace's shared/data/broad."""
+    d = ROOT / 'test' / 'data' / 'broad'
+    if not (d / '01_undisturbed_slow_rotation_A.npz').is_file():
+        raise FileNotFoundError(f'BROAD test data expected at {d}')
     return d
 
 

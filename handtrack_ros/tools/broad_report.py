@@ -1,7 +1,7 @@
 """Report the 6D and 9D fusion stage on the BROAD trials against the reference figures.
 
 Usage: ``handtrack-broad [DATA_DIR]`` (default: ``../shared/data/broad`` beside the
-project). Each trial runs through :class:`handtrack_ros.core.fusion.SegmentFusion` exactly
+project, else the copy in test/data/broad). Each trial runs through :class:`handtrack_ros.core.fusion.SegmentFusion` exactly
 as a segment's IMU does in the pipeline, at the trial's own rate.
 """
 from __future__ import annotations
@@ -23,7 +23,11 @@ REFERENCE = {
 
 
 def default_data_dir() -> Path:
-    return Path(__file__).resolve().parents[3] / 'shared' / 'data' / 'broad'
+    """``shared/data/broad`` beside the project when the workspace has it, else the copy
+    kept with the tests of a source checkout (test/data/broad)."""
+    root = Path(__file__).resolve().parents[2]
+    beside = root.parent / 'shared' / 'data' / 'broad'
+    return beside if beside.is_dir() else root / 'test' / 'data' / 'broad'
 
 
 def fuse_trial(path: Path) -> dict[str, float]:

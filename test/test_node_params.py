@@ -49,3 +49,15 @@ def test_config_file_keys_are_declared_and_typos_refused(module, name):
     assert bad.returncode == 1, text
     assert f'{name}: unknown parameter marker_rat' in text, text
     assert 'unknown parameter' not in out_good.decode(errors='replace')
+
+
+@pytest.mark.parametrize('bad,says', [
+    (['-p', 'calibration_file:=/nonexistent/cal.yaml'], '/nonexistent/cal.yaml'),
+    (['-p', 'record_file:=/nonexistent/dir/x.htcap'], 'cannot write capture'),
+])
+def test_driver_configuration_error_stops_with_a_message(bad, says):
+    p = _start('handtrack_ros.nodes.driver_node', ['-p', 'port:=/nonexistent/ttyHAND'] + bad)
+    out, _ = p.communicate(timeout=30)
+    text = out.decode(errors='replace')
+    assert p.returncode == 1, text
+    assert 'imu_driver: ' in text and says in text, text

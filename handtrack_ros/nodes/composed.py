@@ -20,7 +20,6 @@ from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 import numpy as np
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
@@ -33,8 +32,9 @@ from ..core.pipeline import METHODS, FusionStage, SolverStage
 from ..driver.calibration import CalibrationError, load_calibration
 from ..driver.protocol import FullScale
 from ..driver.stream import DriverStream, Sample
-from ..driver.transport import TransportEOF, TransportError, open_transport
+from ..driver.transport import open_transport
 from .fusion_node import STRIPS, declare_initial_pose
+from .portloop import PortLoop
 from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
                       latched_qos, method_change, output_qos, run_node, set_realtime,
                       StartupError)
@@ -106,7 +106,6 @@ class HandComposedNode(Node):
         self._held: list[Sample] = []
         self._align_requested = False
         self._lock = threading.Lock()
-        self.port_state = 'closed'
         self.frames = 0
         self.incomplete = 0
         self.events = 0
@@ -129,10 +128,9 @@ class HandComposedNode(Node):
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
         self.create_timer(diag_period, self._on_diag)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read_loop, name='hand_composed_reader',
-                                        daemon=True)
-        self._thread.start()
+        self._loop = PortLoop(self, self.transport, self.stream, self.reconnect,
+                              self._on_samples, on_start=self._set_scheduling)
+        self._loop.start()
         self.get_logger().info(f'hand_composed: port {port}, method {self.method}, subject '
                                f'{self.model.subject_id} ({self.model.side})')
 
@@ -159,45 +157,14 @@ class HandComposedNode(Node):
         return response
 
     # ---------------------------------------------------------------- hot path
-    def _read_loop(self) -> None:
-        log = self.get_logger()
-        tr = self.transport
-        clock = self.get_clock()
-        self.scheduling = set_realtime(self.rt_priority, log)
-        while not self._stop.is_set():
-            if not tr.is_open:
-                try:
-                    tr.open()
-                except TransportError as exc:
-                    if self.port_state != 'waiting':
-                        log.warning(f'{exc}; retrying every {self.reconnect:g} s')
-                    self.port_state = 'waiting'
-                    self._stop.wait(self.reconnect)
-                    continue
-                self.stream.reset()
-                self.port_state = 'open'
-                log.info(f'opened {tr.name}')
-            try:
-                data = tr.read()
-            except TransportEOF:
-                self.port_state = 'ended'
-                break
-            except TransportError as exc:
-                log.error(f'port lost: {exc}; reconnecting')
-                self.port_state = 'lost'
-                tr.close()
-                self._stop.wait(self.reconnect)
-                continue
-            if not data:
-                continue
-            try:
-                self._t_read = time.perf_counter_ns()
-                for s in self.stream.feed(data, clock.now().nanoseconds):
-                    self._on_sample(s)
-            except _rclpy.RCLError as exc:
-                if not self.context.ok():
-                    break
-                log.error(f'publishing failed: {exc}', throttle_duration_sec=5.0)
+    def _set_scheduling(self) -> None:
+        self.scheduling = set_realtime(self.rt_priority, self.get_logger())
+
+    def _on_samples(self, samples, t_read_ns: int) -> None:
+        """The samples of one read (PortLoop, reader thread)."""
+        self._t_read = t_read_ns
+        for s in samples:
+            self._on_sample(s)
 
     def _start(self) -> None:
         t_us = np.array([s.t_us for s in self._held], dtype=np.int64)
@@ -274,7 +241,7 @@ class HandComposedNode(Node):
         with self._lock:
             state = ('waiting' if self.fusion is None else
                      'aligning' if self.fusion.aligning else 'tracking')
-        values = {'port_state': self.port_state, 'frame_rate_hz': rate,
+        values = {'port_state': self._loop.state, 'frame_rate_hz': rate,
                   'frames_total': self.frames, 'lost_frames': st.lost_frames,
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,
                   'missing_strips_now': ' '.join(missing) or 'none', 'state': state,
@@ -284,8 +251,8 @@ class HandComposedNode(Node):
                                                 if v) or 'none',
                   'processing_ms_p50': float(np.percentile(proc, 50)) if len(proc) else 0.0,
                   'processing_ms_p99': float(np.percentile(proc, 99)) if len(proc) else 0.0}
-        if self.port_state != 'open':
-            level, text = DIAG_ERROR, f'port {self.port_state}'
+        if self._loop.state != 'open':
+            level, text = DIAG_ERROR, f'port {self._loop.state}'
         elif missing:
             level, text = DIAG_WARN, 'missing: ' + ', '.join(missing)
         elif state != 'tracking':
@@ -296,9 +263,7 @@ class HandComposedNode(Node):
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
 
     def destroy_node(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        self._loop.stop()
         self.transport.close()
         if self.timing_file:
             try:

@@ -22,9 +22,6 @@ import time
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
                                 SetParametersResult)
-import rclpy
-from rclpy.executors import ExternalShutdownException
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Imu, MagneticField
@@ -35,9 +32,9 @@ from handtrack_ros.driver.messages import imu_topic, mag_topic, MessageBuilder
 from handtrack_ros.driver.protocol import FullScale
 from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
-from handtrack_ros.nodes.runtime import check_parameter_keys, StartupError
-from handtrack_ros.driver.transport import (open_transport, RecordingTransport,
-                                            TransportEOF, TransportError)
+from handtrack_ros.nodes.portloop import PortLoop
+from handtrack_ros.nodes.runtime import run_node, StartupError
+from handtrack_ros.driver.transport import open_transport, RecordingTransport, TransportError
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
                           DiagnosticStatus.STALE)
@@ -104,11 +101,15 @@ class ImuDriverNode(Node):
             self.declare_parameter(name, default, d)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._p = p
-        cal = load_calibration(p['calibration_file'] or None)
-        fs = FullScale(p['acc_range_g'], p['gyr_range_dps'], p['mag_range_ut'])
-        ts = TimeSync(window_s=p['timesync_window'],
-                      reset_threshold_s=p['timesync_reset_threshold'],
-                      fixed_delay_s=p['fixed_delay'])
+        try:
+            cal = load_calibration(p['calibration_file'] or None)
+            fs = FullScale(p['acc_range_g'], p['gyr_range_dps'], p['mag_range_ut'])
+            ts = TimeSync(window_s=p['timesync_window'],
+                          reset_threshold_s=p['timesync_reset_threshold'],
+                          fixed_delay_s=p['fixed_delay'])
+        except (CalibrationError, ValueError) as exc:
+            # configuration errors: nothing to retry, say what is wrong and stop
+            raise StartupError(f'imu_driver: {exc}') from None
         self._stream = DriverStream(cal, fs, ts)
         self._builder = MessageBuilder(p['angular_velocity_variance'],
                                        p['linear_acceleration_variance'],
@@ -123,19 +124,17 @@ class ImuDriverNode(Node):
         self.add_on_set_parameters_callback(self._on_parameters)
 
         transport = open_transport(p['port'], p['baud'], p['read_timeout'])
-        self._transport = (RecordingTransport(transport, p['record_file'])
-                           if p['record_file'] else transport)
-        self._port_state = 'closed'
-        self._last_error = ''
-        self._reconnects = 0
+        try:
+            self._transport = (RecordingTransport(transport, p['record_file'])
+                               if p['record_file'] else transport)
+        except (TransportError, ValueError) as exc:     # capture file not writable
+            raise StartupError(f'imu_driver: {exc}') from None
         self._last_present = None
-        self._skipped_zero_clock = 0
         self._diag_prev = (time.monotonic(), 0, 0, 0)
         self.create_timer(p['diagnostics_period'], self._publish_diagnostics)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._read_loop, name='imu_driver_reader',
-                                        daemon=True)
-        self._thread.start()
+        self._loop = PortLoop(self, self._transport, self._stream, p['reconnect_interval'],
+                              self._handle)
+        self._loop.start()
         self.get_logger().info(
             f'imu_driver: port {p["port"]} at {p["baud"]} Bd, ranges +-{fs.acc_g:g} g, '
             f'+-{fs.gyr_dps:g} dps, +-{fs.mag_ut:g} uT, publishing in '
@@ -155,58 +154,13 @@ class ImuDriverNode(Node):
                 self._builder.set_covariances(self._p['angular_velocity_variance'],
                                               self._p['linear_acceleration_variance'],
                                               self._p['magnetic_field_variance'])
+            if 'reconnect_interval' in new:
+                self._loop.reconnect_interval = float(new['reconnect_interval'])
         return SetParametersResult(successful=True)
 
     # ------------------------------------------------------------ hot path
-    def _read_loop(self) -> None:
-        log = self.get_logger()
-        tr = self._transport
-        clock = self.get_clock()
-        while not self._stop.is_set():
-            if not tr.is_open:
-                try:
-                    tr.open()
-                except TransportError as exc:
-                    if self._port_state != 'waiting':
-                        log.warning(f'cannot open {tr.name}: {exc}; retrying every '
-                                    f'{self._p["reconnect_interval"]:g} s')
-                    self._port_state = 'waiting'
-                    self._last_error = str(exc)
-                    self._stop.wait(self._p['reconnect_interval'])
-                    continue
-                self._stream.reset()
-                if self._port_state in ('waiting', 'lost'):
-                    self._reconnects += 1
-                self._port_state = 'open'
-                log.info(f'opened {tr.name}')
-            try:
-                data = tr.read()
-            except TransportEOF as exc:
-                log.info(f'{exc}; no more data')
-                self._port_state = 'ended'
-                self._stop.wait()
-                break
-            except TransportError as exc:
-                log.error(f'port lost: {exc}; reconnecting')
-                self._port_state = 'lost'
-                self._last_error = str(exc)
-                tr.close()
-                self._stop.wait(self._p['reconnect_interval'])
-                continue
-            if not data:
-                continue
-            try:
-                self._handle(data, clock.now().nanoseconds)
-            except _rclpy.RCLError as exc:
-                if not self.context.ok():
-                    break                 # shutting down (e.g. SIGINT): stop quietly
-                log.error(f'publishing failed: {exc}', throttle_duration_sec=5.0)
-
-    def _handle(self, data: bytes, host_ns: int) -> None:
-        samples = self._stream.feed(data, host_ns)
-        if host_ns == 0:                  # use_sim_time before the first /clock message
-            self._skipped_zero_clock += len(samples)
-            return
+    def _handle(self, samples, t_read_ns: int) -> None:
+        """Publish the samples of one read (PortLoop, reader thread)."""
         with self._lock:
             with_mag = self._p['publish_mag']
             for s in samples:
@@ -232,8 +186,8 @@ class ImuDriverNode(Node):
         port = self._transport.name
         name = self.get_name()
         link = DiagnosticStatus(name=f'{name}: serial link', hardware_id=port)
-        if self._port_state != 'open':
-            link.level, link.message = ERROR, f'port {self._port_state}'
+        if self._loop.state != 'open':
+            link.level, link.message = ERROR, f'port {self._loop.state}'
         elif st.frames == f_prev:
             link.level, link.message = ERROR, 'no data'
         elif rate < 0.9 * self._p['expected_rate'] or new_lost or new_err:
@@ -243,19 +197,19 @@ class ImuDriverNode(Node):
         else:
             link.level, link.message = OK, f'{rate:.1f} Hz'
         values = {
-            'port': port, 'port_state': self._port_state, 'frame_rate_hz': f'{rate:.2f}',
+            'port': port, 'port_state': self._loop.state, 'frame_rate_hz': f'{rate:.2f}',
             'frames': st.frames, 'lost_frames': st.lost_frames, 'seq_gaps': st.seq_gaps,
             'seq_restarts': st.seq_restarts, 'crc_errors': st.crc_errors,
             'header_errors': st.header_errors, 'length_errors': st.length_errors,
             'resyncs': st.resyncs, 'bytes_discarded': st.bytes_discarded,
-            'reconnects': self._reconnects, 'timesync_resets': ts.resets,
+            'reconnects': self._loop.reconnects, 'timesync_resets': ts.resets,
             'clock_skew_ppm': f'{ts.skew_ppm:.1f}', 'timesync_locked': ts.locked,
-            'last_error': self._last_error,
+            'last_error': self._loop.last_error,
         }
         link.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         strips = DiagnosticStatus(name=f'{name}: sensor strips', hardware_id=port)
         pres = self._last_present
-        if pres is None or link.message == 'no data' or self._port_state != 'open':
+        if pres is None or link.message == 'no data' or self._loop.state != 'open':
             strips.level, strips.message = STALE, 'no data'
             state = {k: 'unknown' for k in STRIPS}
             n_present = 0
@@ -275,9 +229,7 @@ class ImuDriverNode(Node):
         self._pub_diag.publish(arr)
 
     def destroy_node(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=2.0)
+        self._loop.stop()
         if isinstance(self._transport, RecordingTransport):
             self._transport.finish()
         else:
@@ -286,25 +238,9 @@ class ImuDriverNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
-    node = None
-    rc = 0
-    try:
-        node = ImuDriverNode()
-        check_parameter_keys(node)
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (CalibrationError, TransportError, ValueError, StartupError) as exc:
-        # configuration errors (bad calibration file, bad parameter, capture not
-        # writable): nothing to retry, say what is wrong and stop
-        rclpy.logging.get_logger('imu_driver').fatal(str(exc))
-        rc = 1
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return rc
+    # the single-threaded executor: the reader thread publishes, the executor serves the
+    # diagnostics timer and parameter services
+    return run_node(ImuDriverNode, args, executor='single')
 
 
 if __name__ == '__main__':

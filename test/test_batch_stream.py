@@ -100,8 +100,11 @@ def test_pipeline_batch_equals_streaming(ipa_window):
             np.testing.assert_array_equal(np.isnan(res[m].joint_angles),
                                           np.isnan(b.joint_angles[k]))
     assert worst <= 1e-9, worst
-    # M3's correction was active (else its equality would be M2's)
+    # M3's correction was active (else its equality would be M2's), and its segment
+    # mounting was renewed while running (the heading part of the misalignment, b)
     assert np.nanmax(np.abs(batch['M3'].fingertips - batch['M2'].fingertips)) > 1e-6
+    hc = tr.fusion.m3
+    assert np.abs(hc.mount - hc.mount0).max() > 1e-6
     # M1/M2 only after the initial pose; B from the start; the unplugged strip is flagged
     k_ipa = 299 if ipa_window is None else 350
     assert not batch['M2'].valid[k_ipa - 1].any() and batch['M2'].valid[k_ipa].all()

@@ -4,9 +4,10 @@ import pytest
 
 from test_forward_model import independent_forward, joint_trajectories, rx, ry, rz
 
-from handtrack_ros.core.m3 import HeadingCorrector
+from handtrack_ros.core.m3 import HeadingCorrector, M3Params
 from handtrack_ros.core.model import JOINTS, SEG_INDEX, load_subject
-from handtrack_ros.core.quaternion import qfrom_matrix, qmul, qz
+from handtrack_ros.core.quaternion import (qangle, qconj, qfrom_axis_angle, qfrom_matrix,
+                                           qmul, qrotate, qz)
 
 NAMES = [j.name for j in JOINTS]
 RATE = 100.0
@@ -30,22 +31,44 @@ def scene(n=9000, seed=3, hand_motion=True, axis_vertical=False):
     return model, qfrom_matrix(seg_r)
 
 
-def corrupt(q, offsets_deg, start=100):
+def corrupt(q, offsets_deg, start=100, ramp=2000):
+    """Heading drift: each listed segment's heading turns by its offset, growing linearly
+    over ``ramp`` samples from ``start`` on (a drift, not a jump: a heading that differs
+    right at the initial pose is the IMU's mounting, see misalign)."""
     off = np.zeros(17)
     for seg, deg in offsets_deg.items():
         off[SEG_INDEX[seg]] = np.radians(deg)
     q = q.copy()
-    q[start:] = qmul(qz(off), q[start:])
+    k = np.arange(len(q) - start)
+    frac = np.minimum(1.0, (k + 1) / max(1, ramp))
+    q[start:] = qmul(qz(frac[:, None] * off), q[start:])
     return q
 
 
-def run(model, q, moving=True):
+def misalign(q, offsets_deg, k):
+    """IMU mounting misaligned about the axis that is vertical at sample k (the initial
+    pose), as the initial-pose alignment leaves it: the aligned orientation is right at k
+    (the alignment takes the offset as heading) and wrong once the segment turns:
+    ``qz(-b) ⊗ q ⊗ rot(n, b)``, n the segment's axis that is vertical at k."""
+    q = q.copy()
+    for seg, deg in offsets_deg.items():
+        i = SEG_INDEX[seg]
+        b = np.radians(deg)
+        n = qrotate(qconj(q[k, i]), np.array([0, 0, 1.0]))
+        q[:, i] = qmul(qmul(qz(np.array(-b)), q[:, i]), qfrom_axis_angle(n, b))
+    return q
+
+
+def run(model, q, moving=True, params=None, hc_out=None):
     n = len(q)
     gyr = np.full((n, 17, 3), 0.5 if moving else 0.0)
     acc = np.zeros((n, 17, 3))
-    hc = HeadingCorrector(model, RATE)
+    hc = HeadingCorrector(model, RATE, params)
     hc.on_initial_pose(q[40], np.array([1.0, 0, 0, 0]))
-    return np.degrees(hc.batch(q, gyr, acc, np.ones((n, 17), dtype=bool), start=40))
+    d = np.degrees(hc.batch(q, gyr, acc, np.ones((n, 17), dtype=bool), start=40))
+    if hc_out is not None:
+        hc_out.append(hc)
+    return d
 
 
 def test_hinge_constraint_converges_to_known_offset():
@@ -60,11 +83,58 @@ def test_hinge_constraint_converges_to_known_offset():
 
 
 def test_two_dof_constraint_converges_to_known_offset():
+    # a drift of 8 deg within 20 s is ~40x what the default drift density expects (the
+    # filter would take much of it for mounting, b, at first): the filter is told
     model, q = scene(n=12000)
-    d = run(model, corrupt(q, {'F3p': -8.0}))
+    d = run(model, corrupt(q, {'F3p': -8.0}), params=M3Params(drift=0.03))
     # F3p turned by -8 deg about the vertical: the MCP needs +8, the PIP -8
     assert d[-1, NAMES.index("F3_mcp")] == pytest.approx(8.0, abs=1.5)
     assert d[-1, NAMES.index("F3_pip")] == pytest.approx(-8.0, abs=1.0)
+
+
+def test_mounting_heading_misalignment_is_found():
+    """A misalignment about the initial vertical (what the initial pose cannot show): both
+    Delta and b converge to it, the corrected segment orientations match the true ones,
+    and joints without one stay put."""
+    from handtrack_ros.core.pipeline import chain_headings
+    model, q = scene(n=12000)
+    qq = misalign(q, {'F3p': 7.0, 'F2m': -6.0}, 40)
+    hcs = []
+    d = run(model, qq, hc_out=hcs)
+    hc = hcs[0]
+    b = np.degrees(hc.bias)
+    for jn, want in (('F3_mcp', 7.0), ('F3_pip', -7.0), ('F2_pip', -6.0), ('F2_dip', 6.0)):
+        assert d[-1, NAMES.index(jn)] == pytest.approx(want, abs=0.5), jn
+        assert b[NAMES.index(jn)] == pytest.approx(want, abs=0.5), jn
+    for jn in ('F2_mcp', 'F4_mcp', 'F4_pip', 'F5_dip'):
+        assert abs(d[-1, NAMES.index(jn)]) < 0.3 and abs(b[NAMES.index(jn)]) < 0.3, jn
+    # the corrected orientations over the last 20 s: qz(h) ⊗ q ⊗ mount
+    h = chain_headings(np.radians(d[-2000:]))
+    got = qmul(qmul(qz(h), qq[-2000:]), hc.mount)
+    err = np.degrees(qangle(qmul(qconj(q[-2000:]), got)))
+    raw = np.degrees(qangle(qmul(qconj(q), qq)))
+    for seg in ('F3p', 'F2m'):
+        i = SEG_INDEX[seg]
+        assert raw[:, i].max() > 4.0, seg                  # the misalignment shows
+        assert err[:, i].max() < 0.7, seg                  # and is corrected
+
+
+def test_fixed_mount_joints_keep_the_calibrated_mounting():
+    """``fixed_mount_joints``: the child keeps its calibrated mounting (no rotation of its
+    frame) and its heading correction is Delta - b; the constraint then takes the
+    misalignment for a heading offset (what M3 did before b turned the frame): the
+    MCP's no-axial-rotation fit turns F3p by about the misalignment."""
+    model, q = scene(n=12000)
+    qq = misalign(q, {'F3p': 7.0}, 40)
+    hcs = []
+    d = run(model, qq, params=M3Params(fixed_mount_joints=('F3_mcp',)), hc_out=hcs)
+    hc = hcs[0]
+    j = NAMES.index('F3_mcp')
+    np.testing.assert_allclose(hc.mount[SEG_INDEX['F3p']], hc.mount0[SEG_INDEX['F3p']], atol=1e-15)
+    assert d[-1, j] == pytest.approx(np.degrees(hc.delta[j] - hc.bias[j]), abs=1e-9)
+    assert d[-1, j] == pytest.approx(7.0, abs=1.5)
+    with pytest.raises(ValueError, match='unknown joint'):
+        HeadingCorrector(model, RATE, M3Params(fixed_mount_joints=('F3_mpc',)))
 
 
 def test_no_motion_no_update():
@@ -121,9 +191,10 @@ def test_hinge_estimate_does_not_depend_on_the_rate():
     """The same motion sampled at 100 Hz and at 1 kHz: the same offset is found (at 1 kHz
     every 10th sample is measured, so a window holds as much information as at 100 Hz)."""
     out = {}
-    for rate, n in ((100.0, 6000), (1000.0, 60000)):
-        model, q = scene(n=n)
-        q = corrupt(q, {'F2m': 10.0}, start=int(0.4 * rate) + 1)
+    model, q_hi = scene(n=60000)                 # one motion, 60 s at 1 kHz
+    for rate, step in ((100.0, 10), (1000.0, 1)):
+        q = q_hi[::step]
+        q = corrupt(q, {'F2m': 10.0}, start=int(0.4 * rate) + 1, ramp=int(2 * rate))
         n = len(q)
         hc = HeadingCorrector(model, rate)
         start = int(0.4 * rate)

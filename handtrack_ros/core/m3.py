@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .model import JOINTS, SEG_INDEX, SEGMENTS, HandModel
-from .quaternion import cross, qangle, qconj, qmul, qrotate
+from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
 
 __all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration']
 
@@ -87,7 +87,13 @@ class M3Params:
     min_information: float = 25.0  # 1/rad^2, a window below this is not used
     drift: float = 0.004           # rad/sqrt(s), random-walk density of the heading drift
     max_step: float = 0.1          # rad, largest step one window may propose
-    acc_offset_prior: float = 0.2  # rad, prior std of the acceleration constraint's offset
+    # rad, prior std of the heading part of each IMU's mounting misalignment relative to
+    # its parent (what the initial pose cannot show; see HeadingCorrector)
+    mount_heading_prior: float = 0.2
+    # joints whose child keeps the mounting calibration's heading (b is then only the
+    # offset of the acceleration constraint: the output heading is Delta - b, no rotation
+    # of the segment frame)
+    fixed_mount_joints: tuple = ()
     # Mounting calibration at the initial pose (see mounting_calibration): each finger
     # IMU's rotation relative to its segment is taken such that, in the initial pose, the
     # segment has exactly its known orientation relative to the hand
@@ -159,6 +165,25 @@ class HeadingCorrector:
 
     Works on the initial-pose-aligned magnetometer-free orientations of all 17 segments
     (the wrist's parent is the WCS-aligned forearm frame) and the raw gyro/acc.
+
+    State per joint j (parent p, child c), x_j = (Delta_j, b_j):
+
+    * ``Delta_j`` (``self.delta``): the child's heading relative to the parent's, applied
+      on the left (global vertical) of the child's orientation;
+    * ``b_j`` (``self.bias``): the heading part of the child IMU's mounting misalignment
+      relative to the parent's. The initial pose fixes each segment's full orientation, but
+      not how to split it between the 6D filter's heading (left) and the IMU's mounting
+      (right): the alignment takes it all as heading, so a misalignment about the axis that
+      was vertical there (5-10 deg IMUs: up to ~9 deg) stays in the segment's frame and
+      shows as soon as the segment turns away from that orientation (a hinge axis that
+      sweeps a cone, an abduction error of an MCP). The segment frame is therefore
+      ``qz(h_c) ⊗ q6_c ⊗ c0_c ⊗ rot(n_c, -beta_c)`` with ``c0`` the mounting calibration,
+      ``n_c`` the segment's axis that was vertical in the initial pose, ``h`` and ``beta``
+      the sums of ``Delta`` and ``b`` along the chain; both rotations cancel in the initial
+      pose, so ``Delta - b`` is the drift since then (zero at the initial pose, a random
+      walk), and ``b`` is constant. Every measurement that sees ``Delta`` teaches ``b`` as
+      long as the drift is known to be small (early on); the rotational constraints see
+      ``b`` directly whenever the segment has turned away from its initial orientation.
     """
 
     def __init__(self, model: HandModel, rate: float, params: M3Params | None = None):
@@ -171,11 +196,13 @@ class HeadingCorrector:
         self.span = self.W * self.d                                 # samples per window
         self.sub = max(1, min(self.W, 50))      # measured samples taken together (update)
         names = [j.name for j in JOINTS]
-        for n in tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints):
+        for n in (tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints)
+                  + tuple(self.p.fixed_mount_joints)):
             if n not in names:
                 raise ValueError(f'M3Params: unknown joint {n!r}')
         self.accj = np.array([n in self.p.acc_joints for n in names])
         self.rot2 = TWO_DOF & np.array([n in self.p.two_dof_joints for n in names])
+        self.bodyj = ~np.array([n in self.p.fixed_mount_joints for n in names])
         # lever arms from each IMU to the joint centre, in the IMU (= segment) frames
         imu = model.imu_offset
         r_par = np.zeros((NJ, 3))
@@ -198,13 +225,16 @@ class HeadingCorrector:
 
     def reset(self) -> None:
         self.delta = np.zeros(NJ)
-        self.bias = np.zeros(NJ)          # offset of the acceleration constraint (see below)
+        self.bias = np.zeros(NJ)          # heading part of the mounting misalignment
         self.P = self._p0()
         self.active = False
         self.axis_p = np.tile(EZ, (NJ, 1))       # parent-frame axis (hinge axis / flexion)
         self.axis_c = np.tile(EZ, (NJ, 1))       # child-frame axis (hinge: z, 2-DoF: x)
+        self.n_c = np.tile(EZ, (NJ, 1))          # child axis vertical at the initial pose
         self._n = 0
-        self.mount = np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1))
+        self.mount0 = np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1))
+        self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
+        self.mount = self.mount0.copy()
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
         self._g = 0                                      # samples seen in all
         self.informative = np.zeros(NJ, dtype=bool)
@@ -213,19 +243,26 @@ class HeadingCorrector:
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
                         mount: np.ndarray | None = None) -> None:
         """Calibrate at the initial pose: qa (17, 4) aligned orientations of the IMUs, wcs
-        (4,), mount (17, 4) the mounting calibration c (:func:`mounting_calibration`;
-        default identity): the corrector works on the segment frames ``qa ⊗ c`` and on
-        rates and specific forces rotated into them, applied per measured block (so a
-        streaming frame only buffers the raw values).
+        (4,), mount (17, 4) the mounting calibration c0 (:func:`mounting_calibration`;
+        default identity): the corrector works on the segment frames ``qa ⊗ c`` (``c =
+        c0 ⊗ rot(n, -beta)``, ``self.mount``, renewed after each window) and on rates and
+        specific forces rotated into them, applied per measured block (so a streaming frame
+        only buffers the raw values).
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
         relative orientation at the initial pose (joint angles zero there)."""
-        self.mount = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
-                      else np.asarray(mount, dtype=float))
+        self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
+                       else np.asarray(mount, dtype=float))
+        self.mount = self.mount0
         # lever arms (segment frames) seen from the IMUs
-        self.r_par_imu = qrotate(self.mount[PARENT], self.r_par)
-        self.r_chi_imu = qrotate(self.mount[CHILD], self.r_chi)
+        self.r_par_imu = qrotate(self.mount0[PARENT], self.r_par)
+        self.r_chi_imu = qrotate(self.mount0[CHILD], self.r_chi)
+        seg = qmul(qa, self.mount0)
+        n_seg = qrotate(qconj(seg), EZ)
+        self.n_seg = np.where(np.isfinite(n_seg), n_seg, EZ)
+        self.n_c = self.n_seg[CHILD]
+        self.wcs = wcs
         qp, qc = self._pairs(qa[None], wcs)
         rel = qmul(qconj(qp[0]), qc[0])
         xp = np.tile(EX, (NJ, 1))
@@ -234,20 +271,30 @@ class HeadingCorrector:
         # child axis: hinge axis (hinge), abduction axis = parent's dorsal axis (2-DoF)
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
-        self.delta[:] = 0.0
-        self.bias[:] = 0.0
+        self.delta = np.zeros(NJ)
+        self.bias = np.zeros(NJ)
         self.P = self._p0()
         self._n = 0
         self.active = True
         self.wcs = wcs
 
     def _p0(self) -> np.ndarray:
-        """Initial covariance of (Delta, bias) per joint: Delta is zero at the initial
-        pose by definition; the acceleration constraint's offset is unknown."""
+        """Initial covariance of (Delta, b) per joint: Delta - b (the drift) is zero at
+        the initial pose; b, and so Delta, is unknown within the mounting prior."""
+        s2 = self.p.mount_heading_prior ** 2
         P = np.zeros((NJ, 2, 2))
-        P[:, 0, 0] = 1e-6
-        P[:, 1, 1] = self.p.acc_offset_prior ** 2
+        P[:] = s2
+        P[:, 0, 0] += 1e-6
         return P
+
+    def _renew_mount(self) -> None:
+        """``c = c0 ⊗ rot(n, -beta)`` per segment, beta = b summed along the chain (a new
+        array: what was handed out for earlier samples stays as it was)."""
+        beta = np.zeros(NSEG_ALL)
+        b = np.where(self.bodyj, self.bias, 0.0)
+        for j in _CHAIN_ORDER:                  # parents first
+            beta[CHILD[j]] = beta[PARENT[j]] + b[j]
+        self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -beta))
 
     def _pairs(self, qa: np.ndarray, wcs: np.ndarray, mounted: bool = False):
         """(parent, child) segment orientations per joint of IMU orientations qa (of
@@ -260,46 +307,66 @@ class HeadingCorrector:
         return qp, qc
 
     # ---------------------------------------------------------------- measurements
-    def _measure(self, qa, gyr, acc, prev_gyr, valid, delta, bias, ref=None):
+    def _measure(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
         """Information and Gauss-Newton right-hand side per joint, summed over the
-        leading (time) axis of the inputs (n, ...): (A_rot, B_rot, A_acc, B_acc), (16,)
-        each; the acceleration residuals are taken at ``delta + bias``."""
+        leading (time) axis of the inputs (n, ...): rotational constraints ``A`` (16, 3)
+        (the upper triangle of the 2x2 information of (Delta, b)) and ``B`` (16, 2),
+        the acceleration constraint (which sees Delta only) ``Aa``, ``Ba`` (16,), and the
+        excursion (16,)."""
         p = self.p
         q_imu = qa
         qa = qmul(qa, self.mount)                   # IMU -> segment frames
         qp, qc = self._pairs(qa, self.wcs, mounted=True)
+        # the rotational constraints see Delta - b where the mounting is kept
+        fixed = ~self.bodyj
+        d_rot = np.where(fixed, delta - self.bias, delta)
+        cz, sz = np.cos(d_rot), np.sin(d_rot)
 
-        def rz(v, ang):  # rotate horizontal parts (..., 16, 2) by ang (16,)
-            c, s_ = np.cos(ang), np.sin(ang)
-            return np.stack([c * v[..., 0] - s_ * v[..., 1], s_ * v[..., 0] + c * v[..., 1]],
+        def rz(v):  # rotate horizontal parts (..., 16, 2) by Delta (16,)
+            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1]],
                             -1)
+
+        def glob(v):  # child-frame vectors (16, 3) -> global, after qz(Delta)
+            g = qrotate(qc, v)
+            return np.concatenate([rz(g[..., :2]), g[..., 2:]], -1)
 
         gp = gyr[:, PARENT]
         gc = gyr[:, CHILD]
         moving = (np.linalg.norm(gp, axis=-1) + np.linalg.norm(gc, axis=-1)) > p.min_rate
         ok = valid[:, PARENT] & valid[:, CHILD] & np.isfinite(qp[..., 0]) & np.isfinite(qc[..., 0])
-        A = np.zeros(NJ)
-        B = np.zeros(NJ)
+        A = np.zeros((NJ, 3))
+        B = np.zeros((NJ, 2))
+        # the child's axis that was vertical at the initial pose: a change of b turns the
+        # child's vectors v about it (dv/db = -N x v), a change of Delta about the vertical
+        N = glob(self.n_c)
         # hinge axis: the parent's vs the calibrated child axis
-        u = qrotate(qp, self.axis_p)[..., :2]
-        v = rz(qrotate(qc, self.axis_c)[..., :2], delta)
+        a = qrotate(qp, self.axis_p)
+        u = a[..., :2]
+        v3 = glob(self.axis_c)
+        v = v3[..., :2]
         f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
         J = np.sum(u * v, -1)
+        m = cross(N, v3)
+        Jb = np.where(fixed, -J, -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0]))
         mag = np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1)
         use = ok & moving & HINGE & (J > p.min_horizontal ** 2) & (mag > p.min_horizontal ** 2)
         w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
-        A += np.sum(np.where(use, w * J * J, 0.0), 0)
-        B += np.sum(np.where(use, w * J * f, 0.0), 0)
         # two DoF: parent flexion axis perpendicular to the calibrated child x axis
-        a = qrotate(qp, self.axis_p)
-        b = qrotate(qc, self.axis_c)
-        bh = rz(b[..., :2], delta)
-        f2 = a[..., 0] * bh[..., 0] + a[..., 1] * bh[..., 1] + a[..., 2] * b[..., 2]
-        J2 = -a[..., 0] * bh[..., 1] + a[..., 1] * bh[..., 0]
+        b3 = v3        # the same child axis array: hinges use z, 2-DoF joints x (axis_c)
+        f2 = np.sum(a * b3, -1)
+        J2 = -a[..., 0] * b3[..., 1] + a[..., 1] * b3[..., 0]
+        J2b = np.where(fixed, -J2, -np.sum(a * m, -1))
         use2 = ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
         w2 = np.where(use2, 1.0 / p.sigma_2dof ** 2, 0.0)
-        A += np.sum(np.where(use2, w2 * J2 * J2, 0.0), 0)
-        B += np.sum(np.where(use2, w2 * J2 * f2, 0.0), 0)
+        fr = np.where(use, f, np.where(use2, f2, 0.0))
+        Jr = np.where(use, J, np.where(use2, J2, 0.0))
+        Jbr = np.where(use, Jb, np.where(use2, J2b, 0.0))
+        wr = w + w2
+        A[:, 0] = np.sum(wr * Jr * Jr, 0)
+        A[:, 1] = np.sum(wr * Jr * Jbr, 0)
+        A[:, 2] = np.sum(wr * Jbr * Jbr, 0)
+        B[:, 0] = np.sum(wr * Jr * fr, 0)
+        B[:, 1] = np.sum(wr * Jbr * fr, 0)
         # joint-centre acceleration (wrist, thumb CMC)
         Aa = np.zeros(NJ)
         Ba = np.zeros(NJ)
@@ -307,13 +374,17 @@ class HeadingCorrector:
         if prev_gyr is not None and len(ja):
             # in the IMU frames (rates, specific forces and the IMUs' orientations as
             # measured; lever arms rotated into the IMU frames at the initial pose), only
-            # for the joints that use it; the wrist's parent is the forearm IMU, not the WCS
+            # for the joints that use it; the wrist's parent is the forearm IMU, not the WCS.
+            # It measures the physical relative heading of the two IMUs: Delta
             jp, jc = PARENT[ja], CHILD[ja]
             dgyr = (gyr - prev_gyr) * (self.rate / self.d)     # over the d samples
             ap = self._centre_acc(acc[:, jp], gyr[:, jp], dgyr[:, jp], self.r_par_imu[ja])
             ac = self._centre_acc(acc[:, jc], gyr[:, jc], dgyr[:, jc], self.r_chi_imu[ja])
             u = qrotate(q_imu[:, jp], ap)[..., :2]
-            v = rz(qrotate(q_imu[:, jc], ac)[..., :2], (delta + bias)[ja])
+            vc = qrotate(q_imu[:, jc], ac)[..., :2]
+            ca, sa = np.cos(delta[ja]), np.sin(delta[ja])
+            v = np.stack([ca * vc[..., 0] - sa * vc[..., 1], sa * vc[..., 0] + ca * vc[..., 1]],
+                         -1)
             fa = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
             Ja = np.sum(u * v, -1)
             nu = np.linalg.norm(u, axis=-1)
@@ -344,7 +415,7 @@ class HeadingCorrector:
         for a in range(0, qa.shape[0], self.sub):
             b = min(qa.shape[0], a + self.sub)
             part = self._measure(qa[a:b], gyr[a:b], acc[a:b], prev[a:b], valid[a:b],
-                                 self.delta, self.bias, (qp0, qc0))
+                                 self.delta, (qp0, qc0))
             tot = part if tot is None else self._add(tot, part)
         self._finish(*tot)
 
@@ -358,55 +429,63 @@ class HeadingCorrector:
         a hand held still, with or without tremor, then leaves the estimate alone."""
         if self.W > 1 and self.p.min_excursion > 0:
             still = ~(ex > self.p.min_excursion)
-            A, B, Aa, Ba = (np.where(still, 0.0, v) for v in (A, B, Aa, Ba))
-        self._window_update(A, B, Aa, Ba)
+            A, B = np.where(still[:, None], 0.0, A), np.where(still[:, None], 0.0, B)
+            Aa, Ba = np.where(still, 0.0, Aa), np.where(still, 0.0, Ba)
+        self._kalman(A, B, Aa, Ba)
 
     @staticmethod
     def _centre_acc(acc, w, dw, r):
         return acc + cross(dw, r) + cross(w, cross(w, r))
 
-    def _window_update(self, A, B, Aa, Ba) -> None:
-        self._kalman(A, B, Aa, Ba)
-
     def _kalman(self, A, B, Aa, Ba) -> None:
-        """Kalman step per joint on x = (Delta, bias), P (16, 2, 2).
+        """Kalman step per joint on x = (Delta, b), P (16, 2, 2), in information form.
 
-        The rotational constraints measure Delta (H = [1, 0]); the joint-centre
-        acceleration measures the physical relative heading of the two IMUs, which differs
-        from the alignment's reference by the sensors' unknown mounting offset: it measures
-        Delta + bias (H = [1, 1]). Delta is known (zero) at the initial pose and drifts
-        slowly, so the first informative windows teach the bias and later ones track Delta.
-        """
+        The drift (a random walk of Delta - b) is the process noise; a window's
+        Gauss-Newton information ``Y`` and gradient ``y`` (taken at the current x, each
+        measured sample counting ``1 / correlated``) update ``P = (P^-1 + Y)^-1``,
+        ``x -= P y``. A window is used only if its information on Delta exceeds
+        ``min_information``, and a step is at most ``max_step`` per component."""
         p = self.p
         P = self.P.copy()
         P[:, 0, 0] += p.drift ** 2 * (self.span / self.rate)
-        x = np.stack([self.delta, self.bias], -1)
-        inform = np.zeros(NJ, dtype=bool)
-        for A_, B_, H in ((A, B, np.array([1.0, 0.0])), (Aa, Ba, np.array([1.0, 1.0]))):
-            ok = A_ > p.min_information
-            step = np.clip(np.where(ok, -B_ / np.maximum(A_, 1e-12), 0.0),
-                           -p.max_step, p.max_step)
-            R = p.correlated / np.maximum(A_, 1e-12)
-            PH = P @ H                                       # (16, 2)
-            S = PH @ H + R
-            K = np.where(ok[:, None], PH / S[:, None], 0.0)
-            x = x + K * step[:, None]     # innovation = GN step (residual taken at H x)
-            P = P - K[:, :, None] * PH[:, None, :]
-            inform |= ok
-        self.delta, self.bias = x[:, 0].copy(), x[:, 1].copy()
-        self.P = P
+        c = 1.0 / p.correlated
+        ok_r = A[:, 0] > p.min_information
+        ok_a = Aa > p.min_information
+        Y = np.zeros((NJ, 2, 2))
+        y = np.zeros((NJ, 2))
+        Y[:, 0, 0] = c * (np.where(ok_r, A[:, 0], 0.0) + np.where(ok_a, Aa, 0.0))
+        Y[:, 0, 1] = Y[:, 1, 0] = c * np.where(ok_r, A[:, 1], 0.0)
+        Y[:, 1, 1] = c * np.where(ok_r, A[:, 2], 0.0)
+        y[:, 0] = c * (np.where(ok_r, B[:, 0], 0.0) + np.where(ok_a, Ba, 0.0))
+        y[:, 1] = c * np.where(ok_r, B[:, 1], 0.0)
+        inform = ok_r | ok_a
+        Pn = _inv2(_inv2(P) + Y)
+        dx = np.clip(-np.einsum('jab,jb->ja', Pn, y), -p.max_step, p.max_step)
+        dx[~inform] = 0.0
+        self.P = np.where(inform[:, None, None], Pn, P)
+        self.delta = self.delta + dx[:, 0]
+        self.bias = self.bias + dx[:, 1]
         self.informative = inform
+        if inform.any():
+            self._renew_mount()
+
+    def heading(self) -> np.ndarray:
+        """The heading correction applied to the child (16,): Delta, or Delta - b where
+        the mounting is kept."""
+        return np.where(self.bodyj, self.delta, self.delta - self.bias)
 
     # ---------------------------------------------------------------- streaming
     def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
                valid: np.ndarray) -> np.ndarray:
-        """One sample after the initial pose; returns the Delta (16,) for this sample.
+        """One sample after the initial pose; returns the Delta (16,) for this sample
+        (and leaves the segment mounting for it in ``self.sample_mount``).
 
         The correction is constant within a window (``span`` samples) and each measured
         sample's contribution depends only on it, the rate d samples before and the
         correction, so measured samples are buffered and taken ``sub`` at a time (the same
         vectorised code and blocks as batch, a fraction of the cost)."""
-        out = self.delta.copy()
+        out = self.heading()
+        self.sample_mount = self.mount
         prev = self._push(gyr, valid)
         if not self.active:
             return out
@@ -425,7 +504,7 @@ class HeadingCorrector:
                 if a == 0:
                     self._ref = self._pairs(bq[:1], self.wcs)
                 part = self._measure(bq[a:m], bg[a:m], ba[a:m], bp[a:m], bv[a:m],
-                                     self.delta, self.bias, self._ref)
+                                     self.delta, self._ref)
                 self._tot = part if a == 0 else self._add(self._tot, part)
         self._n += 1
         if self._n == self.span:
@@ -447,18 +526,50 @@ class HeadingCorrector:
 
     # ---------------------------------------------------------------- batch
     def batch(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray, valid: np.ndarray,
-              start: int) -> np.ndarray:
+              start: int, mounts: list | None = None) -> np.ndarray:
         """Samples ``start`` .. N-1 (the first one after the initial-pose sample); returns
-        Delta (N - start, 16) applied to each of them."""
+        Delta (N - start, 16) applied to each of them. ``mounts``, if given a list, gets
+        (row, mount (17, 4)) for each row (of the returned array) from which a segment
+        mounting holds."""
         n = qa.shape[0]
         d = self.d
         prev = np.full(gyr.shape, np.nan)
         prev[d:] = np.where(valid[:-d, :, None], gyr[:-d], np.nan)
         out = np.zeros((n - start, NJ))
+        if mounts is not None:
+            mounts.append((0, self.mount))
         for a in range(start, n, self.span):
             b = min(n, a + self.span)
-            out[a - start:b - start] = self.delta
+            out[a - start:b - start] = self.heading()
+            if mounts is not None and mounts[-1][1] is not self.mount:
+                mounts.append((a - start, self.mount))
             if b - a == self.span:
                 sel = slice(a, b, d)
                 self._measure_window(qa[sel], gyr[sel], acc[sel], prev[sel], valid[sel])
         return out
+
+
+def _inv2(M: np.ndarray) -> np.ndarray:
+    """Inverses of 2x2 matrices (..., 2, 2)."""
+    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(M)
+    out[..., 0, 0] = d / det
+    out[..., 0, 1] = -b / det
+    out[..., 1, 0] = -c / det
+    out[..., 1, 1] = a / det
+    return out
+
+
+def _chain_order() -> np.ndarray:
+    """Joint indices with every joint after the joint of its parent segment."""
+    order, done = [], {SEG_INDEX['forearm']}
+    while len(order) < NJ:
+        for j in range(NJ):
+            if j not in order and PARENT[j] in done:
+                order.append(j)
+                done.add(CHILD[j])
+    return np.array(order)
+
+
+_CHAIN_ORDER = _chain_order()

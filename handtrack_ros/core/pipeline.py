@@ -30,7 +30,7 @@ corrects heading drift, and VQF estimates the bias at rest by itself anyway.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -270,6 +270,9 @@ class FusionStage:
                 al = self.alignment
                 corr = self.m3.update(rotate_heading(al.cos_col, al.sin_col, q6), gyr, acc,
                                       valid)
+                if self.m3.sample_mount is not self.mount:
+                    self.mount = self.m3.sample_mount
+                    self._mount_right = _right_matrices(self.mount)
                 q3 = self._mounted(rotate_heading_by(chain_headings(corr), q6))
             else:
                 self.m3.track(gyr, valid)
@@ -321,9 +324,14 @@ class FusionStage:
                 self._m3_start(ev, out.quat6d[k], a[k])
                 al = self.alignment
                 qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d)
-                corr = self.m3.batch(qa, g, a, out.valid, start=k)
-                q3[k:] = self._mounted(rotate_heading_by(chain_headings(corr),
-                                                         out.quat6d[k:]))
+                mounts: list = []
+                corr = self.m3.batch(qa, g, a, out.valid, start=k, mounts=mounts)
+                q3[k:] = rotate_heading_by(chain_headings(corr), out.quat6d[k:])
+                ends = [r for r, _ in mounts[1:]] + [n - k]
+                for (r0, mount), r1 in zip(mounts, ends):
+                    self.mount = mount
+                    self._mount_right = _right_matrices(mount)
+                    q3[k + r0:k + r1] = self._mounted(q3[k + r0:k + r1])
         return FusionBatch(out, events, q3)
 
 

@@ -119,22 +119,71 @@ def test_mounting_heading_misalignment_is_found():
         assert err[:, i].max() < 0.7, seg                  # and is corrected
 
 
-def test_fixed_mount_joints_keep_the_calibrated_mounting():
-    """``fixed_mount_joints``: the child keeps its calibrated mounting (no rotation of its
-    frame) and its heading correction is Delta - b; the constraint then takes the
-    misalignment for a heading offset (what M3 did before b turned the frame): the
-    MCP's no-axial-rotation fit turns F3p by about the misalignment."""
-    model, q = scene(n=12000)
-    qq = misalign(q, {'F3p': 7.0}, 40)
-    hcs = []
-    d = run(model, qq, params=M3Params(fixed_mount_joints=('F3_mcp',)), hc_out=hcs)
-    hc = hcs[0]
-    j = NAMES.index('F3_mcp')
-    np.testing.assert_allclose(hc.mount[SEG_INDEX['F3p']], hc.mount0[SEG_INDEX['F3p']], atol=1e-15)
-    assert d[-1, j] == pytest.approx(np.degrees(hc.delta[j] - hc.bias[j]), abs=1e-9)
-    assert d[-1, j] == pytest.approx(7.0, abs=1.5)
-    with pytest.raises(ValueError, match='unknown joint'):
-        HeadingCorrector(model, RATE, M3Params(fixed_mount_joints=('F3_mpc',)))
+def _imu_scene(n=9000, seed=4):
+    """Segment orientations (n, 17, 4) and physically consistent rates and specific forces
+    of IMUs at the model's IMU positions (no misalignment), while the whole hand moves
+    and translates (0.15 m at 0.5-0.9 Hz: horizontal accelerations of 1-3 m/s^2)."""
+    from handtrack_ros.core.model import SEGMENTS
+    from handtrack_ros.sim.sensors import gyro_from_quats
+    rng = np.random.default_rng(seed)
+    model = load_subject()
+    ang = joint_trajectories(model, n + 2, rng)
+    tt = np.arange(n + 2) / RATE
+    wrot = np.array([rz(0.8 * np.sin(0.3 * a)) @ rx(0.4 * np.sin(0.7 * a))
+                     @ ry(0.3 * np.sin(0.5 * a)) for a in tt])
+    wpos = 0.15 * np.stack([np.sin(2 * np.pi * 0.7 * tt), np.sin(2 * np.pi * 0.5 * tt + 1.0),
+                            0.3 * np.sin(2 * np.pi * 0.9 * tt)], -1)
+    s_ = model.sign
+    R = np.zeros((n + 2, 17, 3, 3))
+    p = np.zeros((n + 2, 17, 3))
+    for i in range(n + 2):
+        Rs = {'forearm': np.eye(3)}
+        Ps = {'forearm': np.zeros(3)}
+        for j, jt in enumerate(JOINTS):
+            z, x, y = ang[i, j]
+            origin = Ps[jt.parent]
+            if jt.parent == 'hand':
+                origin = origin + Rs[jt.parent] @ model.base_offset[jt.child[:2]]
+            Rs[jt.child] = Rs[jt.parent] @ rz(z) @ rx(x) @ ry(y)
+            Ps[jt.child] = origin + Rs[jt.child] @ np.array([0.0, s_ * model.lengths[jt.child],
+                                                            0.0])
+        for k, seg in enumerate(SEGMENTS):
+            R[i, k] = wrot[i] @ Rs[seg]
+            p[i, k] = wpos[i] + wrot[i] @ (Ps[seg] + Rs[seg] @ model.imu_offset[seg])
+    q = qfrom_matrix(R)
+    acc_w = (p[2:] - 2 * p[1:-1] + p[:-2]) * RATE ** 2
+    acc_w[..., 2] += 9.81
+    acc = np.einsum('nkji,nkj->nki', R[1:-1], acc_w)             # R^T (a + g)
+    gyr = gyro_from_quats(q[:-1], 1.0 / RATE)[:n]                # (q_{k-1}, q_k] rates
+    return model, q[1:-1], gyr, acc
+
+
+@pytest.mark.parametrize('errors', [False, True])
+def test_joint_centre_acceleration_converges_to_known_offset(errors):
+    """Thumb CMC (3 DoF: only the joint-centre acceleration constraint): the F1p IMU's
+    heading drifts by 8 deg; the estimate converges to it, also with accelerometer biases
+    of 0.1 m/s^2 per axis and every lever arm 2 cm off (``errors``)."""
+    model, q, gyr, acc = _imu_scene()
+    n = len(q)
+    qq = corrupt(q, {'F1p': 8.0}, ramp=1500)
+    params = M3Params(drift=0.03)
+    if errors:
+        rng = np.random.default_rng(8)
+        acc = acc + rng.choice([-0.1, 0.1], size=(1, 17, 3))
+        params = M3Params(drift=0.03, lever_arm_error=0.02, lever_arm_seed=3)
+    hc = HeadingCorrector(model, RATE, params)
+    for k in range(40):
+        hc.track(gyr[k], np.ones(17, dtype=bool))
+    hc.on_initial_pose(qq[40], np.array([1.0, 0, 0, 0]))
+    d = np.degrees(hc.batch(qq, gyr, acc, np.ones((n, 17), dtype=bool), start=40))
+    j = NAMES.index('F1_cmc')
+    assert d[-1, j] == pytest.approx(-8.0, abs=1.5 if errors else 0.7)
+    assert abs(d[-1, NAMES.index('F2_mcp')]) < 1.0      # a joint without an offset
+    # the rotational constraints do not reach the CMC: without this one it stays put
+    hc = HeadingCorrector(model, RATE, M3Params(drift=0.03, acc_joints=()))
+    hc.on_initial_pose(qq[40], np.array([1.0, 0, 0, 0]))
+    d = hc.batch(qq, gyr, acc, np.ones((n, 17), dtype=bool), start=40)
+    assert np.abs(d[:, j]).max() == 0.0
 
 
 def test_no_motion_no_update():

@@ -78,9 +78,9 @@ class M3Params:
     measure_rate: float = 100.0
     sigma_hinge: float = 0.08      # rad, model error of the hinge-axis constraint
     sigma_2dof: float = 0.08       # rad, model error of the no-axial-rotation constraint
-    sigma_acc: float = 0.4         # m/s^2, error of the joint-centre accelerations
+    sigma_acc: float = 0.2         # m/s^2, error of the joint-centre accelerations
     min_rate: float = 0.3          # rad/s, joint motion needed for rotational constraints
-    min_acc: float = 0.8           # m/s^2, horizontal joint-centre acceleration needed
+    min_acc: float = 0.3           # m/s^2, horizontal joint-centre acceleration needed
     min_excursion: float = 0.15    # rad, a segment must turn this far within a window
     min_horizontal: float = 0.2    # min horizontal share of a hinge axis / 2-DoF slope
     correlated: float = 20.0       # measured samples per effectively independent one
@@ -90,10 +90,10 @@ class M3Params:
     # rad, prior std of the heading part of each IMU's mounting misalignment relative to
     # its parent (what the initial pose cannot show; see HeadingCorrector)
     mount_heading_prior: float = 0.2
-    # joints whose child keeps the mounting calibration's heading (b is then only the
-    # offset of the acceleration constraint: the output heading is Delta - b, no rotation
-    # of the segment frame)
-    fixed_mount_joints: tuple = ()
+    # robustness studies only: every lever arm to a joint centre is off by this length (m)
+    # in a random direction (seeded by lever_arm_seed), as a wrong hand model would be
+    lever_arm_error: float = 0.0
+    lever_arm_seed: int = 0
     # Mounting calibration at the initial pose (see mounting_calibration): each finger
     # IMU's rotation relative to its segment is taken such that, in the initial pose, the
     # segment has exactly its known orientation relative to the hand
@@ -196,13 +196,11 @@ class HeadingCorrector:
         self.span = self.W * self.d                                 # samples per window
         self.sub = max(1, min(self.W, 50))      # measured samples taken together (update)
         names = [j.name for j in JOINTS]
-        for n in (tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints)
-                  + tuple(self.p.fixed_mount_joints)):
+        for n in tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints):
             if n not in names:
                 raise ValueError(f'M3Params: unknown joint {n!r}')
         self.accj = np.array([n in self.p.acc_joints for n in names])
         self.rot2 = TWO_DOF & np.array([n in self.p.two_dof_joints for n in names])
-        self.bodyj = ~np.array([n in self.p.fixed_mount_joints for n in names])
         # lever arms from each IMU to the joint centre, in the IMU (= segment) frames
         imu = model.imu_offset
         r_par = np.zeros((NJ, 3))
@@ -217,6 +215,11 @@ class HeadingCorrector:
                 centre_parent = np.zeros(3)                        # distal end of parent
             r_par[j] = centre_parent - imu[jt.parent]
             r_chi[j] = centre_child - imu[jt.child]
+        if self.p.lever_arm_error > 0:
+            rng = np.random.default_rng(self.p.lever_arm_seed)
+            for r in (r_par, r_chi):
+                e = rng.normal(size=r.shape)
+                r += self.p.lever_arm_error * e / np.linalg.norm(e, axis=-1, keepdims=True)
         self.r_par = r_par
         self.r_chi = r_chi
         self._acc_idx = np.flatnonzero(self.accj)
@@ -291,9 +294,8 @@ class HeadingCorrector:
         """``c = c0 ⊗ rot(n, -beta)`` per segment, beta = b summed along the chain (a new
         array: what was handed out for earlier samples stays as it was)."""
         beta = np.zeros(NSEG_ALL)
-        b = np.where(self.bodyj, self.bias, 0.0)
         for j in _CHAIN_ORDER:                  # parents first
-            beta[CHILD[j]] = beta[PARENT[j]] + b[j]
+            beta[CHILD[j]] = beta[PARENT[j]] + self.bias[j]
         self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -beta))
 
     def _pairs(self, qa: np.ndarray, wcs: np.ndarray, mounted: bool = False):
@@ -317,10 +319,7 @@ class HeadingCorrector:
         q_imu = qa
         qa = qmul(qa, self.mount)                   # IMU -> segment frames
         qp, qc = self._pairs(qa, self.wcs, mounted=True)
-        # the rotational constraints see Delta - b where the mounting is kept
-        fixed = ~self.bodyj
-        d_rot = np.where(fixed, delta - self.bias, delta)
-        cz, sz = np.cos(d_rot), np.sin(d_rot)
+        cz, sz = np.cos(delta), np.sin(delta)
 
         def rz(v):  # rotate horizontal parts (..., 16, 2) by Delta (16,)
             return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1]],
@@ -347,7 +346,7 @@ class HeadingCorrector:
         f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
         J = np.sum(u * v, -1)
         m = cross(N, v3)
-        Jb = np.where(fixed, -J, -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0]))
+        Jb = -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0])
         mag = np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1)
         use = ok & moving & HINGE & (J > p.min_horizontal ** 2) & (mag > p.min_horizontal ** 2)
         w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
@@ -355,7 +354,7 @@ class HeadingCorrector:
         b3 = v3        # the same child axis array: hinges use z, 2-DoF joints x (axis_c)
         f2 = np.sum(a * b3, -1)
         J2 = -a[..., 0] * b3[..., 1] + a[..., 1] * b3[..., 0]
-        J2b = np.where(fixed, -J2, -np.sum(a * m, -1))
+        J2b = -np.sum(a * m, -1)
         use2 = ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
         w2 = np.where(use2, 1.0 / p.sigma_2dof ** 2, 0.0)
         fr = np.where(use, f, np.where(use2, f2, 0.0))
@@ -382,7 +381,7 @@ class HeadingCorrector:
             ac = self._centre_acc(acc[:, jc], gyr[:, jc], dgyr[:, jc], self.r_chi_imu[ja])
             u = qrotate(q_imu[:, jp], ap)[..., :2]
             vc = qrotate(q_imu[:, jc], ac)[..., :2]
-            ca, sa = np.cos(delta[ja]), np.sin(delta[ja])
+            ca, sa = cz[ja], sz[ja]
             v = np.stack([ca * vc[..., 0] - sa * vc[..., 1], sa * vc[..., 0] + ca * vc[..., 1]],
                          -1)
             fa = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
@@ -469,11 +468,6 @@ class HeadingCorrector:
         if inform.any():
             self._renew_mount()
 
-    def heading(self) -> np.ndarray:
-        """The heading correction applied to the child (16,): Delta, or Delta - b where
-        the mounting is kept."""
-        return np.where(self.bodyj, self.delta, self.delta - self.bias)
-
     # ---------------------------------------------------------------- streaming
     def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
                valid: np.ndarray) -> np.ndarray:
@@ -484,7 +478,7 @@ class HeadingCorrector:
         sample's contribution depends only on it, the rate d samples before and the
         correction, so measured samples are buffered and taken ``sub`` at a time (the same
         vectorised code and blocks as batch, a fraction of the cost)."""
-        out = self.heading()
+        out = self.delta.copy()
         self.sample_mount = self.mount
         prev = self._push(gyr, valid)
         if not self.active:
@@ -540,7 +534,7 @@ class HeadingCorrector:
             mounts.append((0, self.mount))
         for a in range(start, n, self.span):
             b = min(n, a + self.span)
-            out[a - start:b - start] = self.heading()
+            out[a - start:b - start] = self.delta
             if mounts is not None and mounts[-1][1] is not self.mount:
                 mounts.append((a - start, self.mount))
             if b - a == self.span:

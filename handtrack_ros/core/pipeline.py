@@ -231,7 +231,13 @@ class FusionStage:
             else:
                 self.mount = np.tile(IDENTITY, (NSEG, 1))
             self._mount_right = _right_matrices(self.mount)
-            self.m3.on_initial_pose(qa, al.wcs, self.mount)
+            # the wrist's parent frame: the forearm IMU turned so that it is the calibrated
+            # hand frame at the initial pose (as the solver's alignment of the M3
+            # orientations makes it), not the hand IMU's own frame
+            seg = qmul(qa, self.mount)
+            wcs = (qmul(qconj(seg[FOREARM]), seg[HAND]) if np.isfinite(seg[FOREARM, 0])
+                   else al.wcs)
+            self.m3.on_initial_pose(qa, wcs, self.mount)
 
     def _mounted(self, q: np.ndarray) -> np.ndarray:
         """``q ⊗ c`` for orientations (..., 17, 4) (one matrix product per segment)."""

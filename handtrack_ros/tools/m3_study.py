@@ -38,15 +38,20 @@ ROWS = METHODS + ('M3-nc',)
 FINGERS3 = ('F1', 'F2', 'F3')
 
 
-def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0) -> Session:
+def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0,
+             acc_bias: float | None = None) -> Session:
     from ..io.npz import load_npz, save_npz
+    from ..sim.sensors import SensorParams
     from ..sim.virtual_hand import simulate
     if cache is not None:
         tag = f'_pose{pose_sd:g}' if pose_sd else ''
+        tag += f'_accb{acc_bias:g}' if acc_bias is not None else ''
         p = cache / f'long_{minutes:g}min_s{seed}{tag}.npz'
         if p.exists():
             return load_npz(p)
-    s = simulate('LONG', seed=seed, duration=minutes * 60.0, pose_sd_deg=pose_sd)
+    sensors = None if acc_bias is None else SensorParams(acc_bias_max=acc_bias)
+    s = simulate('LONG', seed=seed, duration=minutes * 60.0, pose_sd_deg=pose_sd,
+                 sensors=sensors)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
         save_npz(s, p)
@@ -58,11 +63,13 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else float('nan')
 
 
-def study(session: Session, window: float) -> dict:
+def study(session: Session, window: float, lever_error: float = 0.0) -> dict:
     model = subject_from_dict(session.subject)
-    res = run_batch(session.imu, model, METHODS, ipa_window=session.initial_pose)
+    kw = dict(lever_arm_error=lever_error)
+    res = run_batch(session.imu, model, METHODS, ipa_window=session.initial_pose,
+                    m3_params=M3Params(**kw))
     res['M3-nc'] = run_batch(session.imu, model, ('M3',), ipa_window=session.initial_pose,
-                             m3_params=M3Params(mounting_calibration=False))['M3']
+                             m3_params=M3Params(mounting_calibration=False, **kw))['M3']
     t = session.imu.t
     truth = session.truth.fingertips
     out = {'windows': {}, 'rests': {}}
@@ -97,15 +104,25 @@ def main(argv: list[str] | None = None) -> int:
                     help='folder to keep/reuse the simulated sessions (.npz)')
     ap.add_argument('--pose-sd', type=float, default=0.0, metavar='DEG',
                     help='initial pose held within N(0, DEG) per joint angle (default 0)')
+    ap.add_argument('--acc-bias', type=float, default=None, metavar='M_S2',
+                    help='accelerometer bias per axis uniform within +-M_S2 (default: the '
+                    'simulator\'s 0.05)')
+    ap.add_argument('--lever-error', type=float, default=0.0, metavar='M',
+                    help='M3\'s lever arms to the joint centres off by M metres each, in '
+                    'random directions (robustness; default 0)')
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(',') if s.strip()]
     print(f'fingertip RMSE vs truth per {args.window:g} s window, cm (F1/F2/F3/F4/F5); '
-          f'initial pose held within {args.pose_sd:g} deg')
+          f'initial pose held within {args.pose_sd:g} deg'
+          + (f'; accelerometer bias within +-{args.acc_bias:g} m/s^2 per axis'
+             if args.acc_bias is not None else '')
+          + (f'; M3 lever arms off by {100 * args.lever_error:g} cm'
+             if args.lever_error else ''))
     drift = []
     worst = {m: [] for m in ROWS}
     for seed in seeds:
-        s = _session(seed, args.minutes, args.cache, args.pose_sd)
-        r = study(s, args.window)
+        s = _session(seed, args.minutes, args.cache, args.pose_sd, args.acc_bias)
+        r = study(s, args.window, args.lever_error)
         print(f'\nseed {seed} ({s.meta.get("name", "")}, {len(s.imu) / s.imu.rate / 60:.1f} min)')
         nwin = len(r['windows']['M2'])
         span = len(s.imu) / s.imu.rate

@@ -31,16 +31,19 @@ Before that, the initial pose calibrates each finger IMU's mounting rotation
 (:func:`mounting_calibration`: the segment must have its known orientation relative to
 the hand there; the hand IMU's tilt comes from gravity when the hand lies flat), so that
 the joint axes are the segments' axes; the child axes are the parent's mapped through the
-relative orientation measured there. The correction's reference is the alignment, not
-the IMU's unknowable true heading.
+relative orientation measured there. What the initial pose cannot show is the heading part
+of each IMU's misalignment (about the axis that was vertical there): per joint, the state
+is (Delta, b), b that heading part, which turns the child's frame about that axis (see
+:class:`HeadingCorrector`). The correction's reference is the alignment, not the IMU's
+unknowable true heading.
 
 Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the
 joint must move / the joint centre must accelerate), accumulated over windows of
-``window`` seconds into a Gauss-Newton step with its information, and a Kalman filter
-per joint (random-walk model of the heading drift) takes the step only when the window
-is informative enough. A hand held still gets no updates and keeps its estimate. The
-correction found in a window applies from the next sample on, in batch exactly as in
-streaming.
+``window`` seconds into Gauss-Newton information and gradient, and a Kalman filter per
+joint in information form (random-walk model of the heading drift Delta - b) takes them
+only when the window is informative enough. A hand held still gets no updates and keeps
+its estimate. The correction found in a window applies from the next sample on, in batch
+exactly as in streaming.
 """
 from __future__ import annotations
 

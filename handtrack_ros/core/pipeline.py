@@ -174,9 +174,10 @@ class FusionStage:
     M3's heading correction (:mod:`.m3`), which needs the raw rates and so lives here: it
     replaces the magnetometer's heading correction by one from the joint constraints and
     gives a third set of orientations, ``q_m3 = qz(h) ⊗ q6 ⊗ c`` with per-segment
-    headings h accumulated along the chain and the mounting calibration c of the initial
-    pose (:func:`.m3.mounting_calibration`; identity if switched off in M3Params;
-    ``m3=False`` switches M3 off).
+    headings h accumulated along the chain and the segment mounting c: the calibration of
+    the initial pose (:func:`.m3.mounting_calibration`; identity if switched off in
+    M3Params) turned by the heading part of the misalignment M3 finds, renewed after each
+    informative window (``m3=False`` switches M3 off).
 
 ``ipa_window``: (t_start, t_end) of a known initial pose in session time, which then
     replaces detection (the event fires at the last sample with t <= t_end).

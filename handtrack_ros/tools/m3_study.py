@@ -17,8 +17,13 @@ N(0, DEG) per joint angle (see ``sim.virtual_hand.initial_pose_deviation``).
 
 M3's computational cost is reported by ``handtrack-bench-core``.
 
+``--acc-bias M_S2`` simulates accelerometer biases within ±M_S2 per axis (default the
+simulator's 0.05) and ``--lever-error M`` puts every lever arm of M3's joint-centre
+acceleration constraint M metres off in a random direction: the robustness the constraint
+needs.
+
 Usage: ``python -m handtrack_ros.tools.m3_study [--seeds 0,1,2,3] [--minutes 20]
-[--window 300] [--cache DIR] [--pose-sd DEG]``
+[--window 300] [--cache DIR] [--pose-sd DEG] [--acc-bias M_S2] [--lever-error M]``
 """
 from __future__ import annotations
 

@@ -290,3 +290,26 @@ def test_mounting_calibration_removes_finger_imu_misalignment():
     np.testing.assert_array_equal(c2[SEG_INDEX['F3m']], [1.0, 0, 0, 0])
     np.testing.assert_allclose(c2[SEG_INDEX['F2m']], c[SEG_INDEX['F2m']], atol=1e-15)
     assert np.degrees(2 * np.arccos(min(1.0, abs(c[SEG_INDEX['F2m'], 0])))) > 4.9
+
+
+def test_wrist_parent_frame_is_the_calibrated_hand_at_the_initial_pose():
+    """The wrist's parent frame (forearm IMU ⊗ wcs) equals the calibrated hand frame at
+    the initial pose, as the solver's alignment of the M3 orientations makes it, and not
+    the hand IMU's own frame (its 5-10 deg misalignment would tilt the flexion axis)."""
+    from handtrack_ros.core.model import subject_from_dict
+    from handtrack_ros.core.pipeline import FusionStage, rotate_heading
+    from handtrack_ros.sim.virtual_hand import simulate
+    s = simulate('A-F2', seed=0)
+    model = subject_from_dict(s.subject)
+    fs = FusionStage(model, s.imu.rate, ipa_window=s.initial_pose)
+    fb = fs.batch(s.imu)
+    k = fb.events[0].index
+    al = fs.alignment
+    qa = rotate_heading(al.cos_col, al.sin_col, fb.out.quat6d[k])
+    seg = qmul(qa, fs.m3.mount0)
+    fa, hd = SEG_INDEX['forearm'], SEG_INDEX['hand']
+    parent = qmul(seg[fa], fs.m3.wcs)
+    assert np.degrees(qangle(qmul(qconj(parent), seg[hd])[None]))[0] < 1e-6
+    # the hand IMU's own frame is what the alignment's WCS gives: degrees away here
+    imu_frame = qmul(qa[fa], al.wcs)
+    assert np.degrees(qangle(qmul(qconj(imu_frame), seg[hd])[None]))[0] > 2.0

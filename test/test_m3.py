@@ -179,11 +179,14 @@ def test_joint_centre_acceleration_converges_to_known_offset(errors):
     j = NAMES.index('F1_cmc')
     assert d[-1, j] == pytest.approx(-8.0, abs=1.5 if errors else 0.7)
     assert abs(d[-1, NAMES.index('F2_mcp')]) < 1.0      # a joint without an offset
-    # the rotational constraints do not reach the CMC: without this one it stays put
+    # the rotational constraints do not reach the CMC: without this one its drift
+    # estimate (Delta - b) stays put, and Delta only follows F1p's beta (< 2 deg, far
+    # from the 8 deg drift)
     hc = HeadingCorrector(model, RATE, M3Params(drift=0.03, acc_joints=()))
     hc.on_initial_pose(qq[40], np.array([1.0, 0, 0, 0]))
-    d = hc.batch(qq, gyr, acc, np.ones((n, 17), dtype=bool), start=40)
-    assert np.abs(d[:, j]).max() == 0.0
+    d = np.degrees(hc.batch(qq, gyr, acc, np.ones((n, 17), dtype=bool), start=40))
+    assert abs(d[-1, j] - np.degrees(hc.bias[j])) < 0.05
+    assert np.abs(d[:, j]).max() < 2.0
 
 
 def test_no_motion_no_update():

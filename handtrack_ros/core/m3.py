@@ -231,7 +231,7 @@ class HeadingCorrector:
 
     def reset(self) -> None:
         self.delta = np.zeros(NJ)
-        self.bias = np.zeros(NJ)          # heading part of the mounting misalignment
+        self.beta = np.zeros(NSEG_ALL)    # heading part of each IMU's mounting misalignment
         self.P = self._p0()
         self.active = False
         self.axis_p = np.tile(EZ, (NJ, 1))       # parent-frame axis (hinge axis / flexion)
@@ -270,6 +270,8 @@ class HeadingCorrector:
         self.n_c = self.n_seg[CHILD]
         self.wcs = wcs
         qp, qc = self._pairs(qa[None], wcs)
+        n_p = qrotate(qconj(qp[0]), EZ)            # parent frames' vertical there
+        self.n_p = np.where(np.isfinite(n_p), n_p, EZ)
         rel = qmul(qconj(qp[0]), qc[0])
         xp = np.tile(EX, (NJ, 1))
         z = np.tile(EZ, (NJ, 1))
@@ -278,28 +280,34 @@ class HeadingCorrector:
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
         self.delta = np.zeros(NJ)
-        self.bias = np.zeros(NJ)
+        self.beta = np.zeros(NSEG_ALL)
         self.P = self._p0()
         self._n = 0
         self.active = True
         self.wcs = wcs
 
+    @property
+    def bias(self) -> np.ndarray:
+        """b per joint (16,): the child's heading misalignment relative to the parent's."""
+        return self.beta[CHILD] - self.beta[PARENT]
+
     def _p0(self) -> np.ndarray:
-        """Initial covariance of (Delta, b) per joint: Delta - b (the drift) is zero at
-        the initial pose; b, and so Delta, is unknown within the mounting prior."""
+        """Initial covariance of x = (Delta (16), beta (17)): every IMU's heading
+        misalignment beta independent within the mounting prior; Delta_j = beta_child -
+        beta_parent + drift, the drift zero at the initial pose."""
         s2 = self.p.mount_heading_prior ** 2
-        P = np.zeros((NJ, 2, 2))
-        P[:] = s2
-        P[:, 0, 0] += 1e-6
+        M = _M_CHAIN
+        P = np.zeros((NX, NX))
+        P[:NJ, :NJ] = s2 * (M @ M.T) + 1e-6 * np.eye(NJ)
+        P[:NJ, NJ:] = s2 * M
+        P[NJ:, :NJ] = s2 * M.T
+        P[NJ:, NJ:] = s2 * np.eye(NSEG_ALL)
         return P
 
     def _renew_mount(self) -> None:
-        """``c = c0 ⊗ rot(n, -beta)`` per segment, beta = b summed along the chain (a new
-        array: what was handed out for earlier samples stays as it was)."""
-        beta = np.zeros(NSEG_ALL)
-        for j in _CHAIN_ORDER:                  # parents first
-            beta[CHILD[j]] = beta[PARENT[j]] + self.bias[j]
-        self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -beta))
+        """``c = c0 ⊗ rot(n, -beta)`` per segment (a new array: what was handed out for
+        earlier samples stays as it was)."""
+        self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -self.beta))
 
     def _pairs(self, qa: np.ndarray, wcs: np.ndarray, mounted: bool = False):
         """(parent, child) segment orientations per joint of IMU orientations qa (of
@@ -336,11 +344,13 @@ class HeadingCorrector:
         gc = gyr[:, CHILD]
         moving = (np.linalg.norm(gp, axis=-1) + np.linalg.norm(gc, axis=-1)) > p.min_rate
         ok = valid[:, PARENT] & valid[:, CHILD] & np.isfinite(qp[..., 0]) & np.isfinite(qc[..., 0])
-        A = np.zeros((NJ, 3))
-        B = np.zeros((NJ, 2))
+        A = np.zeros((NJ, 3, 3))
+        B = np.zeros((NJ, 3))
         # the child's axis that was vertical at the initial pose: a change of b turns the
         # child's vectors v about it (dv/db = -N x v), a change of Delta about the vertical
         N = glob(self.n_c)
+        # ... and a change of the parent's beta turns its vectors a: da/dbeta_p = -N_p x a
+        Np = qrotate(qp, self.n_p)
         # hinge axis: the parent's vs the calibrated child axis
         a = qrotate(qp, self.axis_p)
         u = a[..., :2]
@@ -349,7 +359,9 @@ class HeadingCorrector:
         f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
         J = np.sum(u * v, -1)
         m = cross(N, v3)
+        mp = cross(Np, a)
         Jb = -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0])
+        Jp = -(mp[..., 0] * v[..., 1] - mp[..., 1] * v[..., 0])
         mag = np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1)
         use = ok & moving & HINGE & (J > p.min_horizontal ** 2) & (mag > p.min_horizontal ** 2)
         w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
@@ -358,17 +370,17 @@ class HeadingCorrector:
         f2 = np.sum(a * b3, -1)
         J2 = -a[..., 0] * b3[..., 1] + a[..., 1] * b3[..., 0]
         J2b = -np.sum(a * m, -1)
+        J2p = -np.sum(mp * b3, -1)
         use2 = ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
         w2 = np.where(use2, 1.0 / p.sigma_2dof ** 2, 0.0)
         fr = np.where(use, f, np.where(use2, f2, 0.0))
         Jr = np.where(use, J, np.where(use2, J2, 0.0))
         Jbr = np.where(use, Jb, np.where(use2, J2b, 0.0))
+        Jpr = np.where(use, Jp, np.where(use2, J2p, 0.0))
         wr = w + w2
-        A[:, 0] = np.sum(wr * Jr * Jr, 0)
-        A[:, 1] = np.sum(wr * Jr * Jbr, 0)
-        A[:, 2] = np.sum(wr * Jbr * Jbr, 0)
-        B[:, 0] = np.sum(wr * Jr * fr, 0)
-        B[:, 1] = np.sum(wr * Jbr * fr, 0)
+        g = np.stack([Jr, Jbr, Jpr], -1)                   # d f / d(Delta, beta_c, beta_p)
+        A[...] = np.einsum('nj,nja,njb->jab', wr, g, g)
+        B[...] = np.einsum('nj,nja,nj->ja', wr, g, fr)
         # joint-centre acceleration (wrist, thumb CMC)
         Aa = np.zeros(NJ)
         Ba = np.zeros(NJ)
@@ -431,7 +443,7 @@ class HeadingCorrector:
         a hand held still, with or without tremor, then leaves the estimate alone."""
         if self.W > 1 and self.p.min_excursion > 0:
             still = ~(ex > self.p.min_excursion)
-            A, B = np.where(still[:, None], 0.0, A), np.where(still[:, None], 0.0, B)
+            A, B = np.where(still[:, None, None], 0.0, A), np.where(still[:, None], 0.0, B)
             Aa, Ba = np.where(still, 0.0, Aa), np.where(still, 0.0, Ba)
         self._kalman(A, B, Aa, Ba)
 
@@ -440,36 +452,41 @@ class HeadingCorrector:
         return acc + cross(dw, r) + cross(w, cross(w, r))
 
     def _kalman(self, A, B, Aa, Ba) -> None:
-        """Kalman step per joint on x = (Delta, b), P (16, 2, 2), in information form.
+        """Kalman step on x = (Delta (16), beta (17)), P (33, 33), in information form.
 
-        The drift (a random walk of Delta - b) is the process noise; a window's
-        Gauss-Newton information ``Y`` and gradient ``y`` (taken at the current x, each
-        measured sample counting ``1 / correlated``) update ``P = (P^-1 + Y)^-1``,
-        ``x -= P y``. A window is used only if its information on Delta exceeds
-        ``min_information``, and a step is at most ``max_step`` per component."""
+        The drift (a random walk of each Delta about beta_child - beta_parent) is the
+        process noise; a window's Gauss-Newton information ``Y`` and gradient ``y`` (taken
+        at the current x, each measured sample counting ``1 / correlated``; per joint on
+        (Delta_j, beta_child, beta_parent), the acceleration constraint on Delta_j only)
+        update ``P = (P^-1 + Y)^-1``, ``x -= P y``. A joint's window is used only if its
+        information on Delta exceeds ``min_information``; a step is at most ``max_step``
+        per component."""
         p = self.p
         P = self.P.copy()
-        P[:, 0, 0] += p.drift ** 2 * (self.span / self.rate)
+        P[_DIAG_D, _DIAG_D] += p.drift ** 2 * (self.span / self.rate)
         c = 1.0 / p.correlated
-        ok_r = A[:, 0] > p.min_information
+        ok_r = A[:, 0, 0] > p.min_information
         ok_a = Aa > p.min_information
-        Y = np.zeros((NJ, 2, 2))
-        y = np.zeros((NJ, 2))
-        Y[:, 0, 0] = c * (np.where(ok_r, A[:, 0], 0.0) + np.where(ok_a, Aa, 0.0))
-        Y[:, 0, 1] = Y[:, 1, 0] = c * np.where(ok_r, A[:, 1], 0.0)
-        Y[:, 1, 1] = c * np.where(ok_r, A[:, 2], 0.0)
-        y[:, 0] = c * (np.where(ok_r, B[:, 0], 0.0) + np.where(ok_a, Ba, 0.0))
-        y[:, 1] = c * np.where(ok_r, B[:, 1], 0.0)
         inform = ok_r | ok_a
-        Pn = _inv2(_inv2(P) + Y)
-        dx = np.clip(-np.einsum('jab,jb->ja', Pn, y), -p.max_step, p.max_step)
-        dx[~inform] = 0.0
-        self.P = np.where(inform[:, None, None], Pn, P)
-        self.delta = self.delta + dx[:, 0]
-        self.bias = self.bias + dx[:, 1]
         self.informative = inform
-        if inform.any():
-            self._renew_mount()
+        if not inform.any():
+            self.P = P
+            return
+        Aj = c * np.where(ok_r[:, None, None], A, 0.0)
+        Aj[:, 0, 0] += c * np.where(ok_a, Aa, 0.0)
+        Bj = c * np.where(ok_r[:, None], B, 0.0)
+        Bj[:, 0] += c * np.where(ok_a, Ba, 0.0)
+        Y = np.zeros((NX, NX))
+        np.add.at(Y, (_IDX[:, :, None], _IDX[:, None, :]), Aj)
+        y = np.zeros(NX)
+        np.add.at(y, _IDX, Bj)
+        Pn = np.linalg.inv(np.linalg.inv(P) + Y)
+        Pn = 0.5 * (Pn + Pn.T)
+        dx = np.clip(-Pn @ y, -p.max_step, p.max_step)
+        self.P = Pn
+        self.delta = self.delta + dx[:NJ]
+        self.beta = self.beta + dx[NJ:]
+        self._renew_mount()
 
     # ---------------------------------------------------------------- streaming
     def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
@@ -546,27 +563,9 @@ class HeadingCorrector:
         return out
 
 
-def _inv2(M: np.ndarray) -> np.ndarray:
-    """Inverses of 2x2 matrices (..., 2, 2)."""
-    a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
-    det = a * d - b * c
-    out = np.empty_like(M)
-    out[..., 0, 0] = d / det
-    out[..., 0, 1] = -b / det
-    out[..., 1, 0] = -c / det
-    out[..., 1, 1] = a / det
-    return out
-
-
-def _chain_order() -> np.ndarray:
-    """Joint indices with every joint after the joint of its parent segment."""
-    order, done = [], {SEG_INDEX['forearm']}
-    while len(order) < NJ:
-        for j in range(NJ):
-            if j not in order and PARENT[j] in done:
-                order.append(j)
-                done.add(CHILD[j])
-    return np.array(order)
-
-
-_CHAIN_ORDER = _chain_order()
+NX = NJ + NSEG_ALL                      # state: Delta per joint, beta per segment
+_M_CHAIN = np.zeros((NJ, NSEG_ALL))     # Delta_j = beta_child - beta_parent (+ drift)
+_M_CHAIN[np.arange(NJ), CHILD] = 1.0
+_M_CHAIN[np.arange(NJ), PARENT] = -1.0
+_IDX = np.stack([np.arange(NJ), NJ + CHILD, NJ + PARENT], -1)     # (16, 3) into x
+_DIAG_D = np.arange(NJ)

@@ -32,16 +32,16 @@ Before that, the initial pose calibrates each finger IMU's mounting rotation
 the hand there; the hand IMU's tilt comes from gravity when the hand lies flat), so that
 the joint axes are the segments' axes; the child axes are the parent's mapped through the
 relative orientation measured there. What the initial pose cannot show is the heading part
-of each IMU's misalignment (about the axis that was vertical there): per joint, the state
-is (Delta, b), b that heading part, which turns the child's frame about that axis (see
-:class:`HeadingCorrector`). The correction's reference is the alignment, not the IMU's
+of each IMU's misalignment (about the axis that was vertical there): it is estimated with
+the joint headings, one Kalman state per IMU, and turns the segment's frame about that
+axis (see :class:`HeadingCorrector`). The correction's reference is the alignment, not the IMU's
 unknowable true heading.
 
 Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the
 joint must move / the joint centre must accelerate), accumulated over windows of
-``window`` seconds into Gauss-Newton information and gradient, and a Kalman filter per
-joint in information form (random-walk model of the heading drift Delta - b) takes them
-only when the window is informative enough. A hand held still gets no updates and keeps
+``window`` seconds into Gauss-Newton information and gradient, and one Kalman filter in
+information form (random-walk model of the heading drift) takes them only when the window
+is informative enough. A hand held still gets no updates and keeps
 its estimate. The correction found in a window applies from the next sample on, in batch
 exactly as in streaming.
 """
@@ -90,8 +90,8 @@ class M3Params:
     min_information: float = 25.0  # 1/rad^2, a window below this is not used
     drift: float = 0.004           # rad/sqrt(s), random-walk density of the heading drift
     max_step: float = 0.1          # rad, largest step one window may propose
-    # rad, prior std of the heading part of each IMU's mounting misalignment relative to
-    # its parent (what the initial pose cannot show; see HeadingCorrector)
+    # rad, prior std of the heading part of each IMU's mounting misalignment (what the
+    # initial pose cannot show; see HeadingCorrector)
     mount_heading_prior: float = 0.2
     # robustness studies only: every lever arm to a joint centre is off by this length (m)
     # in a random direction (seeded by lever_arm_seed), as a wrong hand model would be
@@ -169,24 +169,31 @@ class HeadingCorrector:
     Works on the initial-pose-aligned magnetometer-free orientations of all 17 segments
     (the wrist's parent is the WCS-aligned forearm frame) and the raw gyro/acc.
 
-    State per joint j (parent p, child c), x_j = (Delta_j, b_j):
+    State, one Kalman filter for the whole hand, x = (Delta (16), beta (17)):
 
-    * ``Delta_j`` (``self.delta``): the child's heading relative to the parent's, applied
-      on the left (global vertical) of the child's orientation;
-    * ``b_j`` (``self.bias``): the heading part of the child IMU's mounting misalignment
-      relative to the parent's. The initial pose fixes each segment's full orientation, but
-      not how to split it between the 6D filter's heading (left) and the IMU's mounting
-      (right): the alignment takes it all as heading, so a misalignment about the axis that
-      was vertical there (5-10 deg IMUs: up to ~9 deg) stays in the segment's frame and
-      shows as soon as the segment turns away from that orientation (a hinge axis that
-      sweeps a cone, an abduction error of an MCP). The segment frame is therefore
-      ``qz(h_c) ⊗ q6_c ⊗ c0_c ⊗ rot(n_c, -beta_c)`` with ``c0`` the mounting calibration,
-      ``n_c`` the segment's axis that was vertical in the initial pose, ``h`` and ``beta``
-      the sums of ``Delta`` and ``b`` along the chain; both rotations cancel in the initial
-      pose, so ``Delta - b`` is the drift since then (zero at the initial pose, a random
-      walk), and ``b`` is constant. Every measurement that sees ``Delta`` teaches ``b`` as
-      long as the drift is known to be small (early on); the rotational constraints see
-      ``b`` directly whenever the segment has turned away from its initial orientation.
+    * ``Delta_j`` (``self.delta``): joint j's child heading relative to its parent's,
+      applied on the left (global vertical) of the child's orientation, accumulated along
+      the chain into per-segment headings h;
+    * ``beta_s`` (``self.beta``): the heading part of segment s's IMU mounting
+      misalignment. The initial pose fixes each segment's full orientation, but not how
+      to split it between the 6D filter's heading (left) and the IMU's mounting (right):
+      the alignment takes it all as heading, so a misalignment about the axis that was
+      vertical there (5-10 deg IMUs: up to ~9 deg) stays in the segment's frame and shows
+      as soon as the segment turns away from that orientation (a hinge axis that sweeps a
+      cone, an abduction error of an MCP). The segment frame is therefore
+      ``qz(h_s) ⊗ q6_s ⊗ c0_s ⊗ rot(n_s, -beta_s)`` with ``c0`` the mounting calibration
+      and ``n_s`` the segment's axis that was vertical in the initial pose (for the
+      forearm, whose frame is the wrist's parent, before the WCS constant).
+
+    Both rotations cancel in the initial pose, so ``Delta_j - (beta_child - beta_parent)``
+    is the drift since then (zero at the initial pose, a random walk) and beta is constant;
+    the betas are independent a priori (one per IMU, ``mount_heading_prior``). Every
+    measurement of Delta teaches the betas while the drift is known to be small (early
+    on); the rotational constraints see the child's and the parent's beta directly
+    whenever the segments have turned away from their initial orientation (dv/dbeta = -N
+    x v for a vector v of the segment, N the global direction of its n). A segment no
+    constraint reaches keeps its own prior (its frame does not inherit its parent's
+    correction). ``self.bias`` is b_j = beta_child - beta_parent per joint.
     """
 
     def __init__(self, model: HandModel, rate: float, params: M3Params | None = None):

@@ -56,7 +56,6 @@ from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
 
 __all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration']
 
-G = 9.81
 NJ = len(JOINTS)
 EZ = np.array([0.0, 0.0, 1.0])
 EX = np.array([1.0, 0.0, 0.0])
@@ -64,11 +63,16 @@ _KIND = np.array([len(j.axes) for j in JOINTS])
 HINGE = _KIND == 1
 TWO_DOF = _KIND == 2
 WRIST = np.array([j.name == 'wrist' for j in JOINTS])
-ACC_JOINTS = np.array([j.name in ('wrist', 'F1_cmc') for j in JOINTS])
 NSEG_ALL = len(SEGMENTS)
 FINGER_SEGMENTS_MASK = np.array([s_[:1] == 'F' for s_ in SEGMENTS])
 PARENT = np.array([SEG_INDEX[j.parent] for j in JOINTS])
 CHILD = np.array([SEG_INDEX[j.child] for j in JOINTS])
+NX = NJ + NSEG_ALL                      # state: Delta per joint, beta per segment
+_M_CHAIN = np.zeros((NJ, NSEG_ALL))     # Delta_j = beta_child - beta_parent (+ drift)
+_M_CHAIN[np.arange(NJ), CHILD] = 1.0
+_M_CHAIN[np.arange(NJ), PARENT] = -1.0
+_IDX = np.stack([np.arange(NJ), NJ + CHILD, NJ + PARENT], -1)     # (16, 3) into x
+_DIAG_D = np.arange(NJ)
 
 
 @dataclass
@@ -219,10 +223,8 @@ class HeadingCorrector:
             centre_child = -model.segment_translation(jt.child)   # proximal end of child
             if jt.parent == 'hand':
                 centre_parent = model.base_offset[jt.child[:2]]
-            elif jt.parent == 'forearm':
-                centre_parent = np.zeros(3)                        # forearm frame at wrist
-            else:
-                centre_parent = np.zeros(3)                        # distal end of parent
+            else:       # the forearm frame sits at the wrist, a phalanx's at its distal end
+                centre_parent = np.zeros(3)
             r_par[j] = centre_parent - imu[jt.parent]
             r_chi[j] = centre_child - imu[jt.child]
         if self.p.lever_arm_error > 0:
@@ -249,6 +251,11 @@ class HeadingCorrector:
         self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
         self.mount = self.mount0.copy()
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
+        # a streaming window's measured samples: orientations, rates, specific forces, the
+        # rates d samples before, validity
+        self._buf = (np.empty((self.W, 17, 4)), np.empty((self.W, 17, 3)),
+                     np.empty((self.W, 17, 3)), np.empty((self.W, 17, 3)),
+                     np.zeros((self.W, 17), dtype=bool))
         self._g = 0                                      # samples seen in all
         self.informative = np.zeros(NJ, dtype=bool)
 
@@ -291,7 +298,6 @@ class HeadingCorrector:
         self.P = self._p0()
         self._n = 0
         self.active = True
-        self.wcs = wcs
 
     @property
     def bias(self) -> np.ndarray:
@@ -329,10 +335,9 @@ class HeadingCorrector:
     # ---------------------------------------------------------------- measurements
     def _measure(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
         """Information and Gauss-Newton right-hand side per joint, summed over the
-        leading (time) axis of the inputs (n, ...): rotational constraints ``A`` (16, 3)
-        (the upper triangle of the 2x2 information of (Delta, b)) and ``B`` (16, 2),
-        the acceleration constraint (which sees Delta only) ``Aa``, ``Ba`` (16,), and the
-        excursion (16,)."""
+        leading (time) axis of the inputs (n, ...): rotational constraints ``A`` (16, 3, 3)
+        and ``B`` (16, 3) on (Delta_j, beta_child, beta_parent), the acceleration
+        constraint (which sees Delta_j only) ``Aa``, ``Ba`` (16,), and the excursion (16,)."""
         p = self.p
         q_imu = qa
         qa = qmul(qa, self.mount)                   # IMU -> segment frames
@@ -513,11 +518,7 @@ class HeadingCorrector:
         i = self._n
         if i % self.d == 0:
             j = i // self.d                         # measured sample in the window
-            if j == 0:
-                self._buf = (np.empty((self.W, 17, 4)), np.empty((self.W, 17, 3)),
-                             np.empty((self.W, 17, 3)), np.full((self.W, 17, 3), np.nan),
-                             np.zeros((self.W, 17), dtype=bool))
-            bq, bg, ba, bp, bv = self._buf
+            bq, bg, ba, bp, bv = self._buf      # every row is written before it is read
             bq[j], bg[j], ba[j], bv[j], bp[j] = qa, gyr, acc, valid, prev
             m = j + 1
             if m % self.sub == 0 or m == self.W:
@@ -568,11 +569,3 @@ class HeadingCorrector:
                 sel = slice(a, b, d)
                 self._measure_window(qa[sel], gyr[sel], acc[sel], prev[sel], valid[sel])
         return out
-
-
-NX = NJ + NSEG_ALL                      # state: Delta per joint, beta per segment
-_M_CHAIN = np.zeros((NJ, NSEG_ALL))     # Delta_j = beta_child - beta_parent (+ drift)
-_M_CHAIN[np.arange(NJ), CHILD] = 1.0
-_M_CHAIN[np.arange(NJ), PARENT] = -1.0
-_IDX = np.stack([np.arange(NJ), NJ + CHILD, NJ + PARENT], -1)     # (16, 3) into x
-_DIAG_D = np.arange(NJ)

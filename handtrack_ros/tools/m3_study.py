@@ -40,7 +40,6 @@ from ..core.session import Session
 
 METHODS = ('B', 'M1', 'M2', 'M3')
 ROWS = METHODS + ('M3-nc',)
-FINGERS3 = ('F1', 'F2', 'F3')
 
 
 def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0,

@@ -16,6 +16,7 @@ setup(
         ('share/' + package_name, ['package.xml']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/msg_defs', glob('msg_defs/*.msg')),
+        ('share/' + package_name + '/urdf', glob('urdf/*.urdf')),
     ],
     python_requires='>=3.10',
     install_requires=[
@@ -30,7 +31,8 @@ setup(
     extras_require={
         'ros': ROS,
         'plots': ['matplotlib>=3.7'],
-        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0'],
+        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0',
+                 'yourdfpy>=0.0.60'],
     },
     zip_safe=True,
     maintainer='handtrack_ros developers',
@@ -55,6 +57,7 @@ setup(
             'handtrack-bench-core = handtrack_ros.tools.bench_core:main',
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
+            'handtrack-urdf = handtrack_ros.tools.urdf:main',
         ],
     },
 )

@@ -186,3 +186,18 @@ def test_committed_default_is_current():
     ``handtrack-urdf config/subject_default.yaml -o urdf/hand_default.urdf``."""
     assert COMMITTED.read_text(encoding='utf-8') == hand_urdf(load_subject(
         ROOT / 'config' / 'subject_default.yaml'))
+
+
+def test_text_passes_as_one_yaml_string(tmp_path):
+    """``ros2 run robot_state_publisher robot_state_publisher --ros-args -p
+    robot_description:="$(cat FILE)"`` reads the file as a YAML value: it must stay one
+    string (no ': ' or ' #' outside attribute values) that is still the same URDF."""
+    yaml = pytest.importorskip('yaml')
+    model = load_subject(default_subject_path())
+    model.subject_id = 'odd: id # -- x'
+    text = hand_urdf(model, prefix='left/')
+    value = yaml.safe_load(text)
+    assert isinstance(value, str)
+    a, b = parse(text, tmp_path, 'a.urdf'), parse(value, tmp_path, 'b.urdf')
+    assert [j.name for j in a.robot.joints] == [j.name for j in b.robot.joints]
+    assert set(a.link_map) == set(b.link_map)

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
+import yourdfpy       # the test extra of setup.py: a maintained URDF parser with FK
 
 from handtrack_ros.core.constraints import JointConstraintTable, constrain, quat_from_euler_zxy
 from handtrack_ros.core.kinematics import Kinematics
@@ -14,8 +16,6 @@ from handtrack_ros.core.model import (DOF_NAMES, FINGER_SEGMENTS, FINGERS, JOINT
                                       default_subject_path, load_subject)
 from handtrack_ros.core.quaternion import dq_to_matrix, qnormalize
 from handtrack_ros.tools.urdf import UrdfError, hand_urdf, main
-
-yourdfpy = pytest.importorskip('yourdfpy')
 
 ROOT = Path(__file__).resolve().parents[1]
 COMMITTED = ROOT / 'urdf' / 'hand_default.urdf'
@@ -192,7 +192,6 @@ def test_text_passes_as_one_yaml_string(tmp_path):
     """``ros2 run robot_state_publisher robot_state_publisher --ros-args -p
     robot_description:="$(cat FILE)"`` reads the file as a YAML value: it must stay one
     string (no ': ' or ' #' outside attribute values) that is still the same URDF."""
-    yaml = pytest.importorskip('yaml')
     model = load_subject(default_subject_path())
     model.subject_id = 'odd: id # -- x'
     text = hand_urdf(model, prefix='left/')

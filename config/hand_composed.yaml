@@ -24,3 +24,9 @@
     reconnect_interval: 1.0
     diagnostics_period: 1.0
     realtime_priority: 0
+    # output contract (as hand_solver; the deadline follows `rate` when it is set)
+    nominal_rate: 100.0
+    deadline_periods: 2.0
+    liveliness_lease: 1.0
+    output_depth: 5
+    max_latency: 0.03

@@ -12,3 +12,13 @@
     buffer_frames: 200
     # /diagnostics interval, s (read-only)
     diagnostics_period: 1.0
+    # output contract of fingertips / joint_states (read-only; docs/interface.md):
+    # QoS deadline offered = deadline_periods / nominal_rate (0 periods: none offered)
+    nominal_rate: 100.0
+    deadline_periods: 2.0
+    # automatic liveliness lease, s (0: infinite)
+    liveliness_lease: 1.0
+    # keep-last depth (the controller wants the freshest sample)
+    output_depth: 5
+    # diagnostics WARN when a sample is older than this at publication, s
+    max_latency: 0.03

@@ -13,6 +13,7 @@ orientation topics are not published.
 """
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -33,10 +34,11 @@ from ..driver.calibration import CalibrationError, load_calibration
 from ..driver.protocol import FullScale
 from ..driver.stream import DriverStream, Sample
 from ..driver.transport import open_transport
+from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
 from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
-                      latched_qos, method_change, output_qos, run_node, set_realtime,
+                      latched_qos, method_change, run_node, set_realtime,
                       StartupError)
 from .solver_node import TrackOutputs
 
@@ -90,6 +92,10 @@ class HandComposedNode(Node):
                                    'the reader thread (port -> fingertips), 1-99; 0: normal '
                                    'scheduling. Needs CAP_SYS_NICE or an rtprio limit',
                                    read_only=True, lo=0, hi=99)
+        self.contract = declare_output_contract(self)
+        if self.rate:       # the deadline follows the configured sample rate
+            self.contract = dataclasses.replace(self.contract, nominal_rate=self.rate)
+        self.latency = LatencyMonitor()
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
                                f'(known: {", ".join(METHODS)})')
@@ -119,7 +125,7 @@ class HandComposedNode(Node):
         self._last_marker = 0
         self._win = (time.monotonic(), 0)
 
-        q = output_qos()
+        q = self.contract.qos()
         self.pub_tips = self.create_publisher(PoseArray, 'fingertips', q)
         self.pub_joints = self.create_publisher(JointState, 'joint_states', q)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
@@ -212,6 +218,8 @@ class HandComposedNode(Node):
         self.pub_tips.publish(self.out.fingertips_raw(s.stamp_ns, r))
         if self.publish_joints:
             self.pub_joints.publish(self.out.joint_states_raw(s.stamp_ns, r))
+        self.latency.add(self.get_clock().now().nanoseconds, s.stamp_ns,
+                         self.contract.max_latency)
         if self.marker_rate > 0 and bool(r.aligned) and \
                 s.stamp_ns - self._last_marker >= 1e9 / self.marker_rate:
             self._last_marker = s.stamp_ns
@@ -241,6 +249,7 @@ class HandComposedNode(Node):
         with self._lock:
             state = ('waiting' if self.fusion is None else
                      'aligning' if self.fusion.aligning else 'tracking')
+            lat = self.latency.window()
         values = {'port_state': self._loop.state, 'frame_rate_hz': rate,
                   'frames_total': self.frames, 'lost_frames': st.lost_frames,
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,
@@ -251,6 +260,8 @@ class HandComposedNode(Node):
                                                 if v) or 'none',
                   'processing_ms_p50': float(np.percentile(proc, 50)) if len(proc) else 0.0,
                   'processing_ms_p99': float(np.percentile(proc, 99)) if len(proc) else 0.0}
+        values.update(lat or {})
+        values['late_samples_total'] = self.latency.total_late
         if self._loop.state != 'open':
             level, text = DIAG_ERROR, f'port {self._loop.state}'
         elif missing:
@@ -259,6 +270,10 @@ class HandComposedNode(Node):
             level, text = DIAG_WARN, state
         else:
             level, text = DIAG_OK, f'{self.method}: {rate:.0f} Hz'
+        if lat and lat['latency_ms_max'] > self.contract.max_latency * 1e3 > 0:
+            level = max(level, DIAG_WARN)
+            text += (f'; latency up to {lat["latency_ms_max"]:.1f} ms (limit '
+                     f'{self.contract.max_latency * 1e3:.1f} ms)')
         self.pub_diag.publish(diag_array(self, [
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
 

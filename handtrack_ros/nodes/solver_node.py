@@ -28,6 +28,7 @@ from ..core.quaternion import dq_translation_part, qrotate
 from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
+from .contract import declare_output_contract, LatencyMonitor
 from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       method_change, output_qos, run_node, StartupError)
 
@@ -244,6 +245,8 @@ class HandSolverNode(Node):
                                   lo=2, hi=100000)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.contract = declare_output_contract(self)
+        self.latency = LatencyMonitor()
         try:
             self.model = load_subject(self.subject_file or None)
         except SubjectError as exc:
@@ -263,8 +266,9 @@ class HandSolverNode(Node):
         self._last_valid = np.zeros(5, dtype=bool)
 
         out = output_qos()
-        self.pub_tips = self.create_publisher(PoseArray, 'fingertips', out)
-        self.pub_joints = self.create_publisher(JointState, 'joint_states', out)
+        ctl = self.contract.qos()
+        self.pub_tips = self.create_publisher(PoseArray, 'fingertips', ctl)
+        self.pub_joints = self.create_publisher(JointState, 'joint_states', ctl)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw=True: serialised messages, read with numpy (see .rawmsg)
@@ -346,6 +350,7 @@ class HandSolverNode(Node):
         r = self.solver.update(q6, q9, q3=q3)
         self.pub_tips.publish(self.out.fingertips_raw(st, r))
         self.pub_joints.publish(self.out.joint_states_raw(st, r))
+        self.latency.add(self.get_clock().now().nanoseconds, st, self.contract.max_latency)
         self.frames += 1
         self._win_frames += 1
         self._win_valid += r.valid
@@ -372,6 +377,9 @@ class HandSolverNode(Node):
                                                 if v) or 'none'}
         for f, v in zip(FINGERS, self._win_valid):
             values[f'valid_fraction.{f}'] = float(v / n)
+        lat = self.latency.window()
+        values.update(lat or {})
+        values['late_samples_total'] = self.latency.total_late
         invalid = [f for f, v in zip(FINGERS, self._last_valid) if not v]
         if self._win_frames == 0:
             level, text = DIAG_WARN, 'no orientation frames'
@@ -381,6 +389,10 @@ class HandSolverNode(Node):
             level, text = DIAG_WARN, f'{self.method}: invalid fingers ' + ', '.join(invalid)
         else:
             level, text = DIAG_OK, f'{self.method}: tracking'
+        if lat and lat['latency_ms_max'] > self.contract.max_latency * 1e3 > 0:
+            level = max(level, DIAG_WARN)
+            text += (f'; latency up to {lat["latency_ms_max"]:.1f} ms (limit '
+                     f'{self.contract.max_latency * 1e3:.1f} ms)')
         self.pub_diag.publish(diag_array(self, [
             diag_status('hand_solver: tracking', 'handtrack_solver', level, text, values)]))
         self._win_frames = 0

@@ -1,5 +1,6 @@
 """`colcon build` installs what `ros2 run handtrack_ros <exe>` looks up, and it runs."""
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -9,10 +10,15 @@ import pytest
 
 from conftest import ROOT
 
-EXES = ['imu_driver', 'segment_fusion', 'hand_solver', 'hand_composed', 'virtual_device',
-        'bag_play', 'bag_record', 'handtrack-demo', 'handtrack-evaluate',
-        'handtrack-simulate', 'handtrack-broad', 'handtrack-bench-core',
-        'handtrack-bench-live', 'handtrack-m3-study']
+def _console_scripts() -> list[str]:
+    """Every console_scripts name of setup.py (so that a new executable is checked too)."""
+    text = (ROOT / 'setup.py').read_text(encoding='utf-8')
+    block = text[text.index("'console_scripts'"):]
+    block = block[:block.index(']')]
+    return re.findall(r"'([A-Za-z0-9_-]+)\s*=\s*handtrack_ros[.\w]*:\w+'", block)
+
+
+EXES = _console_scripts()
 
 
 def _colcon() -> str:
@@ -50,6 +56,9 @@ def test_ament_index_resolves_every_executable(install_base):
         assert p.is_file() and os.access(p, os.X_OK), p
     assert (Path(share) / 'package.xml').is_file()
     assert (Path(share) / 'config' / 'subject_default.yaml').is_file()
+    assert (Path(share) / 'urdf' / 'hand_default.urdf').is_file()
+    assert (Path(share) / 'LICENSE').is_file()
+    assert {'imu_driver', 'hand_composed', 'handtrack-demo', 'handtrack-urdf'} <= set(EXES)
 
 
 def test_installed_executable_runs(install_base):

@@ -37,7 +37,8 @@ DOCS = [ROOT / 'README.md', *sorted((ROOT / 'docs').glob('*.md'))]
 NODES_DIR = ROOT / 'handtrack_ros' / 'nodes'
 
 # options of programs that are not this package's (quoted in the install instructions)
-EXTERNAL_FLAGS = {'--ros-args', '--params-file', '--packages-select', '--help', '--symlink-install'}
+EXTERNAL_FLAGS = {'--ros-args', '--params-file', '--packages-select', '--help',
+                  '--symlink-install'}
 BUILTIN_PARAMETERS = {'use_sim_time'}
 SHELL = {'bash', 'sh', 'shell', 'console'}
 

@@ -20,13 +20,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 import re
 import shutil
+import sqlite3
 import struct
 from typing import Any, Iterator, Mapping
 
 import numpy as np
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
@@ -36,6 +37,7 @@ from .mcap_fast import FastPathUnavailable, mcap_storages, read_topics
 from .mcap_recover import recover_mcap
 from .msgs import (ANNOTATIONS, CUSTOM_TYPES, INFO, INITIAL_POSE, LAYOUT, layouts, OPTICAL,
                    poses_to_values, SUBJECT, typestore, values_to_poses)
+from .storage import BagWriter, SQLITE_SIDE_FILES, sqlite_side_files, sqlite_snapshot
 from ..core.model import (CONTACT_POINTS, DOF_NAMES, FINGERS, HandModel, SEGMENTS,
                           SubjectError)
 from ..core.session import GroundTruth, ImuStreams, Session
@@ -80,14 +82,15 @@ _BLOCK_ROWS = 2000   # rows encoded and written per block (bounds memory on long
 _MAX_LISTED = 10     # gaps etc. listed one by one in the warnings before summarising
 # Exceptions that rosbags (and its storage back ends) raise on unreadable input.
 _READ_ERRORS = (ReaderError, SerdeError, TypesysError, OSError, EOFError, ValueError,
-                KeyError, IndexError, struct.error, AssertionError, ArithmeticError
-                ) + _APSW_ERRORS
+                KeyError, IndexError, TypeError, struct.error, AssertionError,
+                ArithmeticError) + _APSW_ERRORS
 
 
 class BagError(Exception):
     """A bag cannot be written or read; the message names the path and what failed."""
 
     def __init__(self, path: str | Path, what: str) -> None:
+        what = ' '.join(str(what).split())   # one line, whatever the cause's text
         super().__init__(f'{path}: {what}')
         self.path = Path(path)
         self.what = what
@@ -172,7 +175,7 @@ def write_session(session: Session, path: str | Path, storage: str = 'mcap',
         'optical': convert.optical_to_msg(ts, session.optical),
     }
     try:
-        with Writer(path, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
+        with BagWriter(path, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
             for key, msg in session_msgs.items():
                 conn = writer.add_connection(SESSION_TOPICS[key], _SESSION_TYPES[key],
                                              typestore=ts,
@@ -231,10 +234,33 @@ def _prepare_target(path: Path, overwrite: bool) -> None:
         return
     if not overwrite:
         raise BagExistsError(path, 'exists already (pass overwrite=True to replace a bag)')
-    if not path.is_dir() or path.is_symlink() or not (
-            (path / 'metadata.yaml').is_file() or not any(path.iterdir())):
-        raise BagExistsError(path, 'exists and is not a rosbag2 directory; not replacing it')
+    check_replaceable(path)
     shutil.rmtree(path)
+
+
+def is_bag_file(name: str) -> bool:
+    """Whether a file name is one a rosbag2 directory of this package can hold: the
+    metadata, storage files and sqlite's side files."""
+    if name == 'metadata.yaml' or name.endswith(('.mcap', '.db3')):
+        return True
+    return any(name.endswith('.db3' + side) for side in SQLITE_SIDE_FILES)
+
+
+def check_replaceable(path: Path) -> None:
+    """Raise :class:`BagExistsError` unless ``path`` is a folder that this package could
+    have written as a bag (``metadata.yaml`` and storage files, nothing else, or empty)."""
+    if path.is_symlink() or not path.is_dir():
+        raise BagExistsError(path, 'exists and is not a rosbag2 directory; not replacing it')
+    entries = sorted(path.iterdir())
+    for entry in entries:
+        if entry.is_symlink() or not entry.is_file() or not is_bag_file(entry.name):
+            kind = 'folder' if entry.is_dir() and not entry.is_symlink() else 'file'
+            raise BagExistsError(path, f'is not a rosbag2 directory of this package: it holds '
+                                       f'the {kind} {entry.name!r}; not replacing it')
+    if entries and not any(e.name == 'metadata.yaml' or e.name.endswith(('.mcap', '.db3'))
+                           for e in entries):
+        raise BagExistsError(path, 'is not a rosbag2 directory: no metadata.yaml or storage '
+                                   'file; not replacing it')
 
 
 @dataclass
@@ -355,6 +381,7 @@ class _Source:
     warnings: list[str] = field(default_factory=list)
     reader: Any = None
     recovered: Any = None
+    snapshot: Any = None     # temporary copy of an unclosed sqlite3 database
 
     def messages(self, names: set[str]) -> Iterator[tuple[str, bytes]]:
         if self.recovered is not None:
@@ -377,6 +404,14 @@ class _Source:
             except _READ_ERRORS:
                 pass
             self.reader = None
+        if self.snapshot is not None:
+            self.snapshot.cleanup()
+            self.snapshot = None
+
+    @property
+    def cut_off(self) -> bool:
+        """The storage file ends before its end-of-data record (a cut or killed recording)."""
+        return self.recovered is not None and not self.recovered.data_end
 
 
 def _resolve(path: Path) -> tuple[Path, list[str]]:
@@ -409,18 +444,53 @@ def _storage_files(path: Path) -> list[Path]:
 
 def _open(path: Path) -> _Source:
     target, notes = _resolve(path)
-    storage = 'sqlite3' if any(f.suffix == '.db3' for f in _storage_files(target)) else 'mcap'
+    files = _storage_files(target)
+    storage = 'sqlite3' if any(f.suffix == '.db3' for f in files) else 'mcap'
+    snapshot = None
+    if storage == 'sqlite3':
+        target, snapshot = _unclosed_sqlite(path, target, files, notes)
     reader = None
     try:
         reader = Reader(target)
         reader.open()
         topics = {c.topic: _Topic(c.topic, c.msgtype, c.msgdef.data, c.msgcount)
                   for c in reader.connections}
-        return _Source(path, storage, topics, notes, reader=reader)
-    except _READ_ERRORS as exc:
+        return _Source(path, storage, topics, notes, reader=reader, snapshot=snapshot)
+    except Exception as exc:  # noqa: B902 - rosbags raises anything on garbage input
         if reader is not None and getattr(reader, 'is_open', False):
-            reader.close()
+            try:
+                reader.close()
+            except Exception:  # noqa: B902
+                pass
+        if snapshot is not None:
+            snapshot.cleanup()
+        if not isinstance(exc, _READ_ERRORS):
+            exc = f'{type(exc).__name__}: {exc}'
         return _recover(path, target, storage, notes, f'rosbags cannot open it: {exc}')
+
+
+def _unclosed_sqlite(path: Path, target: Path, files: list[Path], notes: list[str]
+                     ) -> tuple[Path, Any]:
+    """For a sqlite3 bag whose database was not closed (a ``-wal`` or hot ``-journal`` file
+    next to it: the recorder was killed or is still running): a snapshot of the committed
+    data to read instead (see :func:`storage.sqlite_snapshot`)."""
+    dbs = [f for f in files if f.suffix == '.db3']
+    unclosed = [f for f in dbs if sqlite_side_files(f)]
+    if not unclosed:
+        return target, None
+    if len(dbs) != 1:
+        notes.append(f'{path}: ' + ', '.join(f.name for f in unclosed) + ' not closed; '
+                     'only a single .db3 file is read from its write-ahead log')
+        return target, None
+    side = ', '.join(p.name for p in sqlite_side_files(dbs[0]))
+    try:
+        db, tmp = sqlite_snapshot(dbs[0])
+    except (OSError, sqlite3.Error) as exc:
+        raise BagCorruptError(path, f'{dbs[0].name} was not closed ({side} present) and does '
+                                    f'not open: {exc}') from None
+    notes.append(f'{dbs[0].name} was not closed ({side} present: the recording was cut off '
+                 'or is still running); read what was committed')
+    return db, tmp
 
 
 def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str) -> _Source:
@@ -437,16 +507,28 @@ def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str)
         raise BagCorruptError(path, f'{why}; reading {mcaps[0].name} failed: {exc}') from None
     if not rec.messages:
         raise BagCorruptError(path, f'{why}; no readable messages in {mcaps[0].name}'
-                                    + (f' ({rec.stopped})' if rec.stopped else ''))
+                                    + (f' ({rec.stopped})' if rec.stopped else '')
+                                    + (f' ({len(rec.damaged)} damaged chunks)'
+                                       if rec.damaged else ''))
     topics: dict[str, _Topic] = {}
     counts: dict[int, int] = defaultdict(int)
     for cid, _, _ in rec.messages:
         counts[cid] += 1
     for cid, (topic, msgtype, msgdef, _) in rec.channels.items():
         topics[topic] = _Topic(topic, msgtype, msgdef, counts.get(cid, 0))
-    note = (f'{mcaps[0].name} is damaged: {why}; recovered {len(rec.messages)} messages '
-            f'from its readable prefix' + (f' ({rec.stopped})' if rec.stopped else ''))
-    return _Source(path, storage, topics, notes + [note], recovered=rec)
+    note = (f'{mcaps[0].name} is damaged: {why}; recovered {len(rec.messages)} messages'
+            + (' from its readable prefix' if not rec.data_end else '')
+            + (f' ({rec.stopped})' if rec.stopped else ''))
+    notes = notes + [note]
+    for d in rec.damaged[:_MAX_LISTED]:
+        count = f'{d.messages} messages' if d.messages >= 0 else 'message count unknown'
+        notes.append(f'{mcaps[0].name}: chunk at byte {d.offset} (log time {d.start_ns / 1e9:.6f}'
+                     f' to {d.end_ns / 1e9:.6f} s, {count}) is damaged ({d.reason}); its '
+                     'messages are skipped')
+    if len(rec.damaged) > _MAX_LISTED:
+        notes.append(f'{mcaps[0].name}: ... {len(rec.damaged) - _MAX_LISTED} further damaged '
+                     'chunks skipped')
+    return _Source(path, storage, topics, notes, recovered=rec)
 
 
 def _collect(src: _Source, names: set[str], bulk: set[str] | None = None
@@ -565,8 +647,15 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
     # The topic list may have changed if the bag had to be recovered while reading.
     ns, rel = _split_topics(src, ns)
     warnings = list(src.warnings)
+    rec = src.recovered
     report: dict[str, Any] = {'storage': src.storage, 'namespace': ns,
-                              'recovered': src.recovered is not None,
+                              'recovered': rec is not None,
+                              'cut_off': src.cut_off,
+                              'unclosed': src.snapshot is not None,
+                              'damaged_chunks': len(rec.damaged) if rec is not None else 0,
+                              'damaged_messages': (sum(max(d.messages, 0) for d in rec.damaged)
+                                                   if rec is not None else 0),
+                              'chunks_without_crc': rec.unchecked if rec is not None else 0,
                               'ignored_topics': sorted(set(src.topics) - set(rel.values()))}
 
     # ---------------------------------------------------------- session/* metadata
@@ -675,7 +764,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
         acc[rr, j] = lay[f'{SEGMENTS[j].lower()}/imu/data_raw'].column(vals, 'acc')
         present[rr, j] = True
         mag[rr, j] = np.nan
-    if src.recovered is not None and layout is not None:
+    if src.cut_off and layout is not None:
         # a cut-off recording: rows after the cut are not "missing samples"
         end = (rows[-1] - start_ns) / 1e9
         warnings.append(f'recording cut off: {n} of {layout["row_count"]} sample rows '
@@ -684,7 +773,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
                         if layout['rate'] > 0 else
                         f'recording cut off: {n} of {layout["row_count"]} sample rows')
     for j, seg in enumerate(SEGMENTS):
-        if j not in row_of or (src.recovered is not None and layout is not None):
+        if j not in row_of or (src.cut_off and layout is not None):
             continue
         got = int(present[:, j].sum())
         want = layout['sample_count'].get(seg) if layout is not None else n
@@ -697,7 +786,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
         warnings.append(f'{SEGMENTS[j]}: {int(bad[:, j].sum())} samples with non-finite '
                         'gyr/acc values')
     if (layout is not None and layout['row_count'] and layout['row_count'] != n
-            and src.recovered is None):
+            and not src.cut_off):
         warnings.append(f'{layout["row_count"]} sample rows written, {n} found')
 
     # magnetometer: nearest row within half a period, only where the IMU sample exists

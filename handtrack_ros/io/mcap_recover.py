@@ -3,8 +3,12 @@
 ``rosbags`` refuses an MCAP file without a valid footer (a recording that was cut off, a
 copy that did not finish). The records before the damage are usually intact: this module
 walks the top-level records (MCAP spec: opcode u8, length u64, body) and the records inside
-every complete chunk, and stops at the first record that is cut off or does not parse. Chunk
-decompression and CRC checks are ``rosbags``' own.
+every complete chunk, and stops at the first top-level record that is cut off or does not
+parse. A chunk whose own framing is intact but whose content is damaged (CRC-32 mismatch,
+does not decompress, records inside that do not parse) is skipped: none of its messages is
+returned, it is listed in :attr:`RecoveredMcap.damaged` (offset, time range, message count
+from the message index records that follow it) and reading goes on with the next record.
+Chunk decompression and CRC checks are ``rosbags``' own.
 """
 from __future__ import annotations
 
@@ -15,15 +19,28 @@ import struct
 
 from rosbags.rosbag2.errors import ReaderError
 
-__all__ = ['RecoveredMcap', 'recover_mcap']
+__all__ = ['DamagedChunk', 'RecoveredMcap', 'recover_mcap']
 
 _MAGIC = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK = 1, 2, 3, 4, 5, 6
+_OP_MESSAGE_INDEX = 0x07
 _OP_DATA_END = 0x0F
 
 
 class _Damaged(Exception):
     pass
+
+
+@dataclass
+class DamagedChunk:
+    """A chunk that was skipped: byte offset of its record, log time range (ns) from its
+    header, message count (from the message index records after it; -1 if there are none)
+    and why."""
+    offset: int
+    start_ns: int
+    end_ns: int
+    messages: int
+    reason: str
 
 
 @dataclass
@@ -38,6 +55,9 @@ class RecoveredMcap:
     offset: int = 0          # byte offset up to which the file was readable
     size: int = 0
     data_end: bool = False   # the end-of-data record was reached
+    damaged: list[DamagedChunk] = field(default_factory=list)
+    chunks: int = 0          # chunks read (damaged ones included)
+    unchecked: int = 0       # chunks without a CRC (written as 0: "not computed")
 
 
 def _decompress(data: bytes, compression: str, size: int, crc: int) -> bytes:
@@ -89,6 +109,7 @@ class _Cursor:
 def _records(rec: RecoveredMcap, cur: _Cursor, schemas: dict[int, tuple[str, str]],
              top: bool) -> None:
     """Parse records from ``cur`` into ``rec``; top-level records update ``rec.offset``."""
+    last_damaged: DamagedChunk | None = None
     while cur.pos < cur.end:
         start = cur.pos
         if cur.end - cur.pos < 9:
@@ -99,6 +120,13 @@ def _records(rec: RecoveredMcap, cur: _Cursor, schemas: dict[int, tuple[str, str
         if body.end > cur.end:
             raise _Damaged(f'record at byte {start} is cut off')
         cur.pos = body.end
+        if op == _OP_MESSAGE_INDEX and last_damaged is not None:
+            body.u16()
+            last_damaged.messages = max(last_damaged.messages, 0) + body.u32() // 16
+            if top:
+                rec.offset = cur.pos
+            continue
+        last_damaged = None
         if op == _OP_SCHEMA:
             sid = body.u16()
             name = body.string()
@@ -120,21 +148,25 @@ def _records(rec: RecoveredMcap, cur: _Cursor, schemas: dict[int, tuple[str, str
         elif op == _OP_CHUNK:
             if not top:
                 raise _Damaged('nested chunk')
-            body.u64()
-            body.u64()
-            size = body.u64()
-            crc = body.u32()
-            compression = body.string()
-            data = bytes(body.take(body.u64()))
-            raw = _decompress(data, compression, size, crc)
-            inner = _Cursor(memoryview(raw))
+            rec.chunks += 1
             first = len(rec.messages)
+            t0 = t1 = 0
             try:
-                _records(rec, inner, schemas, top=False)
-            except _Damaged:
+                t0 = body.u64()
+                t1 = body.u64()
+                size = body.u64()
+                crc = body.u32()
+                rec.unchecked += crc == 0
+                compression = body.string()
+                data = bytes(body.take(body.u64()))
+                raw = _decompress(data, compression, size, crc)
+                _records(rec, _Cursor(memoryview(raw)), schemas, top=False)
+            except _Damaged as exc:
                 del rec.messages[first:]
-                raise
-            rec.messages[first:] = sorted(rec.messages[first:], key=lambda m: m[1])
+                last_damaged = DamagedChunk(start, t0, t1, -1, str(exc))
+                rec.damaged.append(last_damaged)
+            else:
+                rec.messages[first:] = sorted(rec.messages[first:], key=lambda m: m[1])
         elif op in (_OP_DATA_END, _OP_FOOTER):
             if top:
                 rec.offset = cur.pos

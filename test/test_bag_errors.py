@@ -229,4 +229,4 @@ def test_command_line_inspection(bag, tmp_path, capsys):
     assert 'session/subject' in out and 'handtrack_ros/msg/SubjectMeasurements' in out
     assert 'session: 200 rows' in out
     assert main([str(tmp_path / 'missing')]) == 1
-    assert 'no such file' in capsys.readouterr().out
+    assert 'no such file' in capsys.readouterr().err

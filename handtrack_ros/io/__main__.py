@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+import sys
 
 from .bag import bag_info, BagError, read_session
 from ..core.model import SEGMENTS, SubjectError
@@ -33,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
             for w in session.meta['warnings']:
                 print(f'  warning: {w}')
         except (BagError, SubjectError) as exc:
-            print(f'error: {exc}')
+            print(f'error: {exc}', file=sys.stderr)
             rc = 1
     return rc
 

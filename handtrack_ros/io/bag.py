@@ -50,8 +50,8 @@ except ImportError:  # pragma: no cover - rosbags without apsw
 
 __all__ = [
     'BagError', 'NotABagError', 'BagCorruptError', 'BagContentError', 'BagExistsError',
-    'write_session', 'read_session', 'bag_info', 'quantise_time', 'imu_topic', 'mag_topic',
-    'TRUTH_TOPICS', 'SESSION_TOPICS', 'STORAGES',
+    'write_session', 'read_session', 'bag_info', 'BagMessages', 'check_replaceable',
+    'quantise_time', 'imu_topic', 'mag_topic', 'TRUTH_TOPICS', 'SESSION_TOPICS', 'STORAGES',
 ]
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
@@ -370,6 +370,16 @@ class _Topic:
     msgtype: str
     msgdef: str
     count: int
+    latched: bool = False
+
+
+def _is_latched(conn: Any) -> bool:
+    """Whether a rosbags connection was offered transient local (a latched topic)."""
+    for p in getattr(conn.ext, 'offered_qos_profiles', None) or []:
+        dur = getattr(p, 'durability', None)
+        if dur is not None and int(dur) == int(QosDurability.TRANSIENT_LOCAL):
+            return True
+    return False
 
 
 @dataclass
@@ -453,7 +463,8 @@ def _open(path: Path) -> _Source:
     try:
         reader = Reader(target)
         reader.open()
-        topics = {c.topic: _Topic(c.topic, c.msgtype, c.msgdef.data, c.msgcount)
+        topics = {c.topic: _Topic(c.topic, c.msgtype, c.msgdef.data, c.msgcount,
+                                  _is_latched(c))
                   for c in reader.connections}
         return _Source(path, storage, topics, notes, reader=reader, snapshot=snapshot)
     except Exception as exc:  # noqa: B902 - rosbags raises anything on garbage input
@@ -465,7 +476,7 @@ def _open(path: Path) -> _Source:
         if snapshot is not None:
             snapshot.cleanup()
         if not isinstance(exc, _READ_ERRORS):
-            exc = f'{type(exc).__name__}: {exc}'
+            exc = f'not a valid {storage} file ({type(exc).__name__})'
         return _recover(path, target, storage, notes, f'rosbags cannot open it: {exc}')
 
 
@@ -958,6 +969,87 @@ def _read_truth(src: _Source, ns: str, rel: dict[str, str], data: dict[str, list
     return GroundTruth(seg_quat=seg_quat, seg_pos=seg_pos, fingertips=tips,
                        contacts=contacts.reshape(n, f, c, 3),
                        joint_angles=vals['joint_states'], wcs_quat=wcs_quat, wcs_pos=wcs_pos)
+
+
+# ====================================================================== replay
+class BagMessages:
+    """The messages of any bag in log-time order, for replay (``bag_play``).
+
+    Opened like :func:`read_session` (same errors, the same recovery of a cut-off or damaged
+    MCAP file, the same snapshot of an unclosed sqlite3 database), but no session is built:
+    :attr:`topics` lists what the bag holds and :meth:`messages` yields
+    ``(topic, log time ns, serialised data)``. If a damaged chunk turns up while an
+    indexed MCAP file is being played, the rest is read through the recovery (damaged
+    chunks skipped), from the last log time already given on; :attr:`warnings` gets a line
+    for each such event and ``on_warning`` (if set) is called with it.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._src = _open(self.path)
+        self.warnings: list[str] = list(self._src.warnings)
+        self.on_warning: Any = None
+
+    @property
+    def storage(self) -> str:
+        return self._src.storage
+
+    @property
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """Topic -> (message type, message count)."""
+        return {t.name: (t.msgtype, t.count) for t in self._src.topics.values()}
+
+    def latched(self, topic: str) -> bool:
+        """Whether the topic was recorded as transient local."""
+        t = self._src.topics.get(topic)
+        return bool(t is not None and t.latched)
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+        if self.on_warning is not None:
+            self.on_warning(text)
+
+    def messages(self, names: set[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log time ns, data)`` of the topics ``names`` (all if None), in time
+        order."""
+        src = self._src
+        names = set(src.topics) if names is None else set(names)
+        last = None
+        if src.recovered is None:
+            conns = [c for c in src.reader.connections if c.topic in names]
+            if not conns:
+                return
+            try:
+                for conn, t_ns, data in src.reader.messages(connections=conns):
+                    last = t_ns
+                    yield conn.topic, t_ns, data
+                return
+            except _READ_ERRORS as exc:
+                why = ' '.join(f'reading messages failed: {exc}'.split())
+            src.close()
+            target, _ = _resolve(src.path)
+            rec = _recover(src.path, target, src.storage, [], why)
+            src.recovered = rec.recovered
+            src.topics = rec.topics
+            for w in rec.warnings:
+                self._warn(w)
+            if last is not None:
+                self._warn(f'{self.path}: played on from log time {last / 1e9:.6f} s')
+        rec = src.recovered
+        wanted = {cid: ch[0] for cid, ch in rec.channels.items() if ch[0] in names}
+        msgs = sorted((m for m in rec.messages if m[0] in wanted and
+                       (last is None or m[1] > last)), key=lambda m: m[1])
+        for cid, t_ns, data in msgs:
+            yield wanted[cid], t_ns, data
+
+    def close(self) -> None:
+        self._src.close()
+
+    def __enter__(self) -> 'BagMessages':
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
 
 # ====================================================================== inspection

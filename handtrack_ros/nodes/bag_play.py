@@ -1,14 +1,23 @@
 """bag_play: replay a rosbag2 bag into the live graph (what ``ros2 bag play`` does).
 
-Reads the bag with rosbags' AnyReader (decoding with the definitions embedded in the bag),
-converts every message to its rclpy class (:mod:`.msgconv`) and publishes it on its
-original topic at the original pace (``--rate 2.0``: twice as fast), message by message in
-log-time order. Header stamps are left as recorded. With ``--clock`` the bag's log time is
-published on ``/clock`` (rosgraph_msgs/Clock, every ``--clock-period`` seconds of bag time
-and before each message), so that nodes run with ``use_sim_time:=true`` follow the bag.
-Topics whose type has no rclpy class here (e.g. handtrack_ros session metadata) are skipped
-with a note; ``--topics`` restricts the replay to the topics given (as named in the bag);
-``--wait-for REGEX`` holds the start until those topics have subscribers::
+Opens the bag with :class:`handtrack_ros.io.bag.BagMessages` (the session reader's opening:
+a cut-off or damaged MCAP file is recovered with its damaged chunks skipped, an unclosed
+sqlite3 recording is read from a snapshot; a bag that cannot be read is one line on stderr
+and exit code 1 before anything else starts), decodes every message with the package's
+typestore (the ROS 2 Jazzy types plus handtrack_ros' own), converts it to its rclpy class
+(:mod:`.msgconv`) and publishes it on its original topic at the original pace
+(``--rate 2.0``: twice as fast), message by message in log-time order. Header stamps are
+left as recorded. With ``--clock`` the bag's log time is published on ``/clock``
+(rosgraph_msgs/Clock, every ``--clock-period`` seconds of bag time and before each message),
+so that nodes run with ``use_sim_time:=true`` follow the bag.
+
+Message types are resolved only for the message packages this package depends on
+(:data:`PLAYABLE_PACKAGES`, see package.xml): a type named by a bag is never imported
+otherwise, so a bag cannot make the player run a module of its choosing. A topic of any
+other type (e.g. handtrack_ros session metadata) is skipped with a one-line warning; a
+message that does not decode is skipped and counted. ``--topics`` restricts the replay to
+the topics given (as named in the bag); ``--wait-for REGEX`` holds the start until those
+topics have subscribers::
 
     python -m handtrack_ros.nodes.bag_play session_bag --rate 1.0 --clock
 """
@@ -21,29 +30,41 @@ import sys
 import time
 
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy
 from rclpy.utilities import remove_ros_args
-from rosbags.highlevel import AnyReader, AnyReaderError
 from rosgraph_msgs.msg import Clock
 
+from ..io.bag import BagError, BagMessages
+from ..io.msgs import typestore
 from .msgconv import ConversionError, rclpy_class, to_rclpy
 from .runtime import StartupError, latched_qos, output_qos, run_node
 
-__all__ = ['BagPlayNode', 'main']
+__all__ = ['BagPlayNode', 'PLAYABLE_PACKAGES', 'main', 'message_class']
+
+# The message packages of package.xml (and their common dependency builtin_interfaces):
+# the only packages whose rclpy classes the player looks up.
+PLAYABLE_PACKAGES = frozenset({'std_msgs', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
+                               'visualization_msgs', 'rosgraph_msgs', 'builtin_interfaces'})
+_MSGTYPE = re.compile(r'^(?P<pkg>[a-z][a-z0-9_]*)/msg/[A-Z][A-Za-z0-9]*$')
 
 
-def _is_latched(conn) -> bool:
-    profiles = getattr(conn.ext, 'offered_qos_profiles', None) or []
-    for p in profiles:
-        dur = getattr(p, 'durability', None)
-        if dur is not None and int(dur) == int(DurabilityPolicy.TRANSIENT_LOCAL):
-            return True
-    return False
+def message_class(msgtype: str) -> type:
+    """The rclpy class of ``msgtype`` if it belongs to :data:`PLAYABLE_PACKAGES`;
+    :class:`ConversionError` (nothing imported) for any other name."""
+    m = _MSGTYPE.match(msgtype)
+    if m is None or m.group('pkg') not in PLAYABLE_PACKAGES:
+        raise ConversionError(f'{msgtype}: not a message type of '
+                              + ', '.join(sorted(PLAYABLE_PACKAGES)))
+    return rclpy_class(msgtype)
+
+
+def open_bag(path: str | Path) -> BagMessages:
+    """The bag to play; :class:`BagError` (one line, naming the file) when unreadable."""
+    return BagMessages(path)
 
 
 class BagPlayNode(Node):
 
-    def __init__(self, path: str, rate: float = 1.0, clock: bool = False,
+    def __init__(self, path: str | Path | BagMessages, rate: float = 1.0, clock: bool = False,
                  topics: list[str] | None = None, clock_period: float = 0.01,
                  start_delay: float = 0.5, wait_for: str | None = None,
                  wait_timeout: float = 10.0, **kwargs) -> None:
@@ -53,37 +74,50 @@ class BagPlayNode(Node):
         self.rate = float(rate)
         self.clock = clock
         self.clock_period_ns = int(clock_period * 1e9)
-        try:
-            self.reader = AnyReader([Path(path)])
-            self.reader.open()
-        except (AnyReaderError, OSError) as exc:
-            raise StartupError(f'bag_play: cannot open {path}: {exc}') from None
+        if isinstance(path, BagMessages):
+            self.reader = path
+        else:
+            try:
+                self.reader = open_bag(path)
+            except BagError as exc:
+                raise StartupError(f'bag_play: {exc}') from None
+        path = self.reader.path
+        log = self.get_logger()
+        for w in self.reader.warnings:
+            log.warning(f'bag_play: {w}')
+        self.reader.on_warning = lambda w: log.warning(f'bag_play: {w}')
+        self.ts = typestore()
         wanted = set(topics) if topics else None
-        self.conns = []
+        self.types: dict[str, str] = {}
         self.pubs = {}
-        for c in self.reader.connections:
-            if wanted is not None and c.topic not in wanted:
+        self.skipped_types: dict[str, str] = {}
+        self.undecodable = 0
+        for topic, (msgtype, _) in sorted(self.reader.topics.items()):
+            if wanted is not None and topic not in wanted:
                 continue
             try:
-                cls = rclpy_class(c.msgtype)
+                cls = message_class(msgtype)
+                if msgtype not in self.ts.types:
+                    raise ConversionError(f'{msgtype}: not in the typestore')
             except ConversionError as exc:
-                self.get_logger().info(f'bag_play: skipping {c.topic}: {exc}')
+                self.skipped_types[topic] = msgtype
+                log.warning(f'bag_play: skipping {topic}: {exc}')
                 continue
-            if c.topic not in self.pubs:
-                qos = latched_qos() if _is_latched(c) else output_qos()
-                self.pubs[c.topic] = self.create_publisher(cls, c.topic, qos)
-            self.conns.append(c)
+            qos = latched_qos() if self.reader.latched(topic) else output_qos()
+            self.pubs[topic] = self.create_publisher(cls, topic, qos)
+            self.types[topic] = msgtype
         if wanted:
-            for t in sorted(wanted - {c.topic for c in self.conns}):
-                self.get_logger().warning(f'bag_play: topic {t} not in the bag (or skipped)')
+            for t in sorted(wanted - set(self.types)):
+                log.warning(f'bag_play: topic {t} not in the bag (or skipped)')
         self.pub_clock = self.create_publisher(Clock, '/clock', 10) if clock else None
-        self._iter = self.reader.messages(connections=self.conns)
+        self._iter = self.reader.messages(set(self.types))
         self._t0_bag = None
         self._t0_wall = None
         self._last_clock = None
         self._pending = None
         self.published = 0
         self.finished = False
+        self.failed = False
         self._start_at = time.monotonic() + start_delay
         pattern = re.compile(wait_for) if wait_for else None
         pubs = dict(self.pubs)
@@ -91,9 +125,10 @@ class BagPlayNode(Node):
             pubs['/clock'] = self.pub_clock
         self._wait = [p for t, p in pubs.items() if pattern and pattern.search(t)]
         self._wait_until = time.monotonic() + wait_timeout
-        self.get_logger().info(f'bag_play: {path}: {len(self.pubs)} topics, '
-                               f'{sum(c.msgcount for c in self.conns)} messages, '
-                               f'rate {self.rate:g}' + (', /clock' if clock else ''))
+        counts = self.reader.topics
+        log.info(f'bag_play: {path}: {len(self.pubs)} topics, '
+                 f'{sum(counts[t][1] for t in self.types)} messages, '
+                 f'rate {self.rate:g}' + (', /clock' if clock else ''))
         self.timer = self.create_timer(0.001, self._step)
 
     def _publish_clock(self, t_ns: int) -> None:
@@ -118,12 +153,23 @@ class BagPlayNode(Node):
             if self._pending is None:
                 try:
                     self._pending = next(self._iter)
+                except BagError as exc:
+                    self.get_logger().error(f'bag_play: {exc}; stopped after '
+                                            f'{self.published} messages')
+                    self.failed = True
+                    self._pending = None
+                    self.finished = True
+                    self.timer.cancel()
+                    return
                 except StopIteration:
                     self.finished = True
                     self.timer.cancel()
-                    self.get_logger().info(f'bag_play: done, {self.published} messages')
+                    self.get_logger().info(
+                        f'bag_play: done, {self.published} messages'
+                        + (f', {self.undecodable} did not decode (skipped)'
+                           if self.undecodable else ''))
                     return
-            conn, t_ns, raw = self._pending
+            topic, t_ns, raw = self._pending
             if self._t0_bag is None:
                 self._t0_bag, self._t0_wall = t_ns, time.monotonic()
             due = self._t0_wall + (t_ns - self._t0_bag) * 1e-9 / self.rate
@@ -135,16 +181,20 @@ class BagPlayNode(Node):
                     self._publish_clock(min(bag_now, t_ns))
             if due > now:
                 return
+            msgtype = self.types[topic]
             try:
-                msg = to_rclpy(self.reader.deserialize(raw, conn.msgtype), conn.msgtype)
-            except ConversionError as exc:
-                self.get_logger().warning(f'bag_play: {conn.topic}: {exc}',
-                                          throttle_duration_sec=5.0)
+                msg = to_rclpy(self.ts.deserialize_cdr(raw, msgtype), msgtype)
+            except Exception as exc:  # noqa: B902 - any bad message is skipped and counted
+                self.undecodable += 1
+                self.get_logger().warning(
+                    f'bag_play: {topic}: a message does not decode as {msgtype} '
+                    f'({type(exc).__name__}: {exc}); skipped ({self.undecodable} so far)',
+                    throttle_duration_sec=5.0)
             else:
                 if self.pub_clock is not None and (self._last_clock is None or
                                                    t_ns > self._last_clock):
                     self._publish_clock(t_ns)
-                self.pubs[conn.topic].publish(msg)
+                self.pubs[topic].publish(msg)
                 self.published += 1
             self._pending = None
 
@@ -178,7 +228,15 @@ def build_parser() -> argparse.ArgumentParser:
 def main(args=None) -> int:
     argv = sys.argv if args is None else args
     opt = build_parser().parse_args(remove_ros_args(argv)[1:])
-    return run_node(lambda: BagPlayNode(opt.bag, opt.rate, opt.clock, opt.topics,
+    if not opt.rate > 0:
+        print(f'bag_play: --rate must be > 0, got {opt.rate}', file=sys.stderr)
+        return 1
+    try:
+        bag = open_bag(opt.bag)     # before rclpy starts: an unreadable bag is one line
+    except BagError as exc:
+        print(f'bag_play: {exc}', file=sys.stderr)
+        return 1
+    return run_node(lambda: BagPlayNode(bag, opt.rate, opt.clock, opt.topics,
                                         opt.clock_period, opt.start_delay, opt.wait_for,
                                         opt.wait_timeout),
                     argv, poll=0.001, on_shutdown=lambda n: n.close(),

@@ -15,7 +15,16 @@ deserialises, converts each rclpy message to a rosbags dataclass (:mod:`.msgconv
 serialises it with rosbags' ``serialize_cdr`` (the same CDR, with zeroed padding bytes;
 about 3x the CPU per message). Ctrl-C or SIGTERM stops the node and closes the bag, so it is
 complete and readable by :func:`handtrack_ros.io.bag.read_session` (raw topics only: give it
-the subject)::
+the subject).
+
+A recording survives a crash of the recorder (SIGKILL, power loss of the PC aside) with all
+but the last ``--flush-period`` seconds (default 0.5 s) plus what DDS still had queued: the
+writer (:class:`handtrack_ros.io.storage.BagWriter`) closes an MCAP chunk, with its CRC-32
+and message index, or commits the sqlite3 transaction (WAL mode while recording) every
+flush period. Such a bag has no ``metadata.yaml``; :func:`~handtrack_ros.io.bag.read_session`
+and ``bag_play`` read it as it is (MCAP: the intact chunks; sqlite3: a snapshot of what was
+committed). An output path that exists, or cannot be created, is one line on stderr and exit
+code 1 before anything starts::
 
     python -m handtrack_ros.nodes.bag_record /tmp/run1 --namespace /hand --outputs
 """
@@ -28,22 +37,44 @@ import sys
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2.errors import WriterError
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Imu, JointState, MagneticField
 from std_msgs.msg import Header
 
 from ..core.model import SEGMENTS
+from ..io.storage import BagWriter
 from .msgconv import msgtype_of, to_rosbags
 from .runtime import StartupError, latched_qos, output_qos, run_node, sensor_qos
 
-__all__ = ['BagRecordNode', 'main', 'record_topics']
+__all__ = ['BagRecordNode', 'main', 'open_writer', 'record_topics', 'RecordError']
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
 OUTPUTS = (('fingertips', PoseArray), ('joint_states', JointState),
            ('segment_orientations', PoseArray), ('segment_orientations_6d', PoseArray),
            ('segment_orientations_m3', PoseArray))
+
+
+class RecordError(RuntimeError):
+    """The output bag cannot be created; the message names the path and why."""
+
+
+def open_writer(path: str | Path, storage: str = 'mcap') -> BagWriter:
+    """A crash-safe writer on a new bag directory at ``path``; :class:`RecordError` if the
+    path exists or cannot be created."""
+    path = Path(path)
+    if storage not in STORAGES:
+        raise RecordError(f'{path}: storage {storage!r} (mcap, sqlite3)')
+    if path.exists() or path.is_symlink():
+        raise RecordError(f'{path}: exists; choose a new path')
+    writer = BagWriter(path, version=9, storage_plugin=STORAGES[storage], crash_safe=True)
+    try:
+        writer.open()
+    except (WriterError, OSError) as exc:
+        raise RecordError(f'{path}: cannot create the bag: '
+                          + ' '.join(str(exc).split())) from None
+    return writer
 
 
 def record_topics(namespace: str, outputs: bool) -> list[tuple[str, type, str]]:
@@ -63,19 +94,19 @@ def record_topics(namespace: str, outputs: bool) -> list[tuple[str, type, str]]:
 class BagRecordNode(Node):
 
     def __init__(self, path: str, storage: str = 'mcap', namespace: str = '/hand',
-                 outputs: bool = False, convert: bool = False, **kwargs) -> None:
+                 outputs: bool = False, convert: bool = False, flush_period: float = 0.5,
+                 writer: BagWriter | None = None, **kwargs) -> None:
         super().__init__('bag_record', **kwargs)
         self.path = Path(path)
-        if storage not in STORAGES:
-            raise StartupError(f'bag_record: storage {storage!r} (mcap, sqlite3)')
-        if self.path.exists():
-            raise StartupError(f'bag_record: {self.path} exists; choose a new path')
+        if not flush_period > 0:
+            raise StartupError(f'bag_record: --flush-period must be > 0, got {flush_period}')
         self.ts = get_typestore(Stores.ROS2_JAZZY)
-        self.writer = Writer(self.path, version=9, storage_plugin=STORAGES[storage])
-        try:
-            self.writer.open()
-        except WriterError as exc:
-            raise StartupError(f'bag_record: {exc}') from None
+        if writer is None:
+            try:
+                writer = open_writer(self.path, storage)
+            except RecordError as exc:
+                raise StartupError(f'bag_record: {exc}') from None
+        self.writer = writer
         self.counts: dict[str, int] = {}
         self.errors = 0
         self.subs = []
@@ -89,22 +120,41 @@ class BagRecordNode(Node):
             self.subs.append(self.create_subscription(
                 cls, topic, lambda m, c=conn, t=topic: cb(m, c, t), qos[kind],
                 raw=not convert))
+        self.flush_timer = self.create_timer(flush_period, self._flush)
         self.get_logger().info(f'bag_record: recording {len(self.subs)} topics to '
-                               f'{self.path} ({storage})')
+                               f'{self.path} ({storage}, flushed every {flush_period:g} s)')
+
+    def _write(self, conn, data, topic: str) -> None:
+        try:
+            self.writer.write(conn, self.get_clock().now().nanoseconds, data)
+        except (OSError, ValueError) as exc:   # disk full, file gone: counted, logged
+            self.errors += 1
+            self.get_logger().error(f'bag_record: {topic}: write failed ({exc}); '
+                                    f'{self.errors} messages lost so far',
+                                    throttle_duration_sec=5.0)
+            return
+        self.counts[topic] += 1
 
     def _on_raw(self, data: bytes, conn, topic: str) -> None:
         if self._closed:
             return
-        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
-        self.counts[topic] += 1
+        self._write(conn, data, topic)
 
     def _on_msg(self, msg, conn, topic: str) -> None:
         if self._closed:
             return
         rb = to_rosbags(msg, self.ts)
-        data = self.ts.serialize_cdr(rb, conn.msgtype)
-        self.writer.write(conn, self.get_clock().now().nanoseconds, data)
-        self.counts[topic] += 1
+        self._write(conn, self.ts.serialize_cdr(rb, conn.msgtype), topic)
+
+    def _flush(self) -> None:
+        """Make what was recorded so far survive a crash of this process."""
+        if self._closed:
+            return
+        try:
+            self.writer.flush()
+        except (OSError, ValueError) as exc:
+            self.get_logger().error(f'bag_record: flushing {self.path} failed: {exc}',
+                                    throttle_duration_sec=5.0)
 
     def close(self) -> None:
         if self._closed:
@@ -124,15 +174,34 @@ def build_parser() -> argparse.ArgumentParser:
                     help='also record fingertips, joint_states, orientations, the event')
     ap.add_argument('--convert', action='store_true',
                     help='convert to rosbags dataclasses and re-serialise (see above)')
+    ap.add_argument('--flush-period', type=float, default=0.5, metavar='S',
+                    help='seconds between flushes to disk: at most this much (plus what DDS '
+                         'has queued) is lost if the recorder is killed (default 0.5)')
     return ap
 
 
 def main(args=None) -> int:
     argv = sys.argv if args is None else args
     opt = build_parser().parse_args(remove_ros_args(argv)[1:])
-    return run_node(lambda: BagRecordNode(opt.output, opt.storage, opt.namespace,
-                                          opt.outputs, opt.convert),
-                    argv, on_shutdown=lambda n: n.close())
+    if not opt.flush_period > 0:
+        print(f'bag_record: --flush-period must be > 0, got {opt.flush_period}',
+              file=sys.stderr)
+        return 1
+    try:
+        writer = open_writer(opt.output, opt.storage)   # before rclpy: errors are one line
+    except RecordError as exc:
+        print(f'bag_record: {exc}', file=sys.stderr)
+        return 1
+
+    def make() -> BagRecordNode:
+        try:
+            return BagRecordNode(opt.output, opt.storage, opt.namespace, opt.outputs,
+                                 opt.convert, opt.flush_period, writer=writer)
+        except BaseException:
+            writer.close()
+            raise
+
+    return run_node(make, argv, on_shutdown=lambda n: n.close())
 
 
 if __name__ == '__main__':

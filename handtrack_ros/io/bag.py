@@ -477,7 +477,10 @@ def _open(path: Path) -> _Source:
             snapshot.cleanup()
         if not isinstance(exc, _READ_ERRORS):
             exc = f'not a valid {storage} file ({type(exc).__name__})'
-        return _recover(path, target, storage, notes, f'rosbags cannot open it: {exc}')
+        text = str(exc)
+        for p in sorted({str(target), str(path)}, key=len, reverse=True):
+            text = text.replace(p, Path(p).name)   # the path is named once, in front
+        return _recover(path, target, storage, notes, f'rosbags cannot open it: {text}')
 
 
 def _unclosed_sqlite(path: Path, target: Path, files: list[Path], notes: list[str]

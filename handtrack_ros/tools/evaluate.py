@@ -78,7 +78,9 @@ def _evaluate_one(src: str, methods, model, subject_error: str | None, opts: Eva
         progress.advance(f'{name}: tracking and scoring')
         ev = evaluate_session(session, methods, model, opts, source=src)
     except read_errors as exc:
-        return None, ' '.join(str(exc).split()) or type(exc).__name__
+        text = ' '.join(str(exc).split()) or type(exc).__name__
+        # bag errors start with the path already: say it once
+        return None, text[len(src) + 2:] if text.startswith(f'{src}: ') else text
     return ev, ''
 
 

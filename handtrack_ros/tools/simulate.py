@@ -77,6 +77,8 @@ def main(argv=None) -> int:
         except ValueError:
             raise SimulationError(f'--seed: expected integers, got {args.seed!r}') from None
         out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise SimulationError(f'--out: {out} exists and is not a folder')
         out.mkdir(parents=True, exist_ok=True)
         results = []
         for suite in suites:
@@ -103,7 +105,21 @@ def main(argv=None) -> int:
     except SimulationError as exc:
         print(f'handtrack-simulate: error: {exc}', file=sys.stderr)
         return 2
+    except (OSError, _output_errors()) as exc:   # output folder or bag cannot be written
+        where = f'{exc.filename}: ' if getattr(exc, 'filename', None) else ''
+        text = ' '.join(str(getattr(exc, 'strerror', None) or exc).split())
+        print(f'handtrack-simulate: error: {where}{text}', file=sys.stderr)
+        return 1
     return 0
+
+
+def _output_errors() -> type[BaseException]:
+    """The bag writer's error class (a never-raised one when the bag module is absent)."""
+    try:
+        from ..io.bag import BagError
+    except ImportError:
+        return SimulationError
+    return BagError
 
 
 if __name__ == '__main__':

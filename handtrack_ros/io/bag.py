@@ -377,7 +377,7 @@ def _is_latched(conn: Any) -> bool:
     """Whether a rosbags connection was offered transient local (a latched topic)."""
     for p in getattr(conn.ext, 'offered_qos_profiles', None) or []:
         dur = getattr(p, 'durability', None)
-        if dur is not None and int(dur) == int(QosDurability.TRANSIENT_LOCAL):
+        if dur == QosDurability.TRANSIENT_LOCAL or getattr(dur, 'name', '') == 'TRANSIENT_LOCAL':
             return True
     return False
 

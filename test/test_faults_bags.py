@@ -372,3 +372,36 @@ def test_overwrite_replaces_only_a_bag_folder(tmp_path):
     with pytest.raises(BagExistsError, match='not a rosbag2 directory'):
         write_session(s, other, overwrite=True)
     assert (other / 'x.db3-wal').exists()
+
+
+# ---------------------------------------------------------------------- the writer itself
+@pytest.mark.parametrize('storage', ['mcap', 'sqlite3'])
+def test_flushed_data_readable_while_recording_and_clean_after_close(tmp_path, storage):
+    """What a crash leaves (the files copied while the writer is open) holds every message
+    written before the last flush; a closed bag is an ordinary rosbag2 bag."""
+    import shutil
+    from rosbags.rosbag2 import Reader, StoragePlugin
+    from rosbags.typesys import get_typestore, Stores
+    from handtrack_ros.io.storage import BagWriter
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    string = ts.types['std_msgs/msg/String']
+    plugin = StoragePlugin.MCAP if storage == 'mcap' else StoragePlugin.SQLITE3
+    path = tmp_path / 'live'
+    w = BagWriter(path, version=9, storage_plugin=plugin, crash_safe=True)
+    w.open()
+    conn = w.add_connection('/chatter', 'std_msgs/msg/String', typestore=ts)
+    for k in range(300):
+        w.write(conn, 1_000 + k, ts.serialize_cdr(string(data=f'm{k}'), 'std_msgs/msg/String'))
+        if k == 199:
+            w.flush()
+    crashed = tmp_path / 'crashed'
+    shutil.copytree(path, crashed)                 # the files as a SIGKILL would leave them
+    assert not (crashed / 'metadata.yaml').exists()
+    with BagMessages(crashed) as bag:
+        got = [ts.deserialize_cdr(d, 'std_msgs/msg/String').data for _, _, d in bag.messages()]
+    assert got == [f'm{k}' for k in range(200)]
+    w.close()
+    assert sorted(p.name for p in path.iterdir()) == sorted(
+        ['metadata.yaml', f'live.{"mcap" if storage == "mcap" else "db3"}'])
+    with Reader(path) as r:
+        assert r.message_count == 300

@@ -405,3 +405,24 @@ def test_flushed_data_readable_while_recording_and_clean_after_close(tmp_path, s
         ['metadata.yaml', f'live.{"mcap" if storage == "mcap" else "db3"}'])
     with Reader(path) as r:
         assert r.message_count == 300
+
+
+def test_recover_rewrites_a_damaged_bag_as_a_complete_one(tmp_path):
+    from rosbags.rosbag2 import Reader
+    from handtrack_ros.io.__main__ import main
+    session = make_session(n=400)
+    path = write_session(session, tmp_path / 'src')
+    mcap = path / 'src.mcap'
+    data = mcap.read_bytes()
+    mcap.write_bytes(data[:int(len(data) * 0.7)])    # a recording cut off: no footer
+    (path / 'metadata.yaml').unlink()
+    out = tmp_path / 'fixed'
+    assert main(['--recover', str(out), str(path)]) == 0
+    assert (out / 'metadata.yaml').is_file()
+    with Reader(out) as r:                            # plain rosbags opens it now
+        assert r.message_count > 0
+    a = read_session(path)
+    b = read_session(out)
+    assert same_array(a.imu.gyr, b.imu.gyr) and same_array(a.imu.t, b.imu.t)
+    assert a.subject == b.subject
+    assert main(['--recover', str(out), str(path)]) == 1   # never overwrites

@@ -1,4 +1,9 @@
-"""``python -m handtrack_ros.io BAG [BAG ...]``: what a bag holds and how it reads back."""
+"""``python -m handtrack_ros.io BAG [BAG ...]``: what a bag holds and how it reads back.
+
+``python -m handtrack_ros.io --recover OUT BAG`` rewrites a cut-off, damaged or unclosed bag
+(a killed recorder's) as a complete bag at OUT (:func:`handtrack_ros.io.recover.recover_bag`).
+Errors are one line on stderr each, naming the file; the exit code is 1 if any bag failed.
+"""
 from __future__ import annotations
 
 import argparse
@@ -15,7 +20,14 @@ def main(argv: list[str] | None = None) -> int:
                                                  'whether they read back as a session.')
     parser.add_argument('bags', nargs='+', type=Path)
     parser.add_argument('--subject', help='subject YAML for bags without session/subject')
+    parser.add_argument('--recover', metavar='OUT', type=Path,
+                        help='write the readable messages of the one BAG to a new complete '
+                             'bag OUT (for a killed recording: no metadata.yaml, cut off)')
     args = parser.parse_args(argv)
+    if args.recover is not None:
+        if len(args.bags) != 1:
+            parser.error('--recover takes exactly one BAG')
+        return _recover(args.bags[0], args.recover)
     rc = 0
     for p in args.bags:
         try:
@@ -37,6 +49,22 @@ def main(argv: list[str] | None = None) -> int:
             print(f'error: {exc}', file=sys.stderr)
             rc = 1
     return rc
+
+
+def _recover(bag: Path, out: Path) -> int:
+    from .recover import recover_bag
+    try:
+        rep = recover_bag(bag, out)
+    except BagError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 1
+    for w in rep['warnings']:
+        print(f'  note: {w}')
+    for topic, why in rep['skipped_topics'].items():
+        print(f'  skipped {topic}: {why}')
+    print(f'{out}: {sum(rep["messages"].values())} messages on {len(rep["messages"])} topics '
+          f'recovered from {bag}')
+    return 0
 
 
 if __name__ == '__main__':

@@ -26,7 +26,8 @@ PY = sys.executable
 
 CRASH_SEGMENTS = ('forearm', 'hand', 'F1p', 'F2p', 'F3p', 'F5d')
 CRASH_RATE = 100.0            # Hz per segment
-CRASH_AFTER = 2.5             # s of publishing before the recorder is killed
+CRASH_AFTER = 2.5             # s of publishing before the recorder is killed (plus 0-0.5 s
+                              # at random, so that the kill falls anywhere between flushes)
 MAX_LOST = 1.5                # s of data a killed recording may lose
 T0_NS = 1_750_000_000_000_000_000
 
@@ -87,6 +88,7 @@ def test_killed_recorder_keeps_all_but_the_last_second(tmp_path, storage):
                 time.sleep(0.05)
             assert pub.matched(), chain.log('bag_record')
             time.sleep(0.5)
+            crash_after = CRASH_AFTER + np.random.default_rng().uniform(0.0, 0.5)
             start = time.monotonic()
             k = 0
             while True:
@@ -94,7 +96,7 @@ def test_killed_recorder_keeps_all_but_the_last_second(tmp_path, storage):
                 now = time.monotonic()
                 if now < due:
                     time.sleep(due - now)
-                if now - start >= CRASH_AFTER:
+                if now - start >= crash_after:
                     break
                 pub.tick(k)
                 k += 1
@@ -129,7 +131,7 @@ def test_killed_recorder_keeps_all_but_the_last_second(tmp_path, storage):
     first_lost = min(kept)
     lost_s = killed_at - pub.sent_at[first_lost] if first_lost < published else 0.0
     print(f'\n{storage}: published {published} x {len(CRASH_SEGMENTS)} messages in '
-          f'{CRASH_AFTER} s, recovered {sum(kept)} ({min(kept)}..{max(kept)} per topic), '
+          f'{crash_after:.3f} s, recovered {sum(kept)} ({min(kept)}..{max(kept)} per topic), '
           f'lost the last {lost_s:.3f} s')
     assert first_lost > 0
     assert lost_s <= MAX_LOST, (published, kept, lost_s)

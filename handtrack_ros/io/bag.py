@@ -475,7 +475,7 @@ def _open(path: Path) -> _Source:
                 pass
         if snapshot is not None:
             snapshot.cleanup()
-        if not isinstance(exc, _READ_ERRORS):
+        if not isinstance(exc, _READ_ERRORS) or isinstance(exc, TypeError):
             exc = f'not a valid {storage} file ({type(exc).__name__})'
         text = str(exc)
         for p in sorted({str(target), str(path)}, key=len, reverse=True):
@@ -513,6 +513,7 @@ def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str)
     mcaps = [f for f in files if f.suffix == '.mcap']
     if storage != 'mcap' or len(mcaps) != 1:
         hint = (' (the sqlite3 shell\'s ".recover" may salvage it)' if storage == 'sqlite3'
+                else ' (no .mcap or .db3 file in it)' if not files
                 else f' (only a single .mcap file can be recovered, found {len(mcaps)})')
         raise BagCorruptError(path, f'{why}; cannot recover{hint}')
     try:

@@ -236,11 +236,18 @@ def main(args=None) -> int:
     except BagError as exc:
         print(f'bag_play: {exc}', file=sys.stderr)
         return 1
-    return run_node(lambda: BagPlayNode(bag, opt.rate, opt.clock, opt.topics,
-                                        opt.clock_period, opt.start_delay, opt.wait_for,
-                                        opt.wait_timeout),
-                    argv, poll=0.001, on_shutdown=lambda n: n.close(),
+    made: list[BagPlayNode] = []
+
+    def make() -> BagPlayNode:
+        made.append(BagPlayNode(bag, opt.rate, opt.clock, opt.topics, opt.clock_period,
+                                opt.start_delay, opt.wait_for, opt.wait_timeout))
+        return made[0]
+
+    code = run_node(make, argv, poll=0.001, on_shutdown=lambda n: n.close(),
                     until=(lambda n: n.finished) if opt.exit else None)
+    if code == 0 and made and made[0].failed:
+        return 1    # the bag became unreadable while playing (logged as an error)
+    return code
 
 
 if __name__ == '__main__':

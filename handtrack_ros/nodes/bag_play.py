@@ -44,6 +44,9 @@ __all__ = ['BagPlayNode', 'PLAYABLE_PACKAGES', 'main', 'message_class']
 # the only packages whose rclpy classes the player looks up.
 PLAYABLE_PACKAGES = frozenset({'std_msgs', 'sensor_msgs', 'geometry_msgs', 'diagnostic_msgs',
                                'visualization_msgs', 'rosgraph_msgs', 'builtin_interfaces'})
+# Publisher history per topic: a replay is not latency-critical, and a subscriber that
+# stalls for a moment (a loaded machine) must not make reliable keep-last drop messages.
+PLAY_DEPTH = 1000
 _MSGTYPE = re.compile(r'^(?P<pkg>[a-z][a-z0-9_]*)/msg/[A-Z][A-Za-z0-9]*$')
 
 
@@ -103,7 +106,7 @@ class BagPlayNode(Node):
                 self.skipped_types[topic] = msgtype
                 log.warning(f'bag_play: skipping {topic}: {exc}')
                 continue
-            qos = latched_qos() if self.reader.latched(topic) else output_qos()
+            qos = latched_qos() if self.reader.latched(topic) else output_qos(PLAY_DEPTH)
             self.pubs[topic] = self.create_publisher(cls, topic, qos)
             self.types[topic] = msgtype
         if wanted:

@@ -208,6 +208,16 @@ def test_written_chunks_carry_a_crc(tmp_path):
         size, crc = struct.unpack_from('<QI', data, head + 16)
         rec0 = head + 8 + 8 + 8 + 4 + 4 + 8
         assert crc != 0 and crc == crc32(data[rec0:rec0 + size])
+    assert read_session(path).meta['bag_report']['chunks_without_crc'] == 0
+    # a bag from plain rosbags (CRC 0: "not computed") is read, and counted as unchecked
+    from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+    plain = tmp_path / 'plain'
+    with Reader(path) as r, Writer(plain, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conns = {c.id: w.add_connection(c.topic, c.msgtype, msgdef=c.msgdef.data,
+                                        rihs01=c.digest) for c in r.connections}
+        for c, stamp, raw in r.messages():
+            w.write(conns[c.id], stamp, raw)
+    assert read_session(plain).meta['bag_report']['chunks_without_crc'] > 0
 
 
 # ---------------------------------------------------------------------- one-line errors

@@ -392,6 +392,7 @@ class _Source:
     reader: Any = None
     recovered: Any = None
     snapshot: Any = None     # temporary copy of an unclosed sqlite3 database
+    chunk_stats: dict[str, int] = field(default_factory=dict)   # MCAP fast path: chunks read
 
     def messages(self, names: set[str]) -> Iterator[tuple[str, bytes]]:
         if self.recovered is not None:
@@ -556,7 +557,7 @@ def _collect(src: _Source, names: set[str], bulk: set[str] | None = None
     storages = mcap_storages(src.reader) if src.reader is not None and bulk else []
     if storages:
         try:
-            out.update(read_topics(storages, bulk))
+            out.update(read_topics(storages, bulk, src.chunk_stats))
             names = names - bulk
         except (FastPathUnavailable,) + _READ_ERRORS:
             out.update({n: [] for n in bulk})
@@ -670,7 +671,8 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
                               'damaged_chunks': len(rec.damaged) if rec is not None else 0,
                               'damaged_messages': (sum(max(d.messages, 0) for d in rec.damaged)
                                                    if rec is not None else 0),
-                              'chunks_without_crc': rec.unchecked if rec is not None else 0,
+                              'chunks_without_crc': (rec.unchecked if rec is not None else
+                                                     src.chunk_stats.get('unchecked', 0)),
                               'ignored_topics': sorted(set(src.topics) - set(rel.values()))}
 
     # ---------------------------------------------------------- session/* metadata

@@ -38,8 +38,14 @@ def mcap_storages(reader: Any) -> list[Any]:
     return out if len(out) == len(parts) else []
 
 
-def read_topics(storages: list[Any], topics: set[str]) -> dict[str, list[np.ndarray]]:
-    """Serialised messages of ``topics`` as lists of ``(k, L)`` uint8 arrays (file order)."""
+def read_topics(storages: list[Any], topics: set[str], stats: dict[str, int] | None = None
+                ) -> dict[str, list[np.ndarray]]:
+    """Serialised messages of ``topics`` as lists of ``(k, L)`` uint8 arrays (file order).
+
+    Every chunk read is checked against its CRC-32 (``rosbags``' ``decompress``; a mismatch
+    raises its ReaderError and the caller falls back to the recovery, which skips the damaged
+    chunk). ``stats`` (if given) gets ``chunks`` read and ``unchecked``: those written
+    without a CRC (0, "not computed"), whose damage cannot be detected."""
     try:
         from rosbags.rosbag2.storage_mcap import decompress
     except ImportError:  # pragma: no cover - rosbags internals moved
@@ -60,6 +66,9 @@ def read_topics(storages: list[Any], topics: set[str]) -> dict[str, list[np.ndar
                 continue
             bio.seek(chunk.chunk_start_offset + 9 + 24)
             (crc,) = struct.unpack('<I', bio.read(4))
+            if stats is not None:
+                stats['chunks'] = stats.get('chunks', 0) + 1
+                stats['unchecked'] = stats.get('unchecked', 0) + (crc == 0)
             bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
             data = bio.read(chunk.compressed_size)
             raw = decompress(data, chunk.compression, chunk.uncompressed_size, crc)

@@ -199,9 +199,9 @@ def test_bulk_mcap_path_equals_message_by_message(session, tmp_path, monkeypatch
     used = []
     real = bagmod.read_topics
 
-    def spy(storages, topics):
+    def spy(storages, topics, *args):
         used.append(len(topics))
-        return real(storages, topics)
+        return real(storages, topics, *args)
 
     monkeypatch.setattr(bagmod, 'read_topics', spy)
     fast = read_session(path)

@@ -20,13 +20,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 import re
 import shutil
+import sqlite3
 import struct
 from typing import Any, Iterator, Mapping
 
 import numpy as np
 from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
                                 QosReliability, QosTime)
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
@@ -36,6 +37,7 @@ from .mcap_fast import FastPathUnavailable, mcap_storages, read_topics
 from .mcap_recover import recover_mcap
 from .msgs import (ANNOTATIONS, CUSTOM_TYPES, INFO, INITIAL_POSE, LAYOUT, layouts, OPTICAL,
                    poses_to_values, SUBJECT, typestore, values_to_poses)
+from .storage import BagWriter, SQLITE_SIDE_FILES, sqlite_side_files, sqlite_snapshot
 from ..core.model import (CONTACT_POINTS, DOF_NAMES, FINGERS, HandModel, SEGMENTS,
                           SubjectError)
 from ..core.session import GroundTruth, ImuStreams, Session
@@ -48,8 +50,8 @@ except ImportError:  # pragma: no cover - rosbags without apsw
 
 __all__ = [
     'BagError', 'NotABagError', 'BagCorruptError', 'BagContentError', 'BagExistsError',
-    'write_session', 'read_session', 'bag_info', 'quantise_time', 'imu_topic', 'mag_topic',
-    'TRUTH_TOPICS', 'SESSION_TOPICS', 'STORAGES',
+    'write_session', 'read_session', 'bag_info', 'BagMessages', 'check_replaceable',
+    'quantise_time', 'imu_topic', 'mag_topic', 'TRUTH_TOPICS', 'SESSION_TOPICS', 'STORAGES',
 ]
 
 STORAGES = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}
@@ -80,14 +82,15 @@ _BLOCK_ROWS = 2000   # rows encoded and written per block (bounds memory on long
 _MAX_LISTED = 10     # gaps etc. listed one by one in the warnings before summarising
 # Exceptions that rosbags (and its storage back ends) raise on unreadable input.
 _READ_ERRORS = (ReaderError, SerdeError, TypesysError, OSError, EOFError, ValueError,
-                KeyError, IndexError, struct.error, AssertionError, ArithmeticError
-                ) + _APSW_ERRORS
+                KeyError, IndexError, TypeError, struct.error, AssertionError,
+                ArithmeticError) + _APSW_ERRORS
 
 
 class BagError(Exception):
     """A bag cannot be written or read; the message names the path and what failed."""
 
     def __init__(self, path: str | Path, what: str) -> None:
+        what = ' '.join(str(what).split())   # one line, whatever the cause's text
         super().__init__(f'{path}: {what}')
         self.path = Path(path)
         self.what = what
@@ -172,7 +175,7 @@ def write_session(session: Session, path: str | Path, storage: str = 'mcap',
         'optical': convert.optical_to_msg(ts, session.optical),
     }
     try:
-        with Writer(path, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
+        with BagWriter(path, version=BAG_VERSION, storage_plugin=STORAGES[storage]) as writer:
             for key, msg in session_msgs.items():
                 conn = writer.add_connection(SESSION_TOPICS[key], _SESSION_TYPES[key],
                                              typestore=ts,
@@ -231,10 +234,33 @@ def _prepare_target(path: Path, overwrite: bool) -> None:
         return
     if not overwrite:
         raise BagExistsError(path, 'exists already (pass overwrite=True to replace a bag)')
-    if not path.is_dir() or path.is_symlink() or not (
-            (path / 'metadata.yaml').is_file() or not any(path.iterdir())):
-        raise BagExistsError(path, 'exists and is not a rosbag2 directory; not replacing it')
+    check_replaceable(path)
     shutil.rmtree(path)
+
+
+def is_bag_file(name: str) -> bool:
+    """Whether a file name is one a rosbag2 directory of this package can hold: the
+    metadata, storage files and sqlite's side files."""
+    if name == 'metadata.yaml' or name.endswith(('.mcap', '.db3')):
+        return True
+    return any(name.endswith('.db3' + side) for side in SQLITE_SIDE_FILES)
+
+
+def check_replaceable(path: Path) -> None:
+    """Raise :class:`BagExistsError` unless ``path`` is a folder that this package could
+    have written as a bag (``metadata.yaml`` and storage files, nothing else, or empty)."""
+    if path.is_symlink() or not path.is_dir():
+        raise BagExistsError(path, 'exists and is not a rosbag2 directory; not replacing it')
+    entries = sorted(path.iterdir())
+    for entry in entries:
+        if entry.is_symlink() or not entry.is_file() or not is_bag_file(entry.name):
+            kind = 'folder' if entry.is_dir() and not entry.is_symlink() else 'file'
+            raise BagExistsError(path, f'is not a rosbag2 directory of this package: it holds '
+                                       f'the {kind} {entry.name!r}; not replacing it')
+    if entries and not any(e.name == 'metadata.yaml' or e.name.endswith(('.mcap', '.db3'))
+                           for e in entries):
+        raise BagExistsError(path, 'is not a rosbag2 directory: no metadata.yaml or storage '
+                                   'file; not replacing it')
 
 
 @dataclass
@@ -344,6 +370,16 @@ class _Topic:
     msgtype: str
     msgdef: str
     count: int
+    latched: bool = False
+
+
+def _is_latched(conn: Any) -> bool:
+    """Whether a rosbags connection was offered transient local (a latched topic)."""
+    for p in getattr(conn.ext, 'offered_qos_profiles', None) or []:
+        dur = getattr(p, 'durability', None)
+        if dur == QosDurability.TRANSIENT_LOCAL or getattr(dur, 'name', '') == 'TRANSIENT_LOCAL':
+            return True
+    return False
 
 
 @dataclass
@@ -355,6 +391,8 @@ class _Source:
     warnings: list[str] = field(default_factory=list)
     reader: Any = None
     recovered: Any = None
+    snapshot: Any = None     # temporary copy of an unclosed sqlite3 database
+    chunk_stats: dict[str, int] = field(default_factory=dict)   # MCAP fast path: chunks read
 
     def messages(self, names: set[str]) -> Iterator[tuple[str, bytes]]:
         if self.recovered is not None:
@@ -377,6 +415,14 @@ class _Source:
             except _READ_ERRORS:
                 pass
             self.reader = None
+        if self.snapshot is not None:
+            self.snapshot.cleanup()
+            self.snapshot = None
+
+    @property
+    def cut_off(self) -> bool:
+        """The storage file ends before its end-of-data record (a cut or killed recording)."""
+        return self.recovered is not None and not self.recovered.data_end
 
 
 def _resolve(path: Path) -> tuple[Path, list[str]]:
@@ -409,18 +455,57 @@ def _storage_files(path: Path) -> list[Path]:
 
 def _open(path: Path) -> _Source:
     target, notes = _resolve(path)
-    storage = 'sqlite3' if any(f.suffix == '.db3' for f in _storage_files(target)) else 'mcap'
+    files = _storage_files(target)
+    storage = 'sqlite3' if any(f.suffix == '.db3' for f in files) else 'mcap'
+    snapshot = None
+    if storage == 'sqlite3':
+        target, snapshot = _unclosed_sqlite(path, target, files, notes)
     reader = None
     try:
         reader = Reader(target)
         reader.open()
-        topics = {c.topic: _Topic(c.topic, c.msgtype, c.msgdef.data, c.msgcount)
+        topics = {c.topic: _Topic(c.topic, c.msgtype, c.msgdef.data, c.msgcount,
+                                  _is_latched(c))
                   for c in reader.connections}
-        return _Source(path, storage, topics, notes, reader=reader)
-    except _READ_ERRORS as exc:
+        return _Source(path, storage, topics, notes, reader=reader, snapshot=snapshot)
+    except Exception as exc:  # noqa: B902 - rosbags raises anything on garbage input
         if reader is not None and getattr(reader, 'is_open', False):
-            reader.close()
-        return _recover(path, target, storage, notes, f'rosbags cannot open it: {exc}')
+            try:
+                reader.close()
+            except Exception:  # noqa: B902
+                pass
+        if snapshot is not None:
+            snapshot.cleanup()
+        if not isinstance(exc, _READ_ERRORS) or isinstance(exc, TypeError):
+            exc = f'not a valid {storage} file ({type(exc).__name__})'
+        text = str(exc)
+        for p in sorted({str(target), str(path)}, key=len, reverse=True):
+            text = text.replace(p, Path(p).name)   # the path is named once, in front
+        return _recover(path, target, storage, notes, f'rosbags cannot open it: {text}')
+
+
+def _unclosed_sqlite(path: Path, target: Path, files: list[Path], notes: list[str]
+                     ) -> tuple[Path, Any]:
+    """For a sqlite3 bag whose database was not closed (a ``-wal`` or hot ``-journal`` file
+    next to it: the recorder was killed or is still running): a snapshot of the committed
+    data to read instead (see :func:`storage.sqlite_snapshot`)."""
+    dbs = [f for f in files if f.suffix == '.db3']
+    unclosed = [f for f in dbs if sqlite_side_files(f)]
+    if not unclosed:
+        return target, None
+    if len(dbs) != 1:
+        notes.append(f'{path}: ' + ', '.join(f.name for f in unclosed) + ' not closed; '
+                     'only a single .db3 file is read from its write-ahead log')
+        return target, None
+    side = ', '.join(p.name for p in sqlite_side_files(dbs[0]))
+    try:
+        db, tmp = sqlite_snapshot(dbs[0])
+    except (OSError, sqlite3.Error) as exc:
+        raise BagCorruptError(path, f'{dbs[0].name} was not closed ({side} present) and does '
+                                    f'not open: {exc}') from None
+    notes.append(f'{dbs[0].name} was not closed ({side} present: the recording was cut off '
+                 'or is still running); read what was committed')
+    return db, tmp
 
 
 def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str) -> _Source:
@@ -429,6 +514,7 @@ def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str)
     mcaps = [f for f in files if f.suffix == '.mcap']
     if storage != 'mcap' or len(mcaps) != 1:
         hint = (' (the sqlite3 shell\'s ".recover" may salvage it)' if storage == 'sqlite3'
+                else ' (no .mcap or .db3 file in it)' if not files
                 else f' (only a single .mcap file can be recovered, found {len(mcaps)})')
         raise BagCorruptError(path, f'{why}; cannot recover{hint}')
     try:
@@ -437,16 +523,28 @@ def _recover(path: Path, target: Path, storage: str, notes: list[str], why: str)
         raise BagCorruptError(path, f'{why}; reading {mcaps[0].name} failed: {exc}') from None
     if not rec.messages:
         raise BagCorruptError(path, f'{why}; no readable messages in {mcaps[0].name}'
-                                    + (f' ({rec.stopped})' if rec.stopped else ''))
+                                    + (f' ({rec.stopped})' if rec.stopped else '')
+                                    + (f' ({len(rec.damaged)} damaged chunks)'
+                                       if rec.damaged else ''))
     topics: dict[str, _Topic] = {}
     counts: dict[int, int] = defaultdict(int)
     for cid, _, _ in rec.messages:
         counts[cid] += 1
     for cid, (topic, msgtype, msgdef, _) in rec.channels.items():
         topics[topic] = _Topic(topic, msgtype, msgdef, counts.get(cid, 0))
-    note = (f'{mcaps[0].name} is damaged: {why}; recovered {len(rec.messages)} messages '
-            f'from its readable prefix' + (f' ({rec.stopped})' if rec.stopped else ''))
-    return _Source(path, storage, topics, notes + [note], recovered=rec)
+    note = (f'{mcaps[0].name} is damaged: {why}; recovered {len(rec.messages)} messages'
+            + (' from its readable prefix' if not rec.data_end else '')
+            + (f' ({rec.stopped})' if rec.stopped else ''))
+    notes = notes + [note]
+    for d in rec.damaged[:_MAX_LISTED]:
+        count = f'{d.messages} messages' if d.messages >= 0 else 'message count unknown'
+        notes.append(f'{mcaps[0].name}: chunk at byte {d.offset} (log time {d.start_ns / 1e9:.6f}'
+                     f' to {d.end_ns / 1e9:.6f} s, {count}) is damaged ({d.reason}); its '
+                     'messages are skipped')
+    if len(rec.damaged) > _MAX_LISTED:
+        notes.append(f'{mcaps[0].name}: ... {len(rec.damaged) - _MAX_LISTED} further damaged '
+                     'chunks skipped')
+    return _Source(path, storage, topics, notes, recovered=rec)
 
 
 def _collect(src: _Source, names: set[str], bulk: set[str] | None = None
@@ -459,7 +557,7 @@ def _collect(src: _Source, names: set[str], bulk: set[str] | None = None
     storages = mcap_storages(src.reader) if src.reader is not None and bulk else []
     if storages:
         try:
-            out.update(read_topics(storages, bulk))
+            out.update(read_topics(storages, bulk, src.chunk_stats))
             names = names - bulk
         except (FastPathUnavailable,) + _READ_ERRORS:
             out.update({n: [] for n in bulk})
@@ -565,8 +663,16 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
     # The topic list may have changed if the bag had to be recovered while reading.
     ns, rel = _split_topics(src, ns)
     warnings = list(src.warnings)
+    rec = src.recovered
     report: dict[str, Any] = {'storage': src.storage, 'namespace': ns,
-                              'recovered': src.recovered is not None,
+                              'recovered': rec is not None,
+                              'cut_off': src.cut_off,
+                              'unclosed': src.snapshot is not None,
+                              'damaged_chunks': len(rec.damaged) if rec is not None else 0,
+                              'damaged_messages': (sum(max(d.messages, 0) for d in rec.damaged)
+                                                   if rec is not None else 0),
+                              'chunks_without_crc': (rec.unchecked if rec is not None else
+                                                     src.chunk_stats.get('unchecked', 0)),
                               'ignored_topics': sorted(set(src.topics) - set(rel.values()))}
 
     # ---------------------------------------------------------- session/* metadata
@@ -675,7 +781,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
         acc[rr, j] = lay[f'{SEGMENTS[j].lower()}/imu/data_raw'].column(vals, 'acc')
         present[rr, j] = True
         mag[rr, j] = np.nan
-    if src.recovered is not None and layout is not None:
+    if src.cut_off and layout is not None:
         # a cut-off recording: rows after the cut are not "missing samples"
         end = (rows[-1] - start_ns) / 1e9
         warnings.append(f'recording cut off: {n} of {layout["row_count"]} sample rows '
@@ -684,7 +790,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
                         if layout['rate'] > 0 else
                         f'recording cut off: {n} of {layout["row_count"]} sample rows')
     for j, seg in enumerate(SEGMENTS):
-        if j not in row_of or (src.recovered is not None and layout is not None):
+        if j not in row_of or (src.cut_off and layout is not None):
             continue
         got = int(present[:, j].sum())
         want = layout['sample_count'].get(seg) if layout is not None else n
@@ -697,7 +803,7 @@ def _read(src: _Source, given_subject: dict[str, Any] | None, namespace: str | N
         warnings.append(f'{SEGMENTS[j]}: {int(bad[:, j].sum())} samples with non-finite '
                         'gyr/acc values')
     if (layout is not None and layout['row_count'] and layout['row_count'] != n
-            and src.recovered is None):
+            and not src.cut_off):
         warnings.append(f'{layout["row_count"]} sample rows written, {n} found')
 
     # magnetometer: nearest row within half a period, only where the IMU sample exists
@@ -869,6 +975,87 @@ def _read_truth(src: _Source, ns: str, rel: dict[str, str], data: dict[str, list
     return GroundTruth(seg_quat=seg_quat, seg_pos=seg_pos, fingertips=tips,
                        contacts=contacts.reshape(n, f, c, 3),
                        joint_angles=vals['joint_states'], wcs_quat=wcs_quat, wcs_pos=wcs_pos)
+
+
+# ====================================================================== replay
+class BagMessages:
+    """The messages of any bag in log-time order, for replay (``bag_play``).
+
+    Opened like :func:`read_session` (same errors, the same recovery of a cut-off or damaged
+    MCAP file, the same snapshot of an unclosed sqlite3 database), but no session is built:
+    :attr:`topics` lists what the bag holds and :meth:`messages` yields
+    ``(topic, log time ns, serialised data)``. If a damaged chunk turns up while an
+    indexed MCAP file is being played, the rest is read through the recovery (damaged
+    chunks skipped), from the last log time already given on; :attr:`warnings` gets a line
+    for each such event and ``on_warning`` (if set) is called with it.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self._src = _open(self.path)
+        self.warnings: list[str] = list(self._src.warnings)
+        self.on_warning: Any = None
+
+    @property
+    def storage(self) -> str:
+        return self._src.storage
+
+    @property
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """Topic -> (message type, message count)."""
+        return {t.name: (t.msgtype, t.count) for t in self._src.topics.values()}
+
+    def latched(self, topic: str) -> bool:
+        """Whether the topic was recorded as transient local."""
+        t = self._src.topics.get(topic)
+        return bool(t is not None and t.latched)
+
+    def _warn(self, text: str) -> None:
+        self.warnings.append(text)
+        if self.on_warning is not None:
+            self.on_warning(text)
+
+    def messages(self, names: set[str] | None = None) -> Iterator[tuple[str, int, bytes]]:
+        """``(topic, log time ns, data)`` of the topics ``names`` (all if None), in time
+        order."""
+        src = self._src
+        names = set(src.topics) if names is None else set(names)
+        last = None
+        if src.recovered is None:
+            conns = [c for c in src.reader.connections if c.topic in names]
+            if not conns:
+                return
+            try:
+                for conn, t_ns, data in src.reader.messages(connections=conns):
+                    last = t_ns
+                    yield conn.topic, t_ns, data
+                return
+            except _READ_ERRORS as exc:
+                why = ' '.join(f'reading messages failed: {exc}'.split())
+            src.close()
+            target, _ = _resolve(src.path)
+            rec = _recover(src.path, target, src.storage, [], why)
+            src.recovered = rec.recovered
+            src.topics = rec.topics
+            for w in rec.warnings:
+                self._warn(w)
+            if last is not None:
+                self._warn(f'{self.path}: played on from log time {last / 1e9:.6f} s')
+        rec = src.recovered
+        wanted = {cid: ch[0] for cid, ch in rec.channels.items() if ch[0] in names}
+        msgs = sorted((m for m in rec.messages if m[0] in wanted and
+                       (last is None or m[1] > last)), key=lambda m: m[1])
+        for cid, t_ns, data in msgs:
+            yield wanted[cid], t_ns, data
+
+    def close(self) -> None:
+        self._src.close()
+
+    def __enter__(self) -> 'BagMessages':
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
 
 
 # ====================================================================== inspection

@@ -55,6 +55,7 @@ setup(
             'handtrack-bench-core = handtrack_ros.tools.bench_core:main',
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
+            'handtrack-soak = handtrack_ros.tools.soak:main',
         ],
     },
 )

@@ -291,7 +291,7 @@ class FaultSendLog:
 
     def __init__(self, n: int) -> None:
         self.n = 0
-        self.a = {c: np.zeros(n, np.int64) for c in self.COLUMNS}
+        self.a = {c: np.full(n, -1, np.int64) for c in self.COLUMNS}   # resident now
 
     def add(self, mono: int, wall: int, nbytes: int, status: int, present: int) -> None:
         k = self.n

@@ -40,6 +40,7 @@ import math
 import os
 from pathlib import Path
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -49,7 +50,7 @@ import numpy as np
 
 from .faults import (counts_to_si, DeviceCounts, Fault, FAULT_KINDS, load_counts,
                      make_schedule, save_counts, save_schedule, ST_TRUNCATED, ST_WITHHELD)
-from .live_chain import LiveChain, map_stamps
+from .live_chain import LiveChain, map_stamps, REPO
 
 __all__ = ['main', 'SoakRecorder', 'SoakError', 'prepare_session', 'analyse', 'rss_kb']
 
@@ -64,17 +65,10 @@ class SoakError(RuntimeError):
 
 # ------------------------------------------------------------------ session
 
-def prepare_session(motion: str, duration: float, rate: float, seed: int,
-                    work: Path) -> tuple[DeviceCounts, Path, float, float]:
-    """(device counts, their cache file, end of the initial pose s, seconds it took)."""
-    tag = f'session_{motion}_{duration:g}s_{rate:g}Hz_seed{seed}'
-    path = work / f'{tag}.npz'
-    meta = work / f'{tag}.json'
-    t0 = time.monotonic()
-    if path.exists() and meta.exists():
-        dc = load_counts(path)
-        rest_end = float(json.loads(meta.read_text(encoding='utf-8'))['rest_end'])
-        return dc, path, rest_end, time.monotonic() - t0
+def _simulate_to(motion: str, duration: float, rate: float, seed: int, path: str,
+                 meta: str) -> None:
+    """Simulate the session and write its device counts (run in a child process, so that
+    the simulator's working memory is not part of this process's RSS)."""
     if motion == 'long':
         from ..sim.virtual_hand import simulate
         session = simulate('LONG', seed=seed, rate=rate, duration=duration)
@@ -84,11 +78,40 @@ def prepare_session(motion: str, duration: float, rate: float, seed: int,
         session = synthetic_session(duration, rate, rest=4.0, seed=seed,
                                     mag_every=max(1, int(round(rate / 50.0))))
         rest_end = 4.0
-    dc = DeviceCounts.from_streams(session.imu)
-    del session
-    save_counts(dc, path)
-    meta.write_text(json.dumps({'rest_end': rest_end, 'motion': motion}) + '\n',
-                    encoding='utf-8')
+    save_counts(DeviceCounts.from_streams(session.imu), path)
+    Path(meta).write_text(json.dumps({'rest_end': rest_end, 'motion': motion}) + '\n',
+                          encoding='utf-8')
+
+
+def prepare_session(motion: str, duration: float, rate: float, seed: int, work: Path,
+                    timeout: float = 900.0) -> tuple[DeviceCounts, Path, float, float]:
+    """(device counts, their cache file in ``work``, end of the initial pose s, seconds it
+    took); simulated in a child process unless cached."""
+    tag = f'session_{motion}_{duration:g}s_{rate:g}Hz_seed{seed}'
+    path = work / f'{tag}.npz'
+    meta = work / f'{tag}.json'
+    t0 = time.monotonic()
+    if not (path.exists() and meta.exists()):
+        code = ('import sys; from handtrack_ros.tools.soak import _simulate_to; '
+                '_simulate_to(sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), '
+                'int(sys.argv[4]), sys.argv[5], sys.argv[6])')
+        env = dict(os.environ)
+        env['PYTHONPATH'] = str(REPO) + (os.pathsep + env['PYTHONPATH']
+                                         if env.get('PYTHONPATH') else '')
+        proc = subprocess.Popen([sys.executable, '-c', code, motion, repr(duration),
+                                 repr(rate), str(seed), str(path), str(meta)], env=env)
+        try:
+            rc = proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            rc = None
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(5.0)
+        if rc != 0 or not meta.exists():
+            raise SoakError(f'simulating the session failed (exit code {rc})')
+    dc = load_counts(path)
+    rest_end = float(json.loads(meta.read_text(encoding='utf-8'))['rest_end'])
     return dc, path, rest_end, time.monotonic() - t0
 
 
@@ -126,17 +149,23 @@ class SoakRecorder:
         from ..nodes.rawmsg import parse_pose_array, RawFormatError
         from ..nodes.runtime import output_qos
         self._rclpy = rclpy
+        from rclpy.signals import SignalHandlerOptions
         self.context = rclpy.context.Context()
-        rclpy.init(context=self.context, domain_id=domain_id)
+        # no rclpy signal handlers: Ctrl-C / SIGTERM end the run through KeyboardInterrupt
+        # (and the child processes are stopped), instead of silently shutting the context
+        rclpy.init(context=self.context, domain_id=domain_id,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node('soak_recorder', namespace=namespace,
                                       context=self.context)
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         cap = max(int(capacity), 1024)
         self.n = 0
-        self.stamp = np.zeros(cap, np.int64)
-        self.recv = np.zeros(cap, np.int64)
-        self.pos = np.zeros((cap, 5, 3))
+        # filled (not zeros) so that the pages are resident from the start and the RSS
+        # measured later shows growth, not the first touch of preallocated memory
+        self.stamp = np.full(cap, -1, np.int64)
+        self.recv = np.full(cap, -1, np.int64)
+        self.pos = np.full((cap, 5, 3), np.nan)
         self.bad_messages = 0
         self.diag: dict[str, dict[str, tuple[int, str, dict[str, str]]]] = {}
         self.levels: Counter = Counter()
@@ -176,7 +205,7 @@ class SoakRecorder:
         cap = 2 * len(self.stamp)
         for name in ('stamp', 'recv', 'pos'):
             a = getattr(self, name)
-            b = np.zeros((cap,) + a.shape[1:], a.dtype)
+            b = np.full((cap,) + a.shape[1:], -1, a.dtype)
             b[:len(a)] = a
             setattr(self, name, b)
 

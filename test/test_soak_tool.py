@@ -25,6 +25,7 @@ from handtrack_ros.tools.faults import (counts_to_si, DeviceCounts, FAULT_KINDS,
                                         load_schedule, make_schedule, save_schedule,
                                         ST_GARBAGE, ST_SPIKE, ST_TRUNCATED, ST_UNPLUG,
                                         ST_WITHHELD)
+from handtrack_ros.tools.soak import map_frames
 from handtrack_ros.tools.synthetic import synthetic_session
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -127,6 +128,31 @@ def test_reference_streams_are_the_quantised_session(counts):
     np.testing.assert_array_equal(imu.gyr, counts.gyr[100:] * fs.gyr_lsb)
     np.testing.assert_array_equal(np.isnan(imu.mag).any(axis=2), ~counts.mag_valid[100:])
     assert 0 < counts.mag_valid.mean() < 1
+
+
+def test_frames_of_stamps_survive_gaps_drift_and_a_clock_fit_reset():
+    rate = 100.0
+    n = 3000
+    deadline = 1_700_000_000_000_000_000 + (np.arange(n) * 1e9 / rate).astype(np.int64)
+    frames = np.setdiff1d(np.arange(3, n), np.r_[500:530, 1200:1201])     # gaps, late start
+    # 0.3 ms latency, 20 ppm drift between the clocks, 0.2 ms jitter
+    rng = np.random.default_rng(0)
+    stamps = deadline[frames] + 300_000 + (frames * 1e7 / rate * 20e-6).astype(np.int64) + \
+        rng.integers(-200_000, 200_000, len(frames))
+    # a clock-fit restart: 300 frames stamped up to 0.4 s late, the lateness decaying,
+    # then 300 frames whose lateness goes slowly from 1.5 periods to none
+    bad = (frames >= 2000) & (frames < 2600)
+    j = frames[bad] - 2000
+    late = np.where(j < 300, 0.4e9 * np.exp(-j / 60.0) + 15e6, 15e6 * (600 - j) / 300)
+    stamps[bad] += late.astype(np.int64)
+    stamps = np.maximum.accumulate(stamps)
+    idx, certain = map_frames(stamps, deadline, rate)
+    assert (idx[certain] == frames[certain]).all()
+    assert certain[~bad].all()
+    assert not certain[bad].all()
+    # the uncertain ones get the frames in order after the last certain one
+    u = ~certain & (idx >= 0)
+    assert (idx[u] == frames[u]).all()
 
 
 def _numbers(line: str) -> list[float]:

@@ -285,19 +285,23 @@ class FaultyDevice:
 
 class FaultSendLog:
     """Per-frame send record, preallocated: host send time (intended time for withheld
-    frames) on CLOCK_MONOTONIC and on the wall clock, bytes written, status bits, present
-    mask."""
-    COLUMNS = ('send_mono_ns', 'send_wall_ns', 'nbytes', 'status', 'present_mask')
+    frames) on CLOCK_MONOTONIC and on the wall clock, the frame's deadline on the wall
+    clock (start + i / rate: what the device clock says), bytes written, status bits,
+    present mask."""
+    COLUMNS = ('send_mono_ns', 'send_wall_ns', 'deadline_wall_ns', 'nbytes', 'status',
+               'present_mask')
 
     def __init__(self, n: int) -> None:
         self.n = 0
         self.a = {c: np.full(n, -1, np.int64) for c in self.COLUMNS}   # resident now
 
-    def add(self, mono: int, wall: int, nbytes: int, status: int, present: int) -> None:
+    def add(self, mono: int, wall: int, deadline_wall: int, nbytes: int, status: int,
+            present: int) -> None:
         k = self.n
         a = self.a
         a['send_mono_ns'][k] = mono
         a['send_wall_ns'][k] = wall
+        a['deadline_wall_ns'][k] = deadline_wall
         a['nbytes'][k] = nbytes
         a['status'][k] = status
         a['present_mask'][k] = present
@@ -328,8 +332,9 @@ def play_faulty(dev: FaultyDevice, write: Callable[[bytes], bool],
             status |= ST_DROPPED
         now = time.perf_counter_ns()
         if log is not None:
-            wall = time.time_ns() if data else wall0 + (deadline - t0)
-            log.add(now if data else deadline, wall, len(data), status,
+            dwall = wall0 + (deadline - t0)
+            log.add(now if data else deadline, time.time_ns() if data else dwall, dwall,
+                    len(data), status,
                     mask_from_bools(dev.present_at(i)))
         played += 1
     return played

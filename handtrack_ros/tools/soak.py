@@ -50,7 +50,7 @@ import numpy as np
 
 from .faults import (counts_to_si, DeviceCounts, Fault, FAULT_KINDS, load_counts,
                      make_schedule, save_counts, save_schedule, ST_TRUNCATED, ST_WITHHELD)
-from .live_chain import LiveChain, map_stamps, REPO
+from .live_chain import LiveChain, REPO
 
 __all__ = ['main', 'SoakRecorder', 'SoakError', 'prepare_session', 'analyse', 'rss_kb']
 
@@ -350,6 +350,7 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
         out['rss_start'] = out['rss_end']
     st, recv, pos, val = rec.arrays()
     out['tips'] = (st.copy(), recv.copy(), pos.copy(), val.copy())
+    np.savez(work / f'tips_{mode}.npz', stamp_ns=st, recv_ns=recv, position=pos)
     out['bad_messages'] = rec.bad_messages
     out['diag'] = rec.diag
     out['levels'] = rec.levels
@@ -367,6 +368,86 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
 
 
 # ------------------------------------------------------------------ analysis
+
+def _stable_runs(ok: np.ndarray, r: np.ndarray, min_run: int, chunk: int,
+                 max_change: float) -> np.ndarray:
+    """``ok`` reduced to runs of at least ``min_run`` stamps in which the residual ``r``
+    stays level (changes by less than ``max_change`` periods along each ``chunk``)."""
+    out = np.zeros_like(ok)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2]):
+        if b - a < min_run:
+            continue
+        starts = list(range(a, b, chunk))
+        if len(starts) > 1 and b - starts[-1] < min_run:
+            starts.pop()
+        for i, c0 in enumerate(starts):
+            c1 = starts[i + 1] if i + 1 < len(starts) else b
+            j = np.arange(c1 - c0)
+            slope = np.polyfit(j, r[c0:c1], 1)[0] if c1 - c0 > 1 else 0.0
+            if abs(slope) * (c1 - c0) < max_change:
+                out[c0:c1] = True
+    return out
+
+
+def map_frames(stamps: np.ndarray, deadline_wall_ns: np.ndarray, rate: float,
+               tol: float = 0.15, min_run: int = 100, chunk: int = 1000,
+               max_change: float = 0.06) -> tuple[np.ndarray, np.ndarray]:
+    """(frame index, certain) of each of the sorted, distinct output ``stamps``.
+
+    The driver stamps a frame from the device clock through its clock fit, i.e. at the
+    frame's device time on the host clock plus the minimal latency; the device paces frame
+    ``i`` at ``deadline_wall_ns[i]``. A stamp within ``tol`` periods of a deadline (after
+    the median latency and a linear drift between the clocks) is mapped to it, and counts
+    as certain when it lies in a run of at least ``min_run`` such stamps whose residual
+    stays level. After a restart of the driver's clock fit (e.g. a read that came more than
+    its reset threshold late) the stamps drift back to the device-clock line over seconds
+    and, on the way, pass whole periods off it, where time alone cannot tell the frame:
+    those stamps are given the frames after the last certain one in order and flagged
+    uncertain; those that do not fit before the next certain frame get -1."""
+    s = np.asarray(stamps, dtype=np.int64)
+    n = len(s)
+    if n == 0:
+        return np.zeros(0, np.int64), np.zeros(0, bool)
+    x = (s - int(deadline_wall_ns[0])) * 1e-9 * rate
+    c = float(np.median(x - np.rint(x)))
+    k = np.rint(x - c)
+    r = x - c - k
+    ok = np.abs(r) < tol
+    if ok.sum() > 10:
+        a, b = np.polyfit(k[ok], (x - k)[ok], 1)
+        k = np.rint((x - b) / (1.0 + a))
+        r = x - b - (1.0 + a) * k
+        ok = np.abs(r) < tol
+    k = k.astype(np.int64)
+    ok &= (k >= 0) & (k < len(deadline_wall_ns))
+    # certain frames strictly increasing with the stamps
+    last = -1
+    for i in np.flatnonzero(ok):
+        if k[i] <= last:
+            ok[i] = False
+        else:
+            last = k[i]
+    ok = _stable_runs(ok, r, min_run, chunk, max_change)
+    idx = np.where(ok, k, -1)
+    cert = np.flatnonzero(ok)
+    if len(cert) == 0:
+        return idx, ok
+    # uncertain runs: consecutive frames after the previous certain one
+    bounds = np.concatenate([[-1], cert, [n]])
+    for a_, b_ in zip(bounds[:-1], bounds[1:]):
+        if b_ - a_ <= 1:
+            continue
+        run = np.arange(a_ + 1, b_)
+        if a_ >= 0:
+            frames = k[a_] + 1 + np.arange(len(run))
+        else:
+            frames = k[b_] - len(run) + np.arange(len(run))
+        hi = k[b_] if b_ < n else len(deadline_wall_ns)
+        frames[(frames >= hi) | (frames < 0)] = -1
+        idx[run] = frames
+    return idx, ok
+
 
 def _extent(f: Fault, rate: float) -> int:
     if f.kind == 'gap':
@@ -394,10 +475,14 @@ def analyse(run: dict, dc: DeviceCounts, faults: Sequence[Fault], method: str,
     first = np.sort(first)
     res['duplicates'] = len(st) - len(first)
     st, recv, pos, val = st[first], recv[first], pos[first], val[first]
-    idx = map_stamps(st, log['send_wall_ns'], rate)
+    dl = log.get('deadline_wall_ns', log['send_wall_ns'])
+    idx, certain = map_frames(st, dl, rate)
     ok = (idx >= 0) & (idx < n_frames)
     res['unmapped'] = int((~ok).sum())
-    st, recv, pos, val, idx = st[ok], recv[ok], pos[ok], val[ok], idx[ok]
+    st, recv, pos, val, idx, certain = (st[ok], recv[ok], pos[ok], val[ok], idx[ok],
+                                        certain[ok])
+    res['uncertain'] = int((~certain).sum())
+    res['on_withheld'] = int((log['status'][idx] & ST_WITHHELD != 0).sum())
     j0 = int(idx.min())
     res['first_frame'] = j0
     status = log['status'][j0:]
@@ -418,15 +503,19 @@ def analyse(run: dict, dc: DeviceCounts, faults: Sequence[Fault], method: str,
     k = idx - j0
     rtips, rvalid = ref.fingertips[k], ref.valid[k]
     err = np.linalg.norm(pos - rtips, axis=-1)                      # (n, 5)
-    both = val & rvalid
+    both = val & rvalid & certain[:, None]
     e = err[both]
     res['compared'] = int(e.size)
-    res['valid_ref_invalid'] = int((val & ~rvalid).sum())
+    res['valid_ref_invalid'] = int((val & ~rvalid & certain[:, None]).sum())
     res['ref_valid_frames'] = int(ref.valid.all(axis=1).sum())
     if e.size:
         res['err_mm'] = (float(e.mean()) * 1e3, float(np.percentile(e, 99)) * 1e3,
                          float(e.max()) * 1e3)
         res['over_2cm'] = int((e > 0.02).sum())
+        t_first = min((f.frame for f in faults), default=n_frames)
+        pre = both & (idx < t_first)[:, None]
+        res['err_before_faults_mm'] = (float(err[pre].max()) * 1e3 if pre.any() else 0.0,
+                                       int(pre.sum()))
         res['over_2cm_by_finger'] = {f: int((err[:, i][both[:, i]] > 0.02).sum())
                                      for i, f in enumerate(FINGER_NAMES)}
     # all-five-valid share over the session (tenths) and the longest blank stretch
@@ -515,8 +604,11 @@ def report(mode: str, run: dict, res: dict) -> list[str]:
              f'(of them truncated {res["truncated"]})')
     L.append(f'  delivered {res["delivered"]} ({_pct(res["delivered"], res["intact"])} of the '
              f'{res["intact"]} intact frames sent)'
-             f', duplicates {res["duplicates"]}, unmapped {res["unmapped"]}, '
-             f'unparsable {run["bad_messages"]}')
+             f', duplicates {res["duplicates"]}, unparsable {run["bad_messages"]}')
+    L.append(f'  frame of each message from its stamp: {res["delivered"] - res["uncertain"]} '
+             f'certain, {res["uncertain"]} uncertain (stamps off the device clock line, e.g. '
+             f'after a driver clock-fit reset; not compared), {res["unmapped"]} unmapped, '
+             f'{res["on_withheld"]} on withheld frames')
     L.append(f'  valid (all five) {res["all_valid"]} ({_pct(res["all_valid"], res["delivered"])}'
              f' of delivered); reference (fault-free batch) all valid in '
              f'{res["ref_valid_frames"]} of {res["played"]} frames')
@@ -532,6 +624,8 @@ def report(mode: str, run: dict, res: dict) -> list[str]:
                  f'samples): mean {m:.2f} mm, p99 {p99:.2f} mm, max {mx:.1f} mm; '
                  f'> 2 cm: {res["over_2cm"]} (' + ', '.join(
                      f'{f} {v}' for f, v in res['over_2cm_by_finger'].items()) + ')')
+        mx0, n0 = res['err_before_faults_mm']
+        L.append(f'  of them before the first fault: {n0} finger samples, max {mx0:.1f} mm')
     else:
         L.append('  fingertip error: no valid sample to compare')
     L.append(f'  valid where the reference is not: {res["valid_ref_invalid"]} finger samples')

@@ -209,6 +209,16 @@ def counts_to_si(dc: DeviceCounts, start: int = 0) -> ImuStreams:
 
 # ---------------------------------------------------------------- faulty device
 
+def _garbage(params: dict) -> bytes:
+    """The random bytes of a garbage burst (seeded by its ``seed``)."""
+    g = np.random.default_rng(int(params['seed']))
+    b = bytearray(g.integers(0, 256, int(params['bytes']), dtype=np.uint8).tobytes())
+    if params.get('sync') and len(b) >= 2:
+        k = int(g.integers(0, len(b) - 1))
+        b[k:k + 2] = SYNC
+    return bytes(b)
+
+
 class FaultyDevice:
     """The bytes the base unit writes for frame ``i`` of ``counts`` with ``faults``."""
 
@@ -218,6 +228,7 @@ class FaultyDevice:
         self.withheld = np.zeros(n, bool)
         self.unplugged = np.zeros((n, NSEG), bool)
         self.at: dict[int, list[Fault]] = {}
+        self.garbage: dict[int, bytes] = {}      # made up front: nothing to allocate later
         for f in faults:
             if not 0 <= f.frame < n:
                 continue
@@ -229,6 +240,8 @@ class FaultyDevice:
                 self.unplugged[f.frame:f.frame + k, idx] = True
             elif f.kind in ('spike', 'garbage', 'truncate'):
                 self.at.setdefault(f.frame, []).append(f)
+                if f.kind == 'garbage':
+                    self.garbage[id(f)] = _garbage(f.params)
             else:
                 raise FaultError(f'unknown fault kind {f.kind!r}')
 
@@ -264,19 +277,14 @@ class FaultyDevice:
                     arrs[sensor] = arr
                     status |= ST_SPIKE
             elif f.kind == 'garbage':
-                g = np.random.default_rng(int(f.params['seed']))
-                b = bytearray(g.integers(0, 256, int(f.params['bytes']), dtype=np.uint8)
-                              .tobytes())
-                if f.params.get('sync') and len(b) >= 2:
-                    k = int(g.integers(0, len(b) - 1))
-                    b[k:k + 2] = SYNC
-                prefix += bytes(b)
+                prefix += self.garbage[id(f)]
                 status |= ST_GARBAGE
             elif f.kind == 'truncate':
                 keep = float(f.params['fraction'])
         t_us = int(round(i / c.rate * 1e6))
-        data = encode_frame(i, t_us, arrs['acc'], arrs['gyr'], arrs['mag'],
-                            mask_from_bools(pres), mask_from_bools(magm))
+        data = encode_frame(seq=i, t_us=t_us, acc=arrs['acc'], gyr=arrs['gyr'],
+                            mag=arrs['mag'], present=mask_from_bools(pres),
+                            mag_mask=mask_from_bools(magm))
         if keep is not None:
             data = data[:min(max(1, int(len(data) * keep)), len(data) - 1)]
             status |= ST_TRUNCATED

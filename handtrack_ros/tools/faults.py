@@ -84,8 +84,7 @@ def _spike_counts(rng: np.random.Generator, sensor: str, fs: FullScale) -> int:
     return int(rng.integers(lo, 32768)) * (1 if rng.random() < 0.5 else -1)
 
 
-def _draw(kind: str, frame: int, rate: float, rng: np.random.Generator,
-          fs: FullScale) -> dict:
+def _draw(kind: str, rng: np.random.Generator, fs: FullScale) -> dict:
     if kind == 'gap':
         return {'frames': int(np.clip(round(math.exp(rng.uniform(0.0, math.log(100.0)))),
                                       1, 100))}
@@ -127,7 +126,7 @@ def make_schedule(n_frames: int, rate: float, mean_every: float, seed: int,
             bag = [kinds[i] for i in rng.permutation(len(kinds))]
         kind = bag.pop()
         frame = int(round(t * rate))
-        out.append(Fault(round(frame / rate, 4), frame, kind, _draw(kind, frame, rate, rng, fs)))
+        out.append(Fault(round(frame / rate, 4), frame, kind, _draw(kind, rng, fs)))
         t += max(float(rng.exponential(mean_every)), 0.05)
     return out
 

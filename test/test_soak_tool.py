@@ -188,6 +188,7 @@ def test_soak_tool_runs_and_reports(tmp_path):
     assert n_sent > 0 and n_played == n_sent + n_withheld and n_withheld <= withheld
     deliv = re.search(r'delivered (\d+) ', out)
     assert deliv and 0 < int(deliv.group(1)) <= n_sent
+    assert re.search(r'the driver published \d+ \(forearm data_raw\)', out), out
     for key in ('valid (all five)', 'valid per finger: F1', 'fingertip error',
                 'latency written -> received', 'after each fault ends'):
         assert key in out, out
@@ -196,7 +197,7 @@ def test_soak_tool_runs_and_reports(tmp_path):
         assert f'[{node}]' in out, out
         rss = [ln for ln in out.splitlines() if ln.strip().startswith(node + ' ')
                and '->' in ln]
-        assert rss and len(_numbers(rss[0])) == 3, out
+        assert rss and len(_numbers(rss[0])) == 4, out      # start, end, difference, CPU
     assert 'lost_frames=' in out
     res = json.loads((work / 'soak_result.json').read_text())['separate']
     assert res['sent'] == n_sent and res['delivered'] == int(deliv.group(1))

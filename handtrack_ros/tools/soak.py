@@ -50,7 +50,7 @@ import numpy as np
 
 from .faults import (counts_to_si, DeviceCounts, Fault, FAULT_KINDS, load_counts,
                      make_schedule, save_counts, save_schedule, ST_TRUNCATED, ST_WITHHELD)
-from .live_chain import LiveChain, REPO
+from .live_chain import LiveChain, proc_cpu_seconds, REPO
 
 __all__ = ['main', 'SoakRecorder', 'SoakError', 'prepare_session', 'analyse', 'rss_kb']
 
@@ -140,14 +140,16 @@ class SoakRecorder:
     """An rclpy node in this process: fingertips (serialised, into preallocated arrays
     that double when full) and the last status of every /diagnostics entry."""
 
-    def __init__(self, domain_id: int, capacity: int, namespace: str = '/hand') -> None:
+    def __init__(self, domain_id: int, capacity: int, namespace: str = '/hand',
+                 raw_forearm: bool = False) -> None:
         os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
         import rclpy
         from rclpy.experimental import EventsExecutor
         from diagnostic_msgs.msg import DiagnosticArray
         from geometry_msgs.msg import PoseArray
-        from ..nodes.rawmsg import parse_pose_array, RawFormatError
-        from ..nodes.runtime import output_qos
+        from sensor_msgs.msg import Imu
+        from ..nodes.rawmsg import parse_imu, parse_pose_array, RawFormatError
+        from ..nodes.runtime import output_qos, sensor_qos
         self._rclpy = rclpy
         from rclpy.signals import SignalHandlerOptions
         self.context = rclpy.context.Context()
@@ -167,6 +169,8 @@ class SoakRecorder:
         self.recv = np.full(cap, -1, np.int64)
         self.pos = np.full((cap, 5, 3), np.nan)
         self.bad_messages = 0
+        self.n_raw = 0
+        self.raw_stamp = np.full(cap if raw_forearm else 0, -1, np.int64)
         self.diag: dict[str, dict[str, tuple[int, str, dict[str, str]]]] = {}
         self.levels: Counter = Counter()
 
@@ -196,10 +200,26 @@ class SoakRecorder:
                     lvl, s.message, {kv.key: kv.value for kv in s.values})
                 self.levels[(s.name, lvl)] += 1
 
+        def on_raw(data: bytes) -> None:
+            try:
+                st = parse_imu(data)[0]
+            except RawFormatError:
+                self.bad_messages += 1
+                return
+            if self.n_raw == len(self.raw_stamp):
+                b = np.full(2 * len(self.raw_stamp), -1, np.int64)
+                b[:self.n_raw] = self.raw_stamp
+                self.raw_stamp = b
+            self.raw_stamp[self.n_raw] = st
+            self.n_raw += 1
+
         self.subs = [
             self.node.create_subscription(PoseArray, 'fingertips', on_tips, output_qos(100),
                                           raw=True),
             self.node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)]
+        if raw_forearm:     # which frames the driver published (the first one the chain saw)
+            self.subs.append(self.node.create_subscription(
+                Imu, 'forearm/imu/data_raw', on_raw, sensor_qos('reliable', 100), raw=True))
 
     def _grow(self) -> None:
         cap = 2 * len(self.stamp)
@@ -270,9 +290,24 @@ def _nodes(mode: str, link: Path, rate: float, mag_rate: float, method: str):
               'mag_rate': mag_rate, 'method': method})]
 
 
+SELF = 'soak (this process)'
+
+
 def _rss_all(chain: LiveChain) -> dict[str, int | None]:
     out = {n: (rss_kb(p.pid) if p.poll() is None else None) for n, p in chain.procs.items()}
-    out['soak (this process)'] = rss_kb(os.getpid())
+    out[SELF] = rss_kb(os.getpid())
+    return out
+
+
+def _cpu_all(chain: LiveChain) -> dict[str, float | None]:
+    """CPU seconds used so far by every process."""
+    out: dict[str, float | None] = {}
+    for n, p in chain.procs.items():
+        try:
+            out[n] = proc_cpu_seconds(p.pid) if p.poll() is None else None
+        except (OSError, ValueError, IndexError):
+            out[n] = None
+    out[SELF] = time.process_time()
     return out
 
 
@@ -289,13 +324,14 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
     rec = None
     with LiveChain(opt.domain, work / f'logs_{mode}') as chain:
         try:
-            rec = SoakRecorder(opt.domain, int(len(dc) * 1.1) + 1000)
+            rec = SoakRecorder(opt.domain, int(len(dc) * 1.1) + 1000,
+                               raw_forearm=mode == 'separate')
             for name, module, params in _nodes(mode, link, dc.rate, mag_rate_of(dc),
                                                opt.method):
                 chain.start(name, _node_argv(module, params))
             topics = {'fingertips': (1, 1)}
             if mode == 'separate':
-                topics.update({'forearm/imu/data_raw': (1, 1), 'f5d/imu/data_raw': (1, 1),
+                topics.update({'forearm/imu/data_raw': (1, 2), 'f5d/imu/data_raw': (1, 1),
                                'segment_orientations': (1, 1)})
             if not rec.wait_topics(topics, opt.startup_timeout):
                 dead = {n: p.poll() for n, p in chain.procs.items() if p.poll() is not None}
@@ -325,8 +361,10 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
                     next_rss += 5.0
                 if 'rss_start' not in out and now - t0 >= warm:
                     out['rss_start'] = (now - t0, _rss_all(chain))
+                    out['cpu_start'] = (now, _cpu_all(chain))
                 if 'rss_end' not in out and now - t0 >= duration:
                     out['rss_end'] = (now - t0, _rss_all(chain))     # device still holding
+                    out['cpu_end'] = (now, _cpu_all(chain))
                 if now >= next_progress:
                     _, _, _, v = rec.arrays()
                     print(f'  [{mode}] {now - t0:6.0f} s: {rec.n} fingertip messages, '
@@ -334,6 +372,7 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
                     next_progress += 60.0
             if 'rss_end' not in out:
                 out['rss_end'] = (time.monotonic() - t0, _rss_all(chain))
+                out['cpu_end'] = (time.monotonic(), _cpu_all(chain))
             out['device_timed_out'] = timed_out
             if timed_out:
                 chain.stop(DEVICE)
@@ -347,11 +386,12 @@ def run_mode(mode: str, dc: DeviceCounts, counts_path: Path, schedule_path: Path
                 rec.close()
     out['logs'] = work / f'logs_{mode}'
     if 'rss_start' not in out:
-        out['rss_start'] = out['rss_end']
+        out['rss_start'], out['cpu_start'] = out['rss_end'], out['cpu_end']
     st, recv, pos, val = rec.arrays()
     out['tips'] = (st.copy(), recv.copy(), pos.copy(), val.copy())
     np.savez(work / f'tips_{mode}.npz', stamp_ns=st, recv_ns=recv, position=pos)
     out['bad_messages'] = rec.bad_messages
+    out['raw_stamps'] = rec.raw_stamp[:rec.n_raw].copy()
     out['diag'] = rec.diag
     out['levels'] = rec.levels
     try:
@@ -484,6 +524,13 @@ def analyse(run: dict, dc: DeviceCounts, faults: Sequence[Fault], method: str,
     res['uncertain'] = int((~certain).sum())
     res['on_withheld'] = int((log['status'][idx] & ST_WITHHELD != 0).sum())
     j0 = int(idx.min())
+    raw = np.unique(run.get('raw_stamps', np.zeros(0, np.int64)))
+    if len(raw):
+        ridx = map_frames(raw, dl, rate)[0]
+        ridx = ridx[ridx >= 0]
+        res['driver_published'] = int(len(np.unique(ridx)))
+        if len(ridx):
+            j0 = min(j0, int(ridx.min()))
     res['first_frame'] = j0
     status = log['status'][j0:]
     res['played'] = n_frames - j0
@@ -604,7 +651,9 @@ def report(mode: str, run: dict, res: dict) -> list[str]:
              f'(of them truncated {res["truncated"]})')
     L.append(f'  delivered {res["delivered"]} ({_pct(res["delivered"], res["intact"])} of the '
              f'{res["intact"]} intact frames sent)'
-             f', duplicates {res["duplicates"]}, unparsable {run["bad_messages"]}')
+             f', duplicates {res["duplicates"]}, unparsable {run["bad_messages"]}' +
+             (f'; the driver published {res["driver_published"]} (forearm data_raw)'
+              if 'driver_published' in res else ''))
     L.append(f'  frame of each message from its stamp: {res["delivered"] - res["uncertain"]} '
              f'certain, {res["uncertain"]} uncertain (stamps off the device clock line, e.g. '
              f'after a driver clock-fit reset; not compared), {res["unmapped"]} unmapped, '
@@ -665,14 +714,20 @@ def report(mode: str, run: dict, res: dict) -> list[str]:
         L.append('    (none received)')
     t_a, rss_a = run['rss_start']
     t_b, rss_b = run['rss_end']
-    L.append(f'  RSS (MB) at {t_a:.0f} s -> at {t_b:.0f} s, difference:')
+    (m_a, cpu_a), (m_b, cpu_b) = run['cpu_start'], run['cpu_end']
+    L.append(f'  RSS (MB) at {t_a:.0f} s -> at {t_b:.0f} s, difference; CPU in between '
+             '(% of one core):')
     for name in rss_b:
         a, b = rss_a.get(name), rss_b.get(name)
+        ca, cb = cpu_a.get(name), cpu_b.get(name)
+        cpu = (f'{100.0 * (cb - ca) / (m_b - m_a):6.0f} %' if ca is not None and
+               cb is not None and m_b > m_a else '')
         if a is None or b is None:
             L.append(f'    {name:22s} {"-" if a is None else f"{a / 1024:.1f}":>8s} -> '
                      f'{"-" if b is None else f"{b / 1024:.1f}":>8s}')
             continue
-        L.append(f'    {name:22s} {a / 1024:8.1f} -> {b / 1024:8.1f}   {(b - a) / 1024:+7.1f}')
+        L.append(f'    {name:22s} {a / 1024:8.1f} -> {b / 1024:8.1f}   '
+                 f'{(b - a) / 1024:+7.1f}   {cpu}')
     return L
 
 

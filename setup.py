@@ -58,6 +58,7 @@ setup(
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
             'handtrack-urdf = handtrack_ros.tools.urdf:main',
+            'handtrack-soak = handtrack_ros.tools.soak:main',
         ],
     },
 )

@@ -141,7 +141,8 @@ class SegmentFusionNode(Node):
         timeout = declare(self, 'frame_timeout', 3.0, 'A frame is emitted incomplete after '
                           'this many sample periods', read_only=True, lo=0.5, hi=20.0)
         recent = declare(self, 'expected_window', 3.0, 'A segment silent for this many '
-                         'sample periods is no longer waited for', read_only=True,
+                         'frames is no longer waited for (counted in frames: after a gap '
+                         'of all segments every one is still waited for)', read_only=True,
                          lo=1.0, hi=1000.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
@@ -360,6 +361,11 @@ class SegmentFusionNode(Node):
                   'bad_messages_total': self.bad_messages,
                   'missing_segments_now': ' '.join(
                       SEGMENTS[i] for i in np.flatnonzero(self._missing_now)) or 'none'}
+        # frame assembly: every raw message not used, by reason (nodes/assembly.py)
+        values.update({f'dropped_{r}_total': n for r, n in a.drops().items()})
+        values.update(dropped_messages_total=a.dropped_total(), resyncs_total=a.resyncs,
+                      stale_frames_total=a.reasons['stale'],
+                      frame_wait_periods=a.wait_periods)
         level = DIAG_OK
         msg = f'{rate:.1f} Hz'
         if a.frames == 0:

@@ -75,18 +75,29 @@ class Result:
         return {(f.stamp - T0) // P: f for f in self.frames}
 
 
-def run(msgs: list[Msg], timeout: float = TIMEOUT, **kw) -> Result:
-    """Deliver the messages in arrival order (stable), polling before each as the node's
-    timer would; then poll past the end and flush."""
+def run(msgs: list[Msg], timeout: float = TIMEOUT, timer: bool = False, **kw) -> Result:
+    """Deliver the messages in arrival order (stable), polling before each (``timer``
+    false) or, as the fusion node does, from a 5 ms timer that skips a poll when a message
+    arrived since the previous one (then timeouts come in batches); then poll past the end
+    and flush."""
     asm = FrameAssembler(NSEG, 100.0, timeout=timeout, **kw)
     out: list = []
     ts: list = []
+    t_poll = 0.0
+    rx = False
 
     def take(frames, t):
         out.extend(frames)
         ts.extend([t] * len(frames))
     for m in sorted(msgs, key=lambda m: m.t):
-        take(asm.poll(m.t), m.t)
+        if not timer:
+            take(asm.poll(m.t), m.t)
+        while timer and t_poll <= m.t:
+            if not rx:
+                take(asm.poll(t_poll), t_poll)
+            rx = False
+            t_poll += 0.005
+        rx = True
         if m.kind == 'imu':
             take(asm.add_imu(m.seg, m.stamp, gyr_of(m.k, m.seg), (0.0, 0.0, 9.81), m.t), m.t)
         else:
@@ -135,6 +146,11 @@ def check_frames(res: Result, msgs: list[Msg], slack: int = 2) -> None:
                 f'(returned at {run_start})'
 
 
+@pytest.fixture(params=[False, True], ids=['poll_each', 'timer'])
+def timer(request) -> bool:
+    return request.param
+
+
 def drops(asm: FrameAssembler, **expected) -> None:
     want = {r: 0 for r in DROP_REASONS}
     want.update(expected)
@@ -159,10 +175,10 @@ def test_fault_free_stream_is_complete_and_carries_the_magnetometers():
 
 
 @pytest.mark.parametrize('gap', [1, 3, 5, 30, 100])
-def test_gap_of_all_segments_gives_complete_frames_right_after(gap):
+def test_gap_of_all_segments_gives_complete_frames_right_after(gap, timer):
     a = 50
     msgs = stream(a + gap + 100, skip=lambda k, s: a <= k < a + gap)
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     want = [k for k in range(a + gap + 100) if not a <= k < a + gap]
     assert res.stamps() == [T0 + k * P for k in want]
     # every frame, also the first one after the gap, has all 17 segments
@@ -172,11 +188,11 @@ def test_gap_of_all_segments_gives_complete_frames_right_after(gap):
     check_frames(res, msgs, slack=0)
 
 
-def test_gaps_in_one_stream():
+def test_gaps_in_one_stream(timer):
     gaps = [(40, 1), (80, 3), (120, 5), (160, 30), (240, 100)]
     missing = {k for a, g in gaps for k in range(a, a + g)}
     msgs = stream(400, skip=lambda k, s: k in missing)
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert res.stamps() == [T0 + k * P for k in range(400) if k not in missing]
     assert all(f.present.all() for f in res.frames)
     drops(res.asm)
@@ -184,10 +200,10 @@ def test_gaps_in_one_stream():
 
 
 @pytest.mark.parametrize('strip', [F2, F5])
-def test_strip_out_for_one_second_and_back(strip):
+def test_strip_out_for_one_second_and_back(strip, timer):
     a, b = 100, 200
     msgs = stream(350, skip=lambda k, s: a <= k < b and s in strip)
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert res.stamps() == [T0 + k * P for k in range(350)]
     got = res.by_k()
     others = [s for s in range(NSEG) if s not in strip]
@@ -210,36 +226,36 @@ def test_strip_out_for_one_second_and_back(strip):
         drops(res.asm, late=3)
 
 
-def test_single_segment_and_forearm_only_outages():
+def test_single_segment_and_forearm_only_outages(timer):
     """The forearm (published first) out for 30 frames, the hand out for 1 frame."""
     out = {0: range(50, 80), 1: range(120, 121)}
     msgs = stream(200, skip=lambda k, s: k in out.get(s, ()))
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert len(res.frames) == 200
     check_frames(res, msgs, slack=1)
     drops(res.asm)
 
 
 @pytest.mark.parametrize('lag', [1, 2])
-def test_topic_lagging_within_the_wait_joins_every_frame(lag):
+def test_topic_lagging_within_the_wait_joins_every_frame(lag, timer):
     j = 4
     msgs = stream(200)
     for m in msgs:
         if m.seg == j and m.k >= 50:
             m.t += lag * 0.01
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert len(res.frames) == 200
     assert all(f.present.all() for f in res.frames)
     drops(res.asm)
 
 
 @pytest.mark.parametrize('seg, lag', [(4, 5), (16, 8)])
-def test_topic_lagging_steadily_is_waited_for_after_its_first_late_message(seg, lag):
+def test_topic_lagging_steadily_is_waited_for_after_its_first_late_message(seg, lag, timer):
     msgs = stream(300)
     for m in msgs:
         if m.seg == seg and m.k >= 50:
             m.t += lag * 0.01
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert len(res.frames) == 300
     missing = [(f.stamp - T0) // P for f in res.frames if not f.present[seg]]
     # frames emitted before its first lagging sample arrived cannot have it; after that
@@ -255,13 +271,13 @@ def test_topic_lagging_steadily_is_waited_for_after_its_first_late_message(seg, 
     assert res.asm.wait_periods >= lag
 
 
-def test_topic_stalled_then_backlog_is_counted_late_and_rejoins_at_once():
+def test_topic_stalled_then_backlog_is_counted_late_and_rejoins_at_once(timer):
     j, a, b = 9, 100, 130
     msgs = stream(300)
     for m in msgs:
         if m.seg == j and a <= m.k < b:
             m.t = b * 0.01 + m.k * 1e-6          # held back, all delivered at frame b
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert len(res.frames) == 300
     missing = [(f.stamp - T0) // P for f in res.frames if not f.present[j]]
     assert missing == list(range(a, b))
@@ -273,7 +289,7 @@ def test_topic_stalled_then_backlog_is_counted_late_and_rejoins_at_once():
     assert all(f.present.all() for f in res.frames if not a <= (f.stamp - T0) // P < b)
 
 
-def test_messages_reordered_within_and_across_frames():
+def test_messages_reordered_within_and_across_frames(timer):
     rng = random.Random(7)
     msgs = stream(300)
     for m in msgs:
@@ -286,7 +302,7 @@ def test_messages_reordered_within_and_across_frames():
         mine = [m for m in msgs if (m.kind, m.seg) == key]
         for m, t in zip(sorted(mine, key=lambda m: m.k), sorted(m.t for m in mine)):
             m.t = t
-    res = run(msgs)
+    res = run(msgs, timer=timer)
     assert res.stamps() == [T0 + k * P for k in range(300)]
     assert all(f.present.all() for f in res.frames)
     d = res.asm.drops()
@@ -313,7 +329,7 @@ def test_one_topic_delivering_two_stamps_out_of_order():
     drops(res.asm, late=1)
 
 
-def test_duplicates_are_dropped_and_counted():
+def test_duplicates_are_dropped_and_counted(timer):
     msgs = stream(200)
     dup = []
     for m in msgs:
@@ -322,7 +338,7 @@ def test_duplicates_are_dropped_and_counted():
             dup.append(Msg(m.t + 1e-6, m.kind, m.seg, m.stamp, m.k))
             dup.append(Msg(m.t + 0.05, m.kind, m.seg, m.stamp, m.k))
     imu_dups = sum(1 for m in dup if m.kind == 'imu')
-    res = run(msgs + dup)
+    res = run(msgs + dup, timer=timer)
     assert res.stamps() == [T0 + k * P for k in range(200)]
     assert all(f.present.all() for f in res.frames)
     check_frames(res, msgs, slack=0)
@@ -333,7 +349,7 @@ def test_duplicates_are_dropped_and_counted():
     assert res.asm.dropped_total() == d['duplicate'] + d['mag_duplicate']
 
 
-def test_stamps_going_back_for_one_message_and_for_the_whole_stream():
+def test_stamps_going_back_for_one_message_and_for_the_whole_stream(timer):
     msgs = stream(100)
     # one garbled sample 10 s in the past, one 0.3 s in the past (an emitted stamp)
     msgs.append(Msg(0.5 + 1e-6, 'imu', 3, T0 - 10 * 1_000_000_000, 0))
@@ -342,7 +358,7 @@ def test_stamps_going_back_for_one_message_and_for_the_whole_stream():
     back = stream(100, t0=T0 - 100 * 1_000_000_000)
     for m in back:
         m.t += 1.0
-    res = run(msgs + back)
+    res = run(msgs + back, timer=timer)
     # the first 2 frames of the new clock (34 IMU samples) are dropped as too old, then the
     # assembler restarts at the new stamps
     d = res.asm.drops()

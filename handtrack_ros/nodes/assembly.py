@@ -6,8 +6,8 @@ with the same sample time (the header stamp of sensor_msgs/Imu), so a frame is *
 by its stamp, not by the order in which its messages arrive.
 
 Which segments a frame waits for (the *expected* set) is counted in emitted frames, not in
-time: a segment is expected while it was heard (any message, even a late one) within the
-last ``recent`` emitted frames. A gap of the whole stream emits no frames, so after it
+time: a segment is expected while it delivered one of the last ``recent`` emitted frames
+(or a later stamp), or was heard since (any message, even a late one). A gap of the whole stream emits no frames, so after it
 every segment is still expected and the first frame waits for all of them (a time window
 would have expected none, and the first message alone would have completed it). A segment
 that comes back is expected again at its first message, so the frame after it waits for
@@ -389,8 +389,16 @@ class FrameAssembler:
         present = np.array(p.present, dtype=bool)
         if p.npresent < self.nseg:
             self.incomplete += 1
-        f, k = self.frames, self.recent_frames
-        self._nexp = sum(1 for h in self._heard if f - h <= k)
+        # a segment that delivered this stamp or a later one is heard as of this frame
+        # (also when a backlog of frames goes out at once)
+        f, k, heard = self.frames, self.recent_frames, self._heard
+        nexp = 0
+        for i, d in enumerate(p.done):
+            if d:
+                heard[i] = f
+            if f - heard[i] <= k:
+                nexp += 1
+        self._nexp = nexp
         self._since_late += 1
         if self._since_late >= self.decay and self.wait_periods > self.timeout_periods:
             if self._need < self.wait_periods - 1.0:

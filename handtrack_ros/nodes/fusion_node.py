@@ -153,6 +153,7 @@ class SegmentFusionNode(Node):
             raise StartupError(f'segment_fusion: {exc}') from None
 
         self.assembler = FrameAssembler(NSEG, self.rate_hint, timeout, recent)
+        self._rx = False                    # a raw message arrived since the last poll
         self.stage: FusionStage | None = None
         self._held: list[AssembledFrame] = []
         self._mag_stamps: list[int] = []
@@ -225,6 +226,7 @@ class SegmentFusionNode(Node):
         except (RawFormatError, struct.error):
             self.bad_messages += 1
             return
+        self._rx = True
         for f in self.assembler.add_imu(seg, st, w, a, self._now):
             self._process(f)
 
@@ -236,10 +238,16 @@ class SegmentFusionNode(Node):
             return
         if self.stage is None and len(self._mag_stamps) < 4 * self.warmup:
             self._mag_stamps.append(st)
+        self._rx = True
         for f in self.assembler.add_mag(seg, st, m, self._now):
             self._process(f)
 
     def _on_poll(self) -> None:
+        # a frame times out only after a poll interval without any message: after this
+        # process was held up, the timer can run before the messages queued meanwhile
+        if self._rx:
+            self._rx = False
+            return
         for f in self.assembler.poll(self._now()):
             self._process(f)
 

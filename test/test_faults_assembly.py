@@ -258,11 +258,12 @@ def test_topic_lagging_steadily_is_waited_for_after_its_first_late_message(seg, 
     res = run(msgs, timer=timer)
     assert len(res.frames) == 300
     missing = [(f.stamp - T0) // P for f in res.frames if not f.present[seg]]
-    # frames emitted before its first lagging sample arrived cannot have it; after that
-    # at most 2 more, then every frame waits for it (its late samples are counted)
-    t_first = next(m.t for m in msgs if m.seg == seg and m.k == 50)
-    after = [k for k, t in zip(res.keys(), res.emit_t) if t >= t_first and k in missing]
-    assert missing == list(range(50, 50 + len(missing))) and len(after) <= 2, (missing, after)
+    # frames emitted before its first late sample arrived cannot have it; after that at
+    # most 2 more, then every frame waits for it (its late samples are counted)
+    assert missing and missing == list(range(missing[0], missing[-1] + 1)), missing
+    t_late = next(m.t for m in msgs if m.seg == seg and m.k == missing[0])
+    after = [k for k, t in zip(res.keys(), res.emit_t) if t > t_late and k in missing]
+    assert len(after) <= 2, (missing, after)
     assert all(f.present[[s for s in range(NSEG) if s != seg]].all() for f in res.frames)
     # its magnetometer samples of those frames are queued for the next frame, which uses its
     # own newer one
@@ -287,6 +288,25 @@ def test_topic_stalled_then_backlog_is_counted_late_and_rejoins_at_once(timer):
     mags = sum(1 for k in range(a, b) if k % MAG_EVERY[j] == 0)
     drops(res.asm, late=imu_late, mag_superseded=mags)
     assert all(f.present.all() for f in res.frames if not a <= (f.stamp - T0) // P < b)
+
+
+@pytest.mark.parametrize('frames', [5, 20])
+def test_backlog_taken_one_topic_at_a_time(frames, timer):
+    """The node held up for ``frames`` periods, then (as rclpy's EventsExecutor does) all
+    queued messages of one topic before those of the next, within a few ms."""
+    a = 100
+    msgs = stream(300)
+    topics = sorted({(m.seg, m.kind) for m in msgs})
+    t_resume = (a + frames) * 0.01
+    for m in msgs:
+        if a <= m.k < a + frames:
+            m.t = t_resume + 1e-5 * topics.index((m.seg, m.kind)) + 1e-7 * m.k
+        elif a + frames <= m.k < a + frames + 2:
+            m.t += 0.005                      # the next frames after the backlog
+    res = run(msgs, timer=timer)
+    assert res.stamps() == [T0 + k * P for k in range(300)]
+    assert all(f.present.all() for f in res.frames)
+    drops(res.asm)
 
 
 def test_messages_reordered_within_and_across_frames(timer):

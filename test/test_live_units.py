@@ -56,7 +56,7 @@ def test_missing_segment_is_flagged_by_a_newer_stamp_or_the_timeout():
     assert out[0].present.tolist() == [True, False, True]
     # after `recent` periods it is no longer waited for
     for k in range(4, 9):
-        out = _feed(asm, k * P, [0, 2], 0.01 * k)
+        out = asm.poll(0.01 * k) + _feed(asm, k * P, [0, 2], 0.01 * k)   # the node's timer
     assert out and out[-1].stamp == 8 * P and out[-1].reason == 'complete'
     # late data for an emitted stamp is counted, not inserted
     assert asm.add_imu(1, 3 * P, (0, 0, 0), (0, 0, 9.81), 0.1) == []

@@ -18,10 +18,15 @@ A pending frame (one stamp) is emitted, in stamp order, when
 * ``complete``: every expected segment has delivered this stamp or already a later one
   (each topic arrives in order, so a later stamp means this one will not come), and every
   magnetometer due at this stamp has arrived (or its segment moved on);
-* ``stale``: a frame more than ``wait`` periods newer holds messages of two segments
-  (one segment alone, e.g. a garbled stamp, does not push frames out);
-* ``timeout``: ``wait`` periods of wall time have passed since its first message (the
-  stream went silent; called from :meth:`FrameAssembler.poll`);
+* ``timeout``: ``wait`` periods of wall time have passed since its first message; checked
+  only in :meth:`FrameAssembler.poll` (a timer: the node calls it when no message came
+  during a poll interval), never while messages are being taken: a node that was held up
+  takes its backlog in bursts, and (rclpy's EventsExecutor) one topic's queued messages at
+  a time, so that one topic runs many frames ahead of another for a while;
+* ``stale``: a frame more than ``stale`` periods (and more than ``wait``) newer holds
+  messages of two segments (one segment alone, e.g. a garbled stamp, does not push frames
+  out): the backstop when the node is busy all the time and the timer never finds a
+  quiet interval;
 * ``overflow``: more than ``max_pending`` frames are pending (the oldest goes).
 
 ``wait`` is ``timeout`` periods, raised to one period more than the lag of a segment whose
@@ -113,12 +118,13 @@ class FrameAssembler:
     """rate: sample rate hint in Hz (the period is re-estimated from the stamps);
     timeout: base wait in sample periods (by newer stamps or wall time); recent: how many
     emitted frames a silent segment stays expected; max_wait: the most periods a frame is
-    held for a lagging segment; history: how many periods before the last emitted stamp a
+    held for a lagging segment; stale: periods of newer stamps after which a frame goes
+    without the timer; history: how many periods before the last emitted stamp a
     message is late rather than too old."""
 
     def __init__(self, nseg: int, rate: float, timeout: float = 1.5, recent: float = 3.0,
-                 max_pending: int = 16, max_wait: float = 10.0, history: int = 64,
-                 decay: int = 100) -> None:
+                 max_pending: int = 64, max_wait: float = 10.0, history: int = 64,
+                 decay: int = 100, stale: float = 25.0) -> None:
         if not (np.isfinite(rate) and rate > 0):
             raise ValueError(f'rate must be positive, got {rate!r}')
         if not (np.isfinite(timeout) and timeout > 0):
@@ -129,7 +135,8 @@ class FrameAssembler:
         self.timeout_periods = float(timeout)
         self.recent_frames = int(math.ceil(recent))
         self.max_wait = max(float(max_wait), self.timeout_periods)
-        self.max_pending = max(int(max_pending), int(math.ceil(self.max_wait)) + 2)
+        self.stale_periods = max(float(stale), self.max_wait)
+        self.max_pending = max(int(max_pending), int(math.ceil(self.stale_periods)) + 2)
         self.decay = int(decay)
         self.wait_periods = self.timeout_periods
         self._pending: dict[int, _Pending] = {}
@@ -214,9 +221,9 @@ class FrameAssembler:
                 q.ndone += 1
         o = self._oldest
         if (self._pending[o].ndone >= self._nexp
-                or self._ref - o > self.wait_periods * self._period_ns
+                or self._ref - o > self.stale_periods * self._period_ns
                 or len(self._pending) > self.max_pending):
-            return self._drain(now)
+            return self._drain(now, False)
         return []
 
     def add_mag(self, seg: int, stamp: int, mag, now) -> list[AssembledFrame]:
@@ -244,12 +251,12 @@ class FrameAssembler:
         # a sample too late for its own frame joins the next one
         self._mag_queue[seg].append((stamp, mag))
         if self._pending and self._pending[self._oldest].ndone >= self._nexp:
-            return self._drain(now)       # this sample may be the last one a frame waits for
+            return self._drain(now, False)    # it may be the last one a frame waits for
         return []
 
     def poll(self, now) -> list[AssembledFrame]:
         """Emit frames whose timeout has passed (call from a timer)."""
-        return self._drain(now) if self._pending else []
+        return self._drain(now, True) if self._pending else []
 
     def flush(self) -> list[AssembledFrame]:
         out = []
@@ -349,8 +356,9 @@ class FrameAssembler:
                 return False
         return True
 
-    def _drain(self, now) -> list[AssembledFrame]:
+    def _drain(self, now, timeouts: bool) -> list[AssembledFrame]:
         out = []
+        stale_ns = self.stale_periods * self._period_ns
         while self._pending:
             p = self._pending[self._oldest]
             wait_ns = self.wait_periods * self._period_ns
@@ -360,9 +368,9 @@ class FrameAssembler:
                     need = (self._ref - p.stamp) / self._period_ns + 1.0
                     if need > self._need:
                         self._need = need
-            elif self._ref - p.stamp > wait_ns:
+            elif self._ref - p.stamp > stale_ns:
                 reason = 'stale'
-            elif (now := _now(now)) - p.first >= wait_ns * 1e-9:
+            elif timeouts and (now := _now(now)) - p.first >= wait_ns * 1e-9:
                 reason = 'timeout'
             elif len(self._pending) > self.max_pending:
                 reason = 'overflow'

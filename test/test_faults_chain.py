@@ -1,0 +1,363 @@
+"""Fault injection into the separate chain over real DDS: ``segment_fusion`` and
+``hand_solver`` as their own processes, the 34 raw topics published from this process
+(rclpy, serialised messages paced on a monotonic schedule at 100 Hz) from a synthetic
+session that starts with a 4 s still initial pose.
+
+One run of the chain carries every fault, each far enough from the next (>= 0.5 s of clean
+data) to be judged on its own: gaps of all segments of 1, 3, 5, 30 frames and 1 s; the F2
+strip out for 1 s and back; frames whose messages are interleaved with the next frame's;
+every message of a window sent twice, some again 3 frames later. The tests then check
+which fingertip frames came out and which were invalid, that every fingertip is valid again
+within 2 frames after its data returns, that the fingertips equal the offline batch
+pipeline run on the data that was sent (the same frames, the strip absent), that they stay
+within 2 cm of the fault-free run where the fusion can bridge the fault, and the drop
+counters in /diagnostics.
+"""
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+import pytest
+
+from handtrack_ros.core.model import FINGERS, SEGMENTS, load_subject
+from handtrack_ros.core.pipeline import run_batch
+from handtrack_ros.core.session import ImuStreams
+from handtrack_ros.tools.live_chain import ChainRecorder, LiveChain
+from handtrack_ros.tools.synthetic import synthetic_session
+
+RATE = 100.0
+P = 10_000_000
+T0 = 5_000 * 1_000_000_000                  # stamp of frame 0, ns
+DURATION = 19.0
+NSEG = len(SEGMENTS)
+GAPS = [(600, 1), (700, 3), (800, 5), (900, 30), (1050, 100)]     # (first frame, frames)
+STRIP = ('F2', 1250, 1350)                  # strip, first frame out, first frame back
+STRIP_SEGS = tuple(SEGMENTS.index(f'F2{x}') for x in 'pmd')
+REORDER = (1450, 1550)                      # frame k's second half after frame k+1's first
+DUPS = (1650, 1750)                         # every message twice; k % 10 == 0 also at k+3
+SHORT_GAPS = [g for g in GAPS if g[1] <= 5]
+TRACKING_FROM = 500                         # well after the initial pose (4 s rest)
+# the fusion's frame_timeout, periods (its default); this process being held up under load
+# in the middle of a frame for longer than half of it may cut that frame (see Run.stalled)
+FRAME_TIMEOUT = 3.0
+STALL = 0.5 * FRAME_TIMEOUT / RATE
+
+
+def _gap_frames() -> set:
+    return {k for a, g in GAPS for k in range(a, a + g)}
+
+
+def _plan(session) -> tuple[list, dict]:
+    """Per 10 ms slot, the (segment, kind, frame) messages to publish; and the counts of
+    duplicates injected."""
+    imu = session.imu
+    n = len(imu)
+    gap = _gap_frames()
+    strip_out = set(range(STRIP[1], STRIP[2]))
+
+    def frame_msgs(k):
+        out = []
+        for s in range(NSEG):
+            if k in strip_out and s in STRIP_SEGS:
+                continue
+            out.append((s, 'imu', k))
+            if np.isfinite(imu.mag[k, s, 0]):
+                out.append((s, 'mag', k))
+        return out
+    slots: list = [[] for _ in range(n)]
+    dups = {'imu': 0, 'mag': 0}
+    for k in range(n):
+        if k in gap:
+            continue
+        msgs = frame_msgs(k)
+        if REORDER[0] <= k < REORDER[1] and k % 2 == 0:
+            half = len(msgs) // 2
+            slots[k] += msgs[:half]
+            slots[k + 1] += [('hold', k, msgs[half:])]
+            continue
+        if DUPS[0] <= k < DUPS[1]:
+            doubled = []
+            for m in msgs:
+                doubled += [m, m]
+                dups[m[1]] += 1
+            msgs = doubled
+            if k % 10 == 0:
+                slots[k + 3] += [('late_copy', k, frame_msgs(k))]
+                for m in frame_msgs(k):
+                    dups[m[1]] += 1
+        slots[k] += msgs
+    # expand: a held second half goes after the first half of the next frame's messages
+    out = []
+    for k, sl in enumerate(slots):
+        held = [x for x in sl if x[0] == 'hold']
+        late = [x for x in sl if x[0] == 'late_copy']
+        own = [x for x in sl if x[0] not in ('hold', 'late_copy')]
+        if held:
+            half = len(own) // 2
+            own = own[:half] + held[0][2] + own[half:]
+        for x in late:
+            own += x[2]
+        out.append(own)
+    return out, dups
+
+
+def _serialise(session):
+    """Serialised Imu / MagneticField messages per (segment, kind, frame)."""
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Imu, MagneticField
+    imu = session.imu
+    msg_i, msg_m = Imu(), MagneticField()
+    msg_i.orientation_covariance[0] = -1.0
+    cache: dict = {}
+
+    def get(s, kind, k):
+        key = (s, kind, k)
+        b = cache.get(key)
+        if b is None:
+            st = T0 + k * P
+            m = msg_i if kind == 'imu' else msg_m
+            m.header.stamp.sec, m.header.stamp.nanosec = divmod(st, 1_000_000_000)
+            m.header.frame_id = SEGMENTS[s].lower() + '_imu'
+            if kind == 'imu':
+                g, a = imu.gyr[k, s], imu.acc[k, s]
+                w, la = m.angular_velocity, m.linear_acceleration
+                w.x, w.y, w.z = (float(x) for x in g)
+                la.x, la.y, la.z = (float(x) for x in a)
+            else:
+                f = m.magnetic_field
+                f.x, f.y, f.z = (float(x) for x in imu.mag[k, s])
+            b = cache[key] = serialize_message(m)
+        return b
+    return get
+
+
+class Run:
+    """What one chain run produced."""
+
+    def __init__(self, session, tips: dict, diag: list, dups: dict, logs: str,
+                 late_slots: int, stalled: list) -> None:
+        self.session = session
+        self.tips = tips              # frame -> (pos (5, 3), valid (5,))
+        self.diag = diag
+        self.dups = dups
+        self.logs = logs
+        self.late_slots = late_slots  # slots published > 20 ms behind schedule
+        # slots whose messages took longer than STALL to publish (this process held up in
+        # the middle of a frame: the fusion may time that frame out, a fault of its own)
+        self.stalled = stalled
+
+    def disturbed(self) -> set:
+        """Frames a stall of this process may have cut (with the frame held over from the
+        previous slot) and the 2 frames after."""
+        return {k for i in self.stalled for k in range(i - 1, i + 3)}
+
+    def last_status(self, name: str) -> dict:
+        st = [d for d in self.diag if d[1] == name]
+        assert st, f'no {name!r} diagnostics; logs:\n{self.logs}'
+        return st[-1][4]
+
+
+@pytest.fixture(scope='module')
+def chain_run(tmp_path_factory) -> Run:
+    tmp = tmp_path_factory.mktemp('faults_chain')
+    domain = 40 + (os.getpid() % 5) * 2
+    session = synthetic_session(DURATION, RATE, rest=4.0, seed=3, mag_every=2)
+    plan, dups = _plan(session)
+    get = _serialise(session)
+    payload = [[(s, kind, get(s, kind, k)) for s, kind, k in sl] for sl in plan]
+    rec = None
+    with LiveChain(domain, tmp / 'logs') as chain:
+        try:
+            rec = ChainRecorder(domain, raw=False, raw_stamps=False)
+            from sensor_msgs.msg import Imu, MagneticField
+            from handtrack_ros.nodes.runtime import sensor_qos
+            q = sensor_qos('reliable', 100)
+            pubs = {}
+            for s, seg in enumerate(SEGMENTS):
+                pubs[s, 'imu'] = rec.node.create_publisher(Imu, f'{seg.lower()}/imu/data_raw',
+                                                           q)
+                pubs[s, 'mag'] = rec.node.create_publisher(MagneticField,
+                                                           f'{seg.lower()}/imu/mag', q)
+            chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
+                             {'rate': RATE, 'rate_from_stamps': False,
+                              'mag_rate': RATE / 2, 'diagnostics_period': 0.5,
+                              'frame_timeout': FRAME_TIMEOUT})
+            chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
+                             {'method': 'M2', 'diagnostics_period': 0.5})
+            topics = {f'{seg.lower()}/imu/{leaf}': (1, 1) for seg in SEGMENTS
+                      for leaf in ('data_raw', 'mag')}
+            topics.update({'segment_orientations': (1, 1), 'fingertips': (1, 1)})
+            assert rec.wait_graph(topics, 60.0), 'graph did not come up:\n' + \
+                chain.log('segment_fusion')[-2000:] + chain.log('hand_solver')[-2000:]
+            rec.spin_for(0.5)
+            late_slots = 0
+            stalled = []
+            start = time.monotonic() + 0.1
+            for i, sl in enumerate(payload):
+                target = start + i / RATE
+                while (now := time.monotonic()) < target:
+                    rec.executor.spin_once(timeout_sec=target - now)
+                if now - target > 0.02:
+                    late_slots += 1
+                for s, kind, data in sl:
+                    pubs[s, kind].publish(data)
+                if time.monotonic() - now > STALL:
+                    stalled.append(i)
+            rec.spin_for(3.0)
+            logs = chain.log('segment_fusion')[-3000:] + chain.log('hand_solver')[-3000:]
+        finally:
+            if rec is not None:
+                rec.close()
+    tips = {}
+    for st, _, pos, val in rec.data.tips:
+        k = (st - T0) // P
+        assert k not in tips, f'frame {k} came out twice'
+        tips[k] = (np.asarray(pos, dtype=float), np.asarray(val, dtype=bool))
+    return Run(session, tips, rec.data.diagnostics, dups, logs, late_slots, stalled)
+
+
+def _sent_streams(session) -> tuple[ImuStreams, np.ndarray]:
+    """The data the chain was given, as the batch pipeline takes it: the frames sent (gaps
+    left out), the strip absent while unplugged; and their frame numbers."""
+    imu = session.imu
+    k = np.array([i for i in range(len(imu)) if i not in _gap_frames()])
+    pres = imu.present[k].copy()
+    out = (k >= STRIP[1]) & (k < STRIP[2])
+    pres[np.ix_(out, STRIP_SEGS)] = False
+    return ImuStreams(np.arange(len(k)) / RATE, imu.gyr[k], imu.acc[k], imu.mag[k],
+                      pres), k
+
+
+@pytest.fixture(scope='module')
+def batch_refs(chain_run):
+    model = load_subject()
+    sent, k = _sent_streams(chain_run.session)
+    same = run_batch(sent, model, methods=('M2',))['M2']
+    clean = run_batch(chain_run.session.imu, model, methods=('M2',))['M2']
+    return same, k, clean
+
+
+def _returns() -> list[tuple[int, tuple[int, ...]]]:
+    """(first frame the data is back, fingers concerned) of every fault."""
+    f2 = (FINGERS.index(STRIP[0]),)
+    return [(a + g, tuple(range(5))) for a, g in GAPS] + [(STRIP[2], f2)]
+
+
+def test_every_frame_sent_comes_out_once_and_gap_frames_do_not(chain_run):
+    n = len(chain_run.session.imu)
+    got = set(chain_run.tips)
+    sent = set(range(n)) - _gap_frames()
+    assert not (got & _gap_frames()), sorted(got & _gap_frames())
+    missing = sorted(sent - got)
+    # the chain may still be starting when the first frames go out
+    assert all(k < 100 for k in missing), (missing[:20], chain_run.logs)
+
+
+def test_invalid_fingertips_are_the_unplugged_strip_and_all_return_within_2_frames(chain_run):
+    tips = chain_run.tips
+    f2 = FINGERS.index(STRIP[0])
+    back_slack = set()
+    for k0, fingers in _returns():
+        back_slack |= {(k, f) for k in (k0, k0 + 1) for f in fingers}
+    bad = sorted((k, f) for k, (_, v) in tips.items() if k >= TRACKING_FROM
+                 for f in range(5) if not v[f])
+    back_slack |= {(k, f) for k in chain_run.disturbed() for f in range(5)}
+    unplugged = {(k, f2) for k in range(STRIP[1], STRIP[2])}
+    # every frame without the strip has F2 invalid, and nothing else is invalid except
+    # (at most) the 2 frames after data returns
+    assert unplugged <= set(bad)
+    extra = [x for x in bad if x not in unplugged and x not in back_slack]
+    assert not extra, (extra[:20], chain_run.stalled)
+    # from the third frame after each return on, every fingertip is valid for 0.5 s
+    for k0, fingers in _returns():
+        for k in range(k0 + 2, k0 + 50):
+            assert k in tips and (tips[k][1].all() or k in chain_run.disturbed()), (k0, k)
+    # and the other fingers stayed valid while the strip was out
+    others = [f for f in range(5) if f != f2]
+    for k in range(STRIP[1], STRIP[2]):
+        assert tips[k][1][others].all(), k
+
+
+def test_fingertips_equal_the_batch_pipeline_on_the_data_sent(chain_run, batch_refs):
+    same, k_sent, _ = batch_refs
+    tips = chain_run.tips
+    rows = [i for i, k in enumerate(k_sent) if k >= TRACKING_FROM and k in tips
+            and k not in chain_run.disturbed()]
+    live = np.array([tips[k_sent[i]][0] for i in rows])
+    lval = np.array([tips[k_sent[i]][1] for i in rows])
+    ref, rval = same.fingertips[rows], same.valid[rows]
+    # validity differs at most in the 2 frames after data returns
+    diff = np.argwhere(lval != rval)
+    assert len(diff) <= 2 * (len(GAPS) * 5 + 1), diff[:20]
+    both = lval & rval
+    err = np.linalg.norm(live - ref, axis=-1)[both]
+    assert both.sum() > 0.9 * both.size
+    assert err.max() < 0.02, f'live vs batch of the same data: max {err.max() * 100:.2f} cm'
+    # the data went through unchanged (the e2e test's bound for a fault-free chain)
+    assert np.median(err) < 1e-3
+
+
+def _valid_error_vs_clean(chain_run, batch_refs, frames) -> np.ndarray:
+    clean = batch_refs[2]
+    tips = chain_run.tips
+    errs = []
+    for k in frames:
+        if k not in tips:
+            continue
+        pos, val = tips[k]
+        e = np.linalg.norm(pos - clean.fingertips[k], axis=-1)
+        errs += list(e[val & clean.valid[k]])
+    return np.asarray(errs)
+
+
+def test_valid_fingertips_within_2cm_of_the_fault_free_run_for_short_faults(chain_run,
+                                                                             batch_refs):
+    """Up to the 30-frame gap: short gaps, and (after the long faults) reordering and
+    duplicates are not judged here (the long gap's error stays, see the next test)."""
+    frames = range(TRACKING_FROM, GAPS[3][0])
+    err = _valid_error_vs_clean(chain_run, batch_refs, frames)
+    assert len(err) > 0.9 * 5 * len(frames)
+    assert err.max() < 0.02, f'max {err.max() * 100:.2f} cm'
+
+
+@pytest.mark.xfail(strict=True, reason='FusionStage does not know a segment missed samples: '
+                   'after a gap of 30 frames or more (or a strip out for 1 s) the '
+                   'fingertips are ~3-4 cm off the fault-free run and still flagged valid')
+def test_valid_fingertips_within_2cm_of_the_fault_free_run_after_long_faults(chain_run,
+                                                                             batch_refs):
+    frames = range(GAPS[3][0], len(chain_run.session.imu))
+    err = _valid_error_vs_clean(chain_run, batch_refs, frames)
+    assert err.max() < 0.02, f'max {err.max() * 100:.2f} cm'
+
+
+def test_reordered_and_duplicated_messages_lose_no_frame(chain_run):
+    tips = chain_run.tips
+    for lo, hi in (REORDER, DUPS):
+        for k in range(lo, hi + 3):
+            assert k in tips and (tips[k][1].all() or k in chain_run.disturbed()), k
+
+
+def test_diagnostics_count_the_dropped_messages(chain_run):
+    v = chain_run.last_status('segment_fusion: frames')
+    dups = chain_run.dups
+    assert int(v['dropped_duplicate_total']) == dups['imu'] > 0
+    assert int(v['dropped_mag_duplicate_total']) == dups['mag'] > 0
+    for r in ('too_old', 'bad_stamp', 'bad_segment', 'mag_too_old', 'mag_bad_stamp'):
+        assert v[f'dropped_{r}_total'] == '0', (r, v)
+    # late and superseded: none by design here (the strip returns early in the frame's
+    # order; interleaved frames keep each topic in order); a stall of this process or the
+    # fusion under load could add some, each counted
+    late = int(v['dropped_late_total'])
+    assert late == int(v['late_messages_total'])
+    assert late <= NSEG * len(chain_run.stalled), (late, chain_run.stalled)
+    total = sum(int(v[f'dropped_{r}_total']) for r in
+                ('late', 'duplicate', 'too_old', 'bad_stamp', 'bad_segment', 'mag_duplicate',
+                 'mag_too_old', 'mag_bad_stamp', 'mag_superseded'))
+    assert int(v['dropped_messages_total']) == total
+    assert v['resyncs_total'] == '0'
+    # frames without the strip are the only incomplete ones
+    assert int(v['incomplete_frames_total']) >= STRIP[2] - STRIP[1]
+    assert int(v['incomplete_frames_total']) <= STRIP[2] - STRIP[1] + len(chain_run.stalled)
+    assert int(v['frames_total']) == len(chain_run.session.imu) - len(_gap_frames())

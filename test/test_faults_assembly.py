@@ -369,6 +369,18 @@ def test_duplicates_are_dropped_and_counted(timer):
     assert res.asm.dropped_total() == d['duplicate'] + d['mag_duplicate']
 
 
+def test_copy_of_a_late_message_is_a_duplicate(timer):
+    """The F5 strip comes back in the middle of frame 200 (late for it), each of its
+    messages sent twice: 3 late, 3 duplicates (not 6 late)."""
+    msgs = stream(300, skip=lambda k, s: 100 <= k < 200 and s in F5)
+    dup = [Msg(m.t + 1e-6, m.kind, m.seg, m.stamp, m.k) for m in msgs
+           if m.k == 200 and m.seg in F5]
+    res = run(msgs + dup, timer=timer)
+    assert len(res.frames) == 300
+    drops(res.asm, late=3, duplicate=3)
+    assert all(f.present.all() for f in res.frames[201:])
+
+
 def test_stamps_going_back_for_one_message_and_for_the_whole_stream(timer):
     msgs = stream(100)
     # one garbled sample 10 s in the past, one 0.3 s in the past (an emitted stamp)

@@ -286,6 +286,7 @@ class FrameAssembler:
                 self._resync()
             return True
         self.late += 1
+        self._recent_imu[seg].append(stamp)     # a copy of it is a duplicate, not late
         self._hear(seg)
         # the lag of this segment behind the stream, in periods: wait that long from now on
         lag = (max(self._ref, self._emitted) - stamp) / self._period_ns + 1.0

@@ -171,7 +171,7 @@ def test_fault_free_stream_is_complete_and_carries_the_magnetometers():
             elif k > 2:
                 assert np.isnan(f.mag[s]).all()
     drops(res.asm)
-    assert res.asm.incomplete == 0 and res.asm.dropped_total() == 0
+    assert res.asm.incomplete == 0 and res.asm.dropped_total() == 0 and res.asm.skipped == 0
 
 
 @pytest.mark.parametrize('gap', [1, 3, 5, 30, 100])
@@ -185,6 +185,7 @@ def test_gap_of_all_segments_gives_complete_frames_right_after(gap, timer):
     assert all(f.present.all() for f in res.frames), \
         [(f.stamp - T0) // P for f in res.frames if not f.present.all()]
     drops(res.asm)
+    assert res.asm.skipped == gap
     check_frames(res, msgs, slack=0)
 
 
@@ -196,7 +197,7 @@ def test_gaps_in_one_stream(timer):
     assert res.stamps() == [T0 + k * P for k in range(400) if k not in missing]
     assert all(f.present.all() for f in res.frames)
     drops(res.asm)
-    assert res.asm.incomplete == 0
+    assert res.asm.incomplete == 0 and res.asm.skipped == len(missing)
 
 
 @pytest.mark.parametrize('strip', [F2, F5])

@@ -51,6 +51,10 @@ dropped. Every message that does not go into a frame is counted by reason
   ``history`` periods before the last emitted frame / a bad stamp;
 * ``mag_superseded``: a magnetometer sample replaced by a newer one before a frame used it.
 
+Frames that never came (no message at all for a stamp on the period grid between two
+emitted frames: a gap of the stream, or all of a frame's messages lost) are counted in
+``skipped``.
+
 Magnetometer samples (often slower than gyr/acc) join the frame with the same stamp, or
 the next one if they came too late; ``mag`` is NaN for segments without one.
 """
@@ -162,6 +166,7 @@ class FrameAssembler:
         self.frames = 0
         self.incomplete = 0
         self.resyncs = 0
+        self.skipped = 0                # frames (period grid) with no message at all
         self.reasons = {r: 0 for r in REASONS}
         for r in DROP_REASONS:
             setattr(self, r, 0)
@@ -392,6 +397,12 @@ class FrameAssembler:
                 best = q.popleft()
             if best is not None:
                 mag[s] = best[1]
+        if self._emitted >= 0:
+            # stamps on the period grid between the last frame and this one had no data
+            # at all (a gap of the stream, or every message of a frame lost)
+            miss = round((stamp - self._emitted) / self._period_ns) - 1
+            if miss > 0:
+                self.skipped += miss
         self._emitted = stamp
         self.frames += 1
         self.reasons[reason] += 1

@@ -184,7 +184,9 @@ class SegmentFusionNode(Node):
                 raw=True))
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
-        self.poll_timer = self.create_timer(max(0.002, 0.5 / self.rate_hint), self._on_poll)
+        self._poll_period = max(0.002, 0.5 / self.rate_hint)
+        self._last_poll = self._now()
+        self.poll_timer = self.create_timer(self._poll_period, self._on_poll)
         self.diag_timer = self.create_timer(diag_period, self._on_diag)
 
         # diagnostics window
@@ -243,12 +245,16 @@ class SegmentFusionNode(Node):
             self._process(f)
 
     def _on_poll(self) -> None:
-        # a frame times out only after a poll interval without any message: after this
-        # process was held up, the timer can run before the messages queued meanwhile
-        if self._rx:
+        # a frame times out only after a poll interval without any message, in which this
+        # process ran: after it was held up, the timer can run before the messages that
+        # were queued meanwhile
+        now = self._now()
+        held_up = now - self._last_poll > 3.0 * self._poll_period
+        self._last_poll = now
+        if self._rx or held_up:
             self._rx = False
             return
-        for f in self.assembler.poll(self._now()):
+        for f in self.assembler.poll(now):
             self._process(f)
 
     def _on_start_alignment(self, request, response):
@@ -373,7 +379,8 @@ class SegmentFusionNode(Node):
         values.update({f'dropped_{r}_total': n for r, n in a.drops().items()})
         values.update(dropped_messages_total=a.dropped_total(), resyncs_total=a.resyncs,
                       stale_frames_total=a.reasons['stale'],
-                      frame_wait_periods=a.wait_periods)
+                      overflow_frames_total=a.reasons['overflow'],
+                      skipped_frames_total=a.skipped, frame_wait_periods=a.wait_periods)
         level = DIAG_OK
         msg = f'{rate:.1f} Hz'
         if a.frames == 0:

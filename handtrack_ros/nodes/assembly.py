@@ -7,9 +7,10 @@ by its stamp, not by the order in which its messages arrive.
 
 Which segments a frame waits for (the *expected* set) is counted in emitted frames, not in
 time: a segment is expected while it delivered one of the last ``recent`` emitted frames
-(or a later stamp), or was heard since (any message, even a late one). A gap of the whole stream emits no frames, so after it
-every segment is still expected and the first frame waits for all of them (a time window
-would have expected none, and the first message alone would have completed it). A segment
+(or a later stamp), or was heard since (any message, even a late one). A gap of the whole
+stream emits no frames, so after it every segment is still expected and the first frame
+waits for all of them (a time window would have expected none, and the first message
+alone would have completed it). A segment
 that comes back is expected again at its first message, so the frame after it waits for
 it. At start-up all segments are expected.
 
@@ -43,8 +44,9 @@ dropped. Every message that does not go into a frame is counted by reason
 * ``duplicate``: IMU sample of a segment and stamp already received (one of the segment's
   last 16);
 * ``too_old``: IMU stamp more than ``history`` periods before the last emitted one (a
-  clock that went back); when the whole stream goes on that way (``2 x`` the expected segments in a row,
-  from more than half of them) the assembler restarts at the new stamps (``resyncs``);
+  clock that went back); when the whole stream goes on that way (``2 x`` the expected
+  segments in a row, from more than half of them) the assembler restarts at the new stamps
+  (``resyncs``);
 * ``bad_stamp``: negative or non-finite stamp; ``bad_segment``: segment index out of range;
 * ``mag_duplicate`` / ``mag_too_old`` / ``mag_bad_stamp``: magnetometer sample with the
   stamp of one of the segment's last 16 / older than the segment's newest or than

@@ -373,3 +373,55 @@ def test_diagnostics_count_the_dropped_messages(chain_run):
     assert int(v['frames_total']) + skipped == n
     assert len(_gap_frames()) <= skipped <= len(_gap_frames()) + len(chain_run.lost())
     assert v['overflow_frames_total'] == '0'
+
+
+def test_bag_play_of_a_bag_with_a_50ms_dropout_recovers(tmp_path):
+    """bag_play (its own process, publishing each message at its log time) of a recorded
+    session with 5 frames missing: the frames after the dropout carry the hand again (the
+    former assembler blanked every one of them for good). bag_play converts every message
+    in Python and lags under load, so a few later frames may be cut; each is counted."""
+    import dataclasses
+    import sys
+    from handtrack_ros.io.bag import write_session
+    domain = 41 + (os.getpid() % 5) * 2
+    s = synthetic_session(8.0, RATE, rest=4.0, seed=5, mag_every=2)
+    n = len(s.imu)
+    a, g = 550, 5
+    keep = np.r_[0:a, a + g:n]
+    imu = s.imu
+    sub = ImuStreams(imu.t[keep], imu.gyr[keep], imu.acc[keep], imu.mag[keep],
+                     imu.present[keep])
+    start = 1_700_000_000_000_000_000
+    bag = write_session(dataclasses.replace(s, imu=sub, truth=None,
+                                            meta=dict(s.meta, start_time_ns=start)),
+                        tmp_path / 'bag')
+    rec = None
+    with LiveChain(domain, tmp_path / 'logs') as chain:
+        try:
+            rec = ChainRecorder(domain, raw=False, raw_stamps=False)
+            chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
+                             {'rate': RATE, 'rate_from_stamps': False, 'mag_rate': RATE / 2,
+                              'diagnostics_period': 0.5})
+            chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
+                             {'method': 'M2'})
+            assert rec.wait_graph({'forearm/imu/data_raw': (0, 1), 'f5d/imu/mag': (0, 1),
+                                   'fingertips': (1, 1)}, 60.0), chain.log('segment_fusion')
+            chain.start('bag_play', [sys.executable, '-m', 'handtrack_ros.nodes.bag_play',
+                                     str(bag), '--wait-for', '/imu/',
+                                     '--ros-args', '-r', '__ns:=/hand'])
+            last = start + (n - 1) * P
+            rec.spin_for(60.0, lambda: bool(rec.data.tips) and rec.data.tips[-1][0] >= last)
+            rec.spin_for(1.0)
+        finally:
+            if rec is not None:
+                rec.close()
+    st, _, _, val = rec.data.tip_arrays()
+    k = np.rint((st - start) * 1e-9 * RATE).astype(int)
+    after = k >= a + g
+    assert after.sum() >= 0.95 * (n - a - g), sorted(set(range(a + g, n)) - set(k))
+    full = val[after].all(axis=1)
+    assert full.mean() > 0.8, f'{int((~full).sum())} of {len(full)} frames after the dropout'
+    # valid again within 2 frames of the data returning
+    assert full[np.argsort(k[after])][:3].any()
+    v = [d for d in rec.data.diagnostics if d[1] == 'segment_fusion: frames'][-1][4]
+    assert int(v['skipped_frames_total']) == g

@@ -427,6 +427,22 @@ def test_bad_stamps_and_segments_are_counted():
     drops(res_asm, bad_stamp=3, bad_segment=2, mag_bad_stamp=2)
 
 
+def test_magnetometer_without_imu_data_is_bounded_and_counted():
+    """The IMU topics stop while the magnetometers go on: no frame, so the waiting samples
+    are bounded (64 per segment), the older ones counted superseded; then the newest joins
+    the next frame."""
+    msgs = [m for m in stream(300) if m.kind == 'mag' or m.k < 100 or m.k >= 200]
+    res = run(msgs)
+    assert res.stamps() == [T0 + k * P for k in list(range(100)) + list(range(200, 300))]
+    waiting = {s: sum(1 for k in range(100, 201) if k % MAG_EVERY[s] == 0)
+               for s in range(NSEG) if MAG_EVERY[s]}
+    f200 = res.by_k()[200]
+    for s in waiting:
+        assert tuple(f200.mag[s]) == (1e-6 * 200, 1e-6 * s, 0.0)
+    drops(res.asm, mag_superseded=sum(n - 1 for n in waiting.values()))
+    assert all(len(q) == 0 for q in res.asm._mag_queue)
+
+
 def test_numpy_integer_stamps_are_accepted():
     asm = FrameAssembler(2, 100.0)
     out = []

@@ -51,7 +51,8 @@ dropped. Every message that does not go into a frame is counted by reason
 * ``mag_duplicate`` / ``mag_too_old`` / ``mag_bad_stamp``: magnetometer sample with the
   stamp of one of the segment's last 16 / older than the segment's newest or than
   ``history`` periods before the last emitted frame / a bad stamp;
-* ``mag_superseded``: a magnetometer sample replaced by a newer one before a frame used it.
+* ``mag_superseded``: a magnetometer sample replaced by a newer one before a frame used it
+  (also the oldest of 64 waiting when no frame comes, e.g. the IMU topic stopped).
 
 Frames that never came (no message at all for a stamp on the period grid between two
 emitted frames: a gap of the stream, or all of a frame's messages lost) are counted in
@@ -75,6 +76,7 @@ DROP_REASONS = ('late', 'duplicate', 'too_old', 'bad_stamp', 'bad_segment',
                 'mag_duplicate', 'mag_too_old', 'mag_bad_stamp', 'mag_superseded')
 # why a frame was emitted
 REASONS = ('complete', 'stale', 'timeout', 'overflow', 'flush')
+_MAG_QUEUE = 64              # magnetometer samples kept per segment for the next frame
 
 
 @dataclass
@@ -256,7 +258,11 @@ class FrameAssembler:
         self._last_mag[seg] = stamp
         self._recent_mag[seg].append(stamp)
         # a sample too late for its own frame joins the next one
-        self._mag_queue[seg].append((stamp, mag))
+        q = self._mag_queue[seg]
+        if len(q) >= _MAG_QUEUE:
+            q.popleft()                     # no frame for a long time: keep the newest
+            self.mag_superseded += 1
+        q.append((stamp, mag))
         if self._pending and self._pending[self._oldest].ndone >= self._nexp:
             return self._drain(now, False)    # it may be the last one a frame waits for
         return []

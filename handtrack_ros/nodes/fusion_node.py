@@ -141,7 +141,8 @@ class SegmentFusionNode(Node):
         timeout = declare(self, 'frame_timeout', 3.0, 'A frame is emitted incomplete after '
                           'this many sample periods', read_only=True, lo=0.5, hi=20.0)
         recent = declare(self, 'expected_window', 3.0, 'A segment silent for this many '
-                         'sample periods is no longer waited for', read_only=True,
+                         'frames is no longer waited for (counted in frames: after a gap '
+                         'of all segments every one is still waited for)', read_only=True,
                          lo=1.0, hi=1000.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
@@ -152,6 +153,7 @@ class SegmentFusionNode(Node):
             raise StartupError(f'segment_fusion: {exc}') from None
 
         self.assembler = FrameAssembler(NSEG, self.rate_hint, timeout, recent)
+        self._rx = False                    # a raw message arrived since the last poll
         self.stage: FusionStage | None = None
         self._held: list[AssembledFrame] = []
         self._mag_stamps: list[int] = []
@@ -182,7 +184,9 @@ class SegmentFusionNode(Node):
                 raw=True))
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
-        self.poll_timer = self.create_timer(max(0.002, 0.5 / self.rate_hint), self._on_poll)
+        self._poll_period = max(0.002, 0.5 / self.rate_hint)
+        self._last_poll = self._now()
+        self.poll_timer = self.create_timer(self._poll_period, self._on_poll)
         self.diag_timer = self.create_timer(diag_period, self._on_diag)
 
         # diagnostics window
@@ -224,6 +228,7 @@ class SegmentFusionNode(Node):
         except (RawFormatError, struct.error):
             self.bad_messages += 1
             return
+        self._rx = True
         for f in self.assembler.add_imu(seg, st, w, a, self._now):
             self._process(f)
 
@@ -235,11 +240,21 @@ class SegmentFusionNode(Node):
             return
         if self.stage is None and len(self._mag_stamps) < 4 * self.warmup:
             self._mag_stamps.append(st)
+        self._rx = True
         for f in self.assembler.add_mag(seg, st, m, self._now):
             self._process(f)
 
     def _on_poll(self) -> None:
-        for f in self.assembler.poll(self._now()):
+        # a frame times out only after a poll interval without any message, in which this
+        # process ran: after it was held up, the timer can run before the messages that
+        # were queued meanwhile
+        now = self._now()
+        held_up = now - self._last_poll > 3.0 * self._poll_period
+        self._last_poll = now
+        if self._rx or held_up:
+            self._rx = False
+            return
+        for f in self.assembler.poll(now):
             self._process(f)
 
     def _on_start_alignment(self, request, response):
@@ -360,6 +375,12 @@ class SegmentFusionNode(Node):
                   'bad_messages_total': self.bad_messages,
                   'missing_segments_now': ' '.join(
                       SEGMENTS[i] for i in np.flatnonzero(self._missing_now)) or 'none'}
+        # frame assembly: every raw message not used, by reason (nodes/assembly.py)
+        values.update({f'dropped_{r}_total': n for r, n in a.drops().items()})
+        values.update(dropped_messages_total=a.dropped_total(), resyncs_total=a.resyncs,
+                      stale_frames_total=a.reasons['stale'],
+                      overflow_frames_total=a.reasons['overflow'],
+                      skipped_frames_total=a.skipped, frame_wait_periods=a.wait_periods)
         level = DIAG_OK
         msg = f'{rate:.1f} Hz'
         if a.frames == 0:

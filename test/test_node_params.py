@@ -53,7 +53,7 @@ def test_config_file_keys_are_declared_and_typos_refused(module, name):
 
 @pytest.mark.parametrize('bad,says', [
     (['-p', 'calibration_file:=/nonexistent/cal.yaml'], '/nonexistent/cal.yaml'),
-    (['-p', 'record_file:=/nonexistent/dir/x.htcap'], 'cannot write capture'),
+    (['-p', 'record_file:=/nonexistent/dir/x.htcap'], "'record_file'"),
 ])
 def test_driver_configuration_error_stops_with_a_message(bad, says):
     p = _start('handtrack_ros.nodes.driver_node', ['-p', 'port:=/nonexistent/ttyHAND'] + bad)

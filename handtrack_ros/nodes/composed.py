@@ -10,6 +10,13 @@ published: ``fingertips`` and ``joint_states`` every frame, ``markers`` at ``mar
 ``initial_pose_event`` and ``/diagnostics``. Topics, frames and flags are those of
 segment_fusion + hand_solver (README.md, "Interface for an FES controller"); the raw and
 orientation topics are not published.
+
+Supervision (:mod:`.supervisor`): each sample is tracked through a guard (stage
+``frame``), so that an exception in fusion, solver or publishing drops that frame only
+(nothing is published for it) and the next one is tracked; the reader thread is watched
+(:class:`~.portloop.PortLoop`), and ``hand_composed: supervisor`` in ``/diagnostics``
+reports exceptions and a silent device (``no data for N s``). All parameters and files are
+checked before the port is opened.
 """
 from __future__ import annotations
 
@@ -35,10 +42,11 @@ from ..driver.stream import DriverStream, Sample
 from ..driver.transport import open_transport
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
-from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
-                      latched_qos, method_change, output_qos, run_node, set_realtime,
-                      StartupError)
+from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
+                      diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
+                      method_change, output_qos, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
+from .supervisor import Supervisor
 
 __all__ = ['HandComposedNode', 'main']
 
@@ -90,9 +98,18 @@ class HandComposedNode(Node):
                                    'the reader thread (port -> fingertips), 1-99; 0: normal '
                                    'scheduling. Needs CAP_SYS_NICE or an rtprio limit',
                                    read_only=True, lo=0, hi=99)
+        self.supervisor = Supervisor(self, diag_period,
+                                     progress=lambda: self.stream.stats.frames,
+                                     what='data from the device')
+        # everything is declared: check names, values and files before any port or file
+        # is touched
+        check_parameter_keys(self)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
                                f'(known: {", ".join(METHODS)})')
+        check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
+        check_input_file(self, 'calibration_file', cal_file, 'a calibration YAML file')
+        check_output_file(self, 'timing_log', self.timing_file, 'a .npy file to write')
         try:
             self.model = load_subject(self.subject_file or None)
             cal = load_calibration(cal_file or None)
@@ -127,9 +144,13 @@ class HandComposedNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
-        self.create_timer(diag_period, self._on_diag)
+        sup = self.supervisor
+        self.create_timer(diag_period, sup.guard(self._on_diag, 'diagnostics'))
+        # per sample: an exception drops this frame only (bound method replaced by its guard)
+        self._on_sample = sup.guard(self._on_sample, 'frame')
         self._loop = PortLoop(self, self.transport, self.stream, self.reconnect,
-                              self._on_samples, on_start=self._set_scheduling)
+                              self._on_samples, on_start=self._set_scheduling,
+                              supervisor=sup)
         self._loop.start()
         self.get_logger().info(f'hand_composed: port {port}, method {self.method}, subject '
                                f'{self.model.subject_id} ({self.model.side})')
@@ -188,6 +209,8 @@ class HandComposedNode(Node):
                 self._held.append(s)
                 if len(self._held) < (self.warmup if not self.rate else 1):
                     return
+                if len(self._held) > 4 * self.warmup:     # start-up keeps failing
+                    del self._held[:-self.warmup]
                 self._start()
                 held, self._held = self._held, []
                 for h in held:
@@ -263,8 +286,9 @@ class HandComposedNode(Node):
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
 
     def destroy_node(self) -> None:
-        self._loop.stop()
-        self.transport.close()
+        if hasattr(self, '_loop'):
+            self._loop.stop()
+            self.transport.close()
         if self.timing_file:
             try:
                 np.save(self.timing_file, self._timing[:self._n_timing])

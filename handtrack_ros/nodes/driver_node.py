@@ -7,7 +7,11 @@ magnetometer sample, ``<seg>/imu/mag`` (sensor_msgs/MagneticField, tesla). All n
 relative; the default namespace is ``/hand`` (``-r __ns:=/left_hand`` moves them).
 ``/diagnostics`` reports the link and the strips about once a second. A missing or
 unplugged port is logged, shown in the diagnostics and reopened every
-``reconnect_interval`` seconds; the node keeps running.
+``reconnect_interval`` seconds; the node keeps running. The reader thread and the
+publishing of each read run under the node's supervisor (:mod:`.supervisor`): an
+exception drops that read only, a dead reader thread stops the node (exit code 2), and
+``imu_driver: supervisor`` reports exceptions and a silent device (``no data for N s``).
+All parameters and files are checked before the port is opened or the capture created.
 
 Run::
 
@@ -33,7 +37,10 @@ from handtrack_ros.driver.protocol import FullScale
 from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
 from handtrack_ros.nodes.portloop import PortLoop
-from handtrack_ros.nodes.runtime import run_node, StartupError
+from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
+                                         check_override, check_parameter_keys, run_node,
+                                         StartupError)
+from handtrack_ros.nodes.supervisor import Supervisor
 from handtrack_ros.driver.transport import open_transport, RecordingTransport, TransportError
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -98,9 +105,20 @@ class ImuDriverNode(Node):
                 d.floating_point_range = [rng]
             elif isinstance(rng, IntegerRange):
                 d.integer_range = [rng]
+            check_override(self, name, default, *((rng.from_value, rng.to_value)
+                                                   if rng is not None else (None, None)))
             self.declare_parameter(name, default, d)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._p = p
+        self.supervisor = Supervisor(self, p['diagnostics_period'],
+                                     progress=lambda: self._stream.stats.frames,
+                                     what='data from the device')
+        # everything is declared: check names, values and files before any port or file
+        # is touched
+        check_parameter_keys(self)
+        check_input_file(self, 'calibration_file', p['calibration_file'],
+                         'a calibration YAML file')
+        check_output_file(self, 'record_file', p['record_file'], 'a capture file to write')
         try:
             cal = load_calibration(p['calibration_file'] or None)
             fs = FullScale(p['acc_range_g'], p['gyr_range_dps'], p['mag_range_ut'])
@@ -131,9 +149,10 @@ class ImuDriverNode(Node):
             raise StartupError(f'imu_driver: {exc}') from None
         self._last_present = None
         self._diag_prev = (time.monotonic(), 0, 0, 0)
-        self.create_timer(p['diagnostics_period'], self._publish_diagnostics)
+        self.create_timer(p['diagnostics_period'],
+                          self.supervisor.guard(self._publish_diagnostics, 'diagnostics'))
         self._loop = PortLoop(self, self._transport, self._stream, p['reconnect_interval'],
-                              self._handle)
+                              self._handle, supervisor=self.supervisor)
         self._loop.start()
         self.get_logger().info(
             f'imu_driver: port {p["port"]} at {p["baud"]} Bd, ranges +-{fs.acc_g:g} g, '
@@ -229,11 +248,12 @@ class ImuDriverNode(Node):
         self._pub_diag.publish(arr)
 
     def destroy_node(self) -> None:
-        self._loop.stop()
-        if isinstance(self._transport, RecordingTransport):
-            self._transport.finish()
-        else:
-            self._transport.close()
+        if hasattr(self, '_loop'):
+            self._loop.stop()
+            if isinstance(self._transport, RecordingTransport):
+                self._transport.finish()
+            else:
+                self._transport.close()
         super().destroy_node()
 
 

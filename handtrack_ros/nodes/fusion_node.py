@@ -6,6 +6,11 @@ Subscribes ``<seg>/imu/data_raw`` (sensor_msgs/Imu) and ``<seg>/imu/mag``
 publishes ``segment_orientations`` (9D) and ``segment_orientations_6d`` (6D) as
 geometry_msgs/PoseArray in SEGMENTS order, plus ``initial_pose_event`` when the initial
 pose completes. The contract is in README.md, "Interface for an FES controller".
+
+Supervision (:mod:`.supervisor`): every subscription and timer callback runs through a
+guard, and so does each frame (``_process``, stage ``frame``): an exception drops that
+frame only (nothing published for it); ``segment_fusion: supervisor`` in ``/diagnostics``
+reports exceptions and inputs that stopped (``no IMU messages for N s``).
 """
 from __future__ import annotations
 
@@ -30,8 +35,10 @@ from ..core.pipeline import FusionStage
 from ..ros_conv import quat_to_msg_fields
 from .assembly import AssembledFrame, FrameAssembler
 from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
-from .runtime import (DIAG_OK, DIAG_WARN, StartupError, declare, diag_array, diag_status,
-                      latched_qos, output_qos, run_node, sensor_qos)
+from .runtime import (check_input_file, check_parameter_keys, DIAG_OK, DIAG_WARN,
+                      StartupError, declare, diag_array, diag_status, latched_qos,
+                      output_qos, run_node, sensor_qos)
+from .supervisor import Supervisor
 
 __all__ = ['SegmentFusionNode', 'main', 'STRIPS', 'topic_name', 'declare_initial_pose',
            'fill_pose_array']
@@ -145,11 +152,16 @@ class SegmentFusionNode(Node):
                          lo=1.0, hi=1000.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.supervisor = sup = Supervisor(self, diag_period, what='IMU messages')
+        check_parameter_keys(self)
+        check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
 
         try:
             self.model = load_subject(self.subject_file or None)
         except SubjectError as exc:
             raise StartupError(f'segment_fusion: {exc}') from None
+        # per frame: an exception drops this frame only (bound method replaced by its guard)
+        self._process = sup.guard(self._process, 'frame')
 
         self.assembler = FrameAssembler(NSEG, self.rate_hint, timeout, recent)
         self.stage: FusionStage | None = None
@@ -176,14 +188,17 @@ class SegmentFusionNode(Node):
         # raw=True: the callbacks get the serialised message (no Python message objects)
         for i, seg in enumerate(SEGMENTS):
             self.subs.append(self.create_subscription(
-                Imu, topic_name(seg, 'data_raw'), partial(self._on_imu, i), qos, raw=True))
+                Imu, topic_name(seg, 'data_raw'),
+                sup.guard(partial(self._on_imu, i), 'imu', data=True), qos, raw=True))
             self.subs.append(self.create_subscription(
-                MagneticField, topic_name(seg, 'mag'), partial(self._on_mag, i), qos,
-                raw=True))
+                MagneticField, topic_name(seg, 'mag'),
+                sup.guard(partial(self._on_mag, i), 'mag', data=True), qos, raw=True))
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
-        self.poll_timer = self.create_timer(max(0.002, 0.5 / self.rate_hint), self._on_poll)
-        self.diag_timer = self.create_timer(diag_period, self._on_diag)
+        self.poll_timer = self.create_timer(max(0.002, 0.5 / self.rate_hint),
+                                            sup.guard(self._on_poll, 'poll'))
+        self.diag_timer = self.create_timer(diag_period, sup.guard(self._on_diag,
+                                                                   'diagnostics'))
 
         # diagnostics window
         self._win_frames = 0

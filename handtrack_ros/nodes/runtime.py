@@ -10,22 +10,31 @@ ends within one ``poll`` interval with the usual clean-up (destroy_node, try_shu
 from __future__ import annotations
 
 import gc
+import math
 import os
+from pathlib import Path
+import sys
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 import rclpy
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
 __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', 'latched_qos',
-           'diag_status', 'diag_array', 'StartupError', 'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR']
+           'diag_status', 'diag_array', 'StartupError', 'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
+           'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
+           'check_output_file']
 
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
 DIAG_ERROR = DiagnosticStatus.ERROR
+EXIT_FAULT = 2          # a node stopped at run time by a fault it cannot recover from
 
 
 def make_executor(kind: str = 'events'):
@@ -45,28 +54,43 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     """The Jazzy main() of every node: init, spin until Ctrl-C/SIGTERM/shutdown (or
     ``until(node)`` is true), clean up.
 
-    Returns a process exit code (0 on a clean stop, 1 when the node could not start).
+    Returns a process exit code: 0 on a clean stop; 1 when the node could not start (a
+    bad parameter, file or argument: one line through the logger, i.e. on stderr and in
+    the ROS log, see :func:`startup_error_text`); 2 (``EXIT_FAULT``) when its supervisor
+    (``node.supervisor``, :mod:`.supervisor`) asks it to stop because it cannot go on.
     """
-    rclpy.init(args=args)
+    try:
+        rclpy.init(args=args)
+    except _rclpy.RCLError as exc:                # malformed --ros-args
+        print(f'[handtrack_ros] cannot start: {" ".join(str(exc).split())}',
+              file=sys.stderr, flush=True)
+        return 1
     node = None
     code = 0
     try:
-        node = factory()
-        check_parameter_keys(node)
+        try:
+            node = factory()
+            check_parameter_keys(node)
+        except _STARTUP_ERRORS as exc:
+            _log_startup_error(node, exc)
+            code = 1
+            return code
         ex = make_executor(executor)
         ex.add_node(node)
+        sup = getattr(node, 'supervisor', None)
         # everything allocated at start-up (modules, rclpy, the node) is long-lived: keep
         # it out of the collector's full passes, which otherwise stall a frame for ms
         gc.freeze()
         while rclpy.ok():
             ex.spin_once(timeout_sec=poll)
+            if sup is not None and sup.fatal_reason is not None:
+                node.get_logger().fatal(f'{node.get_name()}: stopping: {sup.fatal_reason}')
+                code = EXIT_FAULT
+                break
             if until is not None and until(node):
                 break
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except StartupError as exc:
-        print(f'[handtrack_ros] {exc}', flush=True)
-        code = 1
     finally:
         if node is not None:
             if on_shutdown is not None:
@@ -76,10 +100,38 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     return code
 
 
+def startup_error_text(exc: BaseException) -> str:
+    """One line for an error raised while a node is built: a :class:`StartupError` says
+    it itself; rclpy's parameter exceptions (a check that :func:`declare` did not make)
+    and OS errors get their type and message."""
+    if isinstance(exc, StartupError):
+        text = str(exc)
+    elif isinstance(exc, ParameterException):
+        text = f'bad parameter: {exc}'
+    else:
+        text = f'cannot start: {type(exc).__name__}: {exc}'
+    return ' '.join(text.split())
+
+
+def _log_startup_error(node: Node | None, exc: BaseException) -> None:
+    text = startup_error_text(exc)
+    name = text.partition(': ')[0]
+    if node is not None:
+        log = node.get_logger()
+    elif name.isidentifier():
+        log = rclpy.logging.get_logger(name)
+    else:
+        log = rclpy.logging.get_logger('handtrack_ros')
+    log.fatal(text)
+
+
 def check_parameter_keys(node: Node) -> None:
     """A parameter given to the node (``--params-file``, ``-p``) that it does not declare
     is a typo or a key of another node: rclpy would ignore it silently and the node would
-    run on its default. Refuse to start instead, naming the key and the known ones."""
+    run on its default. Refuse to start instead, naming the key and the known ones.
+
+    Nodes call it themselves once all their parameters are declared and before they
+    open a port or create a file; :func:`run_node` calls it again after construction."""
     given = set(getattr(node, '_parameter_overrides', {}) or {})
     known = set(node._parameters)
     unknown = sorted(given - known)
@@ -109,6 +161,9 @@ class StartupError(RuntimeError):
     """A node cannot start (bad subject file, bad parameter); the message says why."""
 
 
+_STARTUP_ERRORS = (StartupError, ParameterException, OSError)
+
+
 def method_change(params, known) -> tuple[str | None, str | None]:
     """The 'method' parameter among ``params`` (a set-parameters request): (new value in
     upper case or None if not set, reason to reject it or None)."""
@@ -125,7 +180,13 @@ def method_change(params, known) -> tuple[str | None, str | None]:
 def declare(node: Node, name: str, default: Any, description: str, read_only: bool = False,
             lo: float | None = None, hi: float | None = None,
             choices: Sequence[str] | None = None) -> Any:
-    """Declare a parameter with a descriptor and return its value."""
+    """Declare a parameter with a descriptor and return its value.
+
+    The value given on the command line or in a params file is checked first
+    (:func:`check_override`), so that a wrong type, a value out of ``[lo, hi]`` or not
+    among ``choices`` stops the node with a one-line :class:`StartupError` (rclpy would
+    raise a multi-line exception at declare time)."""
+    check_override(node, name, default, lo, hi, choices)
     desc = ParameterDescriptor(description=description, read_only=read_only)
     if choices:
         desc.additional_constraints = 'one of: ' + ', '.join(choices)
@@ -138,6 +199,72 @@ def declare(node: Node, name: str, default: Any, description: str, read_only: bo
             desc.floating_point_range = [FloatingPointRange(from_value=float(lo),
                                                             to_value=float(hi), step=0.0)]
     return node.declare_parameter(name, default, desc).value
+
+
+_TYPE_NAMES = {bool: 'a bool (true/false)', int: 'an integer', float: 'a number',
+               str: 'a string'}
+
+
+def check_override(node: Node, name: str, default: Any, lo: float | None = None,
+                   hi: float | None = None, choices: Sequence[str] | None = None) -> None:
+    """Check the value given for parameter ``name`` (if any) against the type of
+    ``default``, the range ``[lo, hi]`` and ``choices`` (case-insensitive); raise a
+    one-line :class:`StartupError` naming the parameter, its value and the rule.
+
+    An integer given for a floating-point parameter (``-p rate:=200``) is taken as that
+    number (rclpy alone refuses it: the override's type must match the default's)."""
+    overrides = getattr(node, '_parameter_overrides', None)
+    if not overrides or name not in overrides:
+        return
+    given = overrides[name]
+    value = given.value
+    where = f"{node.get_name()}: parameter '{name}' = {value!r}"
+    want = type(default)
+    if want is float and type(value) is int:
+        value = float(value)
+        overrides[name] = Parameter(name, Parameter.Type.DOUBLE, value)
+    if type(value) is not want:
+        raise StartupError(f'{where} has the wrong type: expected '
+                           f'{_TYPE_NAMES.get(want, want.__name__)}')
+    if want in (int, float) and lo is not None and hi is not None:
+        if not (math.isfinite(value) and lo <= value <= hi):
+            raise StartupError(f'{where} is out of range [{lo:g}, {hi:g}]')
+    if choices and isinstance(value, str) and \
+            value.upper() not in {c.upper() for c in choices}:
+        raise StartupError(f'{where} is not one of {", ".join(choices)}')
+
+
+def check_input_file(node: Node, name: str, path: str, what: str) -> None:
+    """A file parameter that must name a readable file (``''``: the default, not
+    checked); a one-line :class:`StartupError` otherwise."""
+    if not path:
+        return
+    where = f"{node.get_name()}: parameter '{name}' = {path!r}"
+    p = Path(path)
+    if p.is_dir():
+        raise StartupError(f'{where} is a directory, expected {what}')
+    if not p.exists():
+        raise StartupError(f'{where} does not exist, expected {what}')
+    if not p.is_file():
+        raise StartupError(f'{where} is not a regular file, expected {what}')
+    if not os.access(p, os.R_OK):
+        raise StartupError(f'{where} is not readable, expected {what}')
+
+
+def check_output_file(node: Node, name: str, path: str, what: str) -> None:
+    """A file parameter the node will write (``''``: off): its folder must exist and be
+    writable, and the path must not be a folder. Nothing is created here."""
+    if not path:
+        return
+    where = f"{node.get_name()}: parameter '{name}' = {path!r}"
+    p = Path(path)
+    if p.is_dir():
+        raise StartupError(f'{where} is a directory, expected {what}')
+    parent = p.parent if str(p.parent) else Path('.')
+    if not parent.is_dir():
+        raise StartupError(f'{where}: folder {str(parent)!r} does not exist, expected {what}')
+    if not os.access(parent, os.W_OK | os.X_OK) or (p.exists() and not os.access(p, os.W_OK)):
+        raise StartupError(f'{where} is not writable, expected {what}')
 
 
 def sensor_qos(reliability: str = 'reliable', depth: int = 50) -> QoSProfile:

@@ -4,6 +4,11 @@ Subscribes ``segment_orientations`` and ``segment_orientations_6d`` (paired by s
 ``initial_pose_event``; runs :class:`handtrack_ros.core.pipeline.SolverStage` per frame
 with the method of the ``method`` parameter (switchable while running). The contract is in
 README.md, "Interface for an FES controller".
+
+Supervision (:mod:`.supervisor`): every subscription and timer callback runs through a
+guard, and so does each frame (``_solve``, stage ``frame``): an exception drops that frame
+only (no fingertips published for it); ``hand_solver: supervisor`` in ``/diagnostics``
+reports exceptions and inputs that stopped (``no orientation messages for N s``).
 """
 from __future__ import annotations
 
@@ -28,8 +33,10 @@ from ..core.quaternion import dq_translation_part, qrotate
 from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
-from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
-                      method_change, output_qos, run_node, StartupError)
+from .runtime import (check_input_file, check_parameter_keys, declare, diag_array, DIAG_OK,
+                      diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
+                      run_node, StartupError)
+from .supervisor import Supervisor
 
 __all__ = ['HandSolverNode', 'main', 'poses_to_quats', 'TrackOutputs']
 
@@ -244,10 +251,15 @@ class HandSolverNode(Node):
                                   lo=2, hi=100000)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.supervisor = sup = Supervisor(self, diag_period, what='orientation messages')
+        check_parameter_keys(self)
+        check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
         try:
             self.model = load_subject(self.subject_file or None)
         except SubjectError as exc:
             raise StartupError(f'hand_solver: {exc}') from None
+        # per frame: an exception drops this frame only (bound method replaced by its guard)
+        self._solve = sup.guard(self._solve, 'frame')
         self.solver = SolverStage(self.model, self.method)
         self.out = TrackOutputs(self.model)
 
@@ -268,17 +280,20 @@ class HandSolverNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # raw=True: serialised messages, read with numpy (see .rawmsg)
+        on_orient = sup.guard(self._on_orient, 'orientations', data=True)
         self.sub9 = self.create_subscription(PoseArray, 'segment_orientations',
-                                             lambda m: self._on_orient(m, 1), out, raw=True)
+                                             lambda m: on_orient(m, 1), out, raw=True)
         self.sub6 = self.create_subscription(PoseArray, 'segment_orientations_6d',
-                                             lambda m: self._on_orient(m, 0), out, raw=True)
+                                             lambda m: on_orient(m, 0), out, raw=True)
         self.sub3 = self.create_subscription(PoseArray, 'segment_orientations_m3',
-                                             lambda m: self._on_orient(m, 2), out, raw=True)
+                                             lambda m: on_orient(m, 2), out, raw=True)
         self.bad_messages = 0
-        self.sub_ev = self.create_subscription(Header, 'initial_pose_event', self._on_event,
+        self.sub_ev = self.create_subscription(Header, 'initial_pose_event',
+                                               sup.guard(self._on_event, 'event'),
                                                latched_qos())
         self.add_on_set_parameters_callback(self._on_params)
-        self.diag_timer = self.create_timer(diag_period, self._on_diag)
+        self.diag_timer = self.create_timer(diag_period, sup.guard(self._on_diag,
+                                                                   'diagnostics'))
         self._win_start = self._now()
         self.get_logger().info(f'hand_solver: method {self.method}, subject '
                                f'{self.model.subject_id} ({self.model.side})')

@@ -1,0 +1,304 @@
+"""The supervisor over real DDS: a raising stage drops its frames only, the node goes on, and
+/diagnostics says so; a fault the node cannot recover from ends it with exit code 2 and a
+one-line reason; a silent device shows as "no ... for N s".
+
+A fault is injected into a real node process through a wrapper script (written into
+tmp_path) that patches a stage of :mod:`handtrack_ros.core.pipeline` or the driver's
+stream, then runs the node's ``main``. The device is the virtual base unit on a pty.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import signal
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+from handtrack_ros.tools.live_chain import ChainRecorder, LiveChain, save_session_npz
+from handtrack_ros.tools.synthetic import synthetic_session
+
+RATE = 100.0
+MAG_EVERY = 2
+FAULT_FROM, FAULT_N = 600, 10           # calls of the patched stage that raise
+DIAG = 0.25
+SUPERVISION = {'diagnostics_period': DIAG, 'supervisor.no_data_warn': 0.5,
+               'supervisor.no_data_error': 1.5}
+
+
+WHAT = {'imu_driver': 'data from the device', 'hand_composed': 'data from the device',
+        'segment_fusion': 'IMU messages', 'hand_solver': 'orientation messages'}
+
+
+@pytest.fixture
+def domain():
+    return 50 + (os.getpid() % 5) * 2
+
+
+PATCH_STAGE = '''
+from handtrack_ros.core import pipeline
+_log = open({log!r}, 'w')
+_n = [0]
+_t = [0.0]
+_fusion_update = pipeline.FusionStage.update
+_solver_update = pipeline.SolverStage.update
+
+
+def _raise(i):
+    if {k0} <= i < {k1}:
+        _log.write(repr(_t[0]) + '\\n')
+        _log.flush()
+        raise RuntimeError(f'injected fault at call {{i}}')
+
+
+def fusion_update(self, t, *args, **kwargs):
+    _t[0] = t
+    if {stage!r} == 'fusion':
+        i = _n[0]
+        _n[0] += 1
+        _raise(i)
+    return _fusion_update(self, t, *args, **kwargs)
+
+
+def solver_update(self, *args, **kwargs):
+    if {stage!r} == 'solver':
+        i = _n[0]
+        _n[0] += 1
+        _raise(i)
+    return _solver_update(self, *args, **kwargs)
+
+
+pipeline.FusionStage.update = fusion_update
+pipeline.SolverStage.update = solver_update
+'''
+
+PATCH_FEED = '''
+from handtrack_ros.driver import stream
+_feed = stream.DriverStream.feed
+_n = [0]
+
+
+def feed(self, data, host_ns):
+    _n[0] += 1
+    if _n[0] > {after}:
+        raise {exc}('injected reader fault')
+    return _feed(self, data, host_ns)
+
+
+stream.DriverStream.feed = feed
+'''
+
+
+def wrapper(tmp_path: Path, module: str, patch: str) -> Path:
+    """A script that applies ``patch`` and runs ``module``'s main (argv passed on)."""
+    p = tmp_path / f'faulty_{module.rsplit(".", 1)[1]}.py'
+    p.write_text(textwrap.dedent(patch) + textwrap.dedent(f'''
+        import sys
+        from {module} import main
+        sys.exit(main())
+        '''), encoding='utf-8')
+    return p
+
+
+def start_script(chain: LiveChain, name: str, script: Path, params: dict):
+    argv = [sys.executable, str(script), '--ros-args', '-r', f'__ns:={chain.namespace}']
+    for k, v in params.items():
+        argv += ['-p', f'{k}:={v}']
+    return chain.start(name, argv)
+
+
+def statuses(rec: ChainRecorder, name: str):
+    return [d for d in rec.data.diagnostics if d[1] == name]
+
+
+def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order: np.ndarray):
+    """Frames ``fault`` (stamps) are not published valid, frames before were valid, and
+    every fingertip is valid again within 2 frames after the last faulty one."""
+    assert len(fault) == FAULT_N, fault
+    for s in fault:
+        hit = st == s
+        assert not valid[hit].any(), f'faulty frame {s} published valid'
+    k = {int(s): i for i, s in enumerate(order)}
+    kf = [k[int(s)] for s in fault]
+    assert kf == list(range(kf[0], kf[0] + FAULT_N)), 'faulty frames not consecutive'
+    lut = {int(s): v for s, v in zip(st, valid)}
+    before = [lut.get(int(s)) for s in order[kf[0] - 50:kf[0]]]
+    assert all(v is not None and v.all() for v in before), 'not tracking before the fault'
+    # 1 s after it (the session's second lap, 2 s later, starts with a new initial pose)
+    after = order[kf[-1] + 3:kf[-1] + 103]
+    assert len(after) == 100
+    missing = [int(s) for s in after if int(s) not in lut]
+    assert not missing, f'{len(missing)} frames after the fault not published'
+    invalid = [(i, lut[int(s)].tolist()) for i, s in enumerate(after)
+               if not lut[int(s)].all()]
+    assert not invalid, f'frames (after the fault + 3) invalid: {invalid}'
+
+
+def assert_error_reported(rec: ChainRecorder, node: str, stage: str):
+    sup = statuses(rec, f'{node}: supervisor')
+    assert sup, f'no {node}: supervisor status'
+    err = [d for d in sup if d[2] == 2 and d[4]['exceptions_total'] == str(FAULT_N)]
+    assert err, [(d[2], d[3]) for d in sup[-5:]]
+    v = err[-1][4]
+    assert v[f'exceptions.{stage}'] == str(FAULT_N)
+    assert v['last_exception'].startswith('RuntimeError: injected fault'), v
+    assert v['last_exception_time'] != 'none'
+    assert f'{FAULT_N} exceptions' in err[-1][3]
+    # and nothing else was counted: the count rises from 0 to FAULT_N and stays there
+    counts = [int(d[4]['exceptions_total']) for d in sup]
+    assert counts[0] == 0 and counts[-1] == FAULT_N and sorted(counts) == counts, counts
+
+
+def assert_silence_reported(rec: ChainRecorder, node: str, t_stop: int, t_cont: int):
+    """WARN, then ERROR 'no ... for N s' while the device is stopped; gone once it
+    streams again."""
+    allst = statuses(rec, f'{node}: supervisor')
+    sup = [d for d in allst if t_stop < d[0] < t_cont]
+    assert sup, f'no {node}: supervisor status after the device stopped'
+    ages = []
+    for _, _, level, text, v in sup:
+        age = float(v['data_age_s'])
+        ages.append(age)
+        recent = v['last_exception_age_s'] != 'none' and float(v['last_exception_age_s']) < 10
+        want = max(2 if recent else 0, 0 if age < 0.5 else 1 if age < 1.5 else 2)
+        assert level == want, (level, text, v)
+        if age >= 0.5:
+            assert f'no {WHAT[node]} for {age:.1f} s' in text, text
+    assert any(0.5 <= a < 1.5 for a in ages) and max(ages) >= 1.5, ages
+    after = [d for d in allst if d[0] > t_cont + 6e8]
+    assert after and all('no ' not in d[3] for d in after), [(d[2], d[3]) for d in after]
+
+
+def run_and_silence(chain, rec, link, npz, seconds: float, node_names):
+    """Play ``seconds``, then SIGSTOP the device (the port stays open, no byte comes) and
+    wait until every node reported the silence at ERROR, and let it stream again for a
+    second; returns the stop and continue times (ns)."""
+    chain.start_device(npz, link, None, ['--loop'])
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        rec.spin_for(0.2)
+        for n in node_names:
+            assert chain.alive(n), f'{n} died: ' + chain.log(n)[-3000:]
+    os.killpg(chain.procs['virtual_device'].pid, signal.SIGSTOP)
+    t_stop = time.perf_counter_ns()
+    rec.spin_for(8.0, lambda: all(
+        any(d[0] > t_stop and float(d[4]['data_age_s']) >= 1.5
+            for d in statuses(rec, f'{n}: supervisor')) for n in node_names))
+    os.killpg(chain.procs['virtual_device'].pid, signal.SIGCONT)
+    t_cont = time.perf_counter_ns()
+    rec.spin_for(1.5)
+    return t_stop, t_cont
+
+
+def test_separate_chain_raising_fusion_stage(tmp_path, domain):
+    """10 frames raise in segment_fusion's FusionStage: they are not published, the node
+    goes on, the fingertips are valid from the next frame, /diagnostics counts 10."""
+    session = synthetic_session(9.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
+    npz = save_session_npz(session.imu, tmp_path / 'session.npz')
+    link = tmp_path / 'ttyHAND'
+    fault_log = tmp_path / 'fault.txt'
+    script = wrapper(tmp_path, 'handtrack_ros.nodes.fusion_node', PATCH_STAGE.format(
+        log=str(fault_log), k0=FAULT_FROM, k1=FAULT_FROM + FAULT_N, stage='fusion'))
+    nodes = ('imu_driver', 'segment_fusion', 'hand_solver')
+    with LiveChain(domain, tmp_path / 'logs') as chain:
+        rec = ChainRecorder(domain, raw=False)
+        try:
+            chain.start_node('imu_driver', 'handtrack_ros.nodes.driver_node',
+                             {'port': str(link), 'reconnect_interval': 0.05, **SUPERVISION})
+            start_script(chain, 'segment_fusion', script,
+                         {'rate': RATE, 'rate_from_stamps': 'false',
+                          'mag_rate': RATE / MAG_EVERY, **SUPERVISION})
+            chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
+                             {'method': 'M2', **SUPERVISION})
+            assert rec.wait_graph({'forearm/imu/data_raw': (1, 2),
+                                   'segment_orientations_m3': (1, 1),
+                                   'fingertips': (1, 1)}, 30.0), \
+                chain.log('segment_fusion')[-3000:]
+            t_stop, t_cont = run_and_silence(chain, rec, link, npz, 9.0, nodes)
+            for n in nodes:
+                assert chain.alive(n), chain.log(n)[-3000:]
+            log = chain.log('segment_fusion')
+        finally:
+            rec.close()
+    fault = np.array([round(float(x) * 1e9) for x in fault_log.read_text().split()],
+                     dtype=np.int64)
+    order = np.array(rec.data.raw_order, dtype=np.int64)
+    # the float t of the frame maps back to its stamp within a microsecond
+    fault = np.array([order[np.argmin(np.abs(order - f))] for f in fault])
+    st, _, _, valid = rec.data.tip_arrays()
+    assert_recovers(st, valid, fault, order)
+    assert_error_reported(rec, 'segment_fusion', 'frame')
+    # logged once with its traceback, then counted
+    assert log.count('Traceback') == 1, log[-3000:]
+    for n in nodes:
+        assert_silence_reported(rec, n, t_stop, t_cont)
+
+
+def test_composed_raising_solver_stage(tmp_path, domain):
+    """The same in hand_composed, with the solver stage raising."""
+    session = synthetic_session(9.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
+    npz = save_session_npz(session.imu, tmp_path / 'session.npz')
+    link = tmp_path / 'ttyHAND'
+    fault_log = tmp_path / 'fault.txt'
+    script = wrapper(tmp_path, 'handtrack_ros.nodes.composed', PATCH_STAGE.format(
+        log=str(fault_log), k0=FAULT_FROM, k1=FAULT_FROM + FAULT_N, stage='solver'))
+    with LiveChain(domain + 1, tmp_path / 'logs') as chain:
+        rec = ChainRecorder(domain + 1, raw=False, raw_stamps=False)
+        try:
+            start_script(chain, 'hand_composed', script,
+                         {'port': str(link), 'reconnect_interval': 0.05, 'rate': RATE,
+                          'mag_rate': RATE / MAG_EVERY, **SUPERVISION})
+            assert rec.wait_graph({'fingertips': (1, 1)}, 30.0), \
+                chain.log('hand_composed')[-3000:]
+            t_stop, t_cont = run_and_silence(chain, rec, link, npz, 9.0, ('hand_composed',))
+            assert chain.alive('hand_composed'), chain.log('hand_composed')[-3000:]
+            log = chain.log('hand_composed')
+        finally:
+            rec.close()
+    st, _, _, valid = rec.data.tip_arrays()
+    # the faulty frames' stamps from the float time the fusion got (within 1 us): no
+    # fingertips were published for them
+    fault = np.array([round(float(x) * 1e9) for x in fault_log.read_text().split()],
+                     dtype=np.int64)
+    assert all(np.min(np.abs(st - f)) > 1e6 for f in fault), 'a faulty frame was published'
+    # the frame order around the fault: stamps one period apart, the faulty ones included
+    near = st[(st > fault[0] - 1e9) & (st < fault[-1] + 1.1e9)]
+    order = np.sort(np.concatenate([near, fault]))
+    assert np.all(np.diff(order) < 1.5e9 / RATE), 'a frame is missing around the fault'
+    assert_recovers(st, valid, fault, order)
+    assert_error_reported(rec, 'hand_composed', 'frame')
+    assert log.count('Traceback') == 1, log[-3000:]
+    assert_silence_reported(rec, 'hand_composed', t_stop, t_cont)
+
+
+@pytest.mark.parametrize('module,name,exc,says', [
+    ('handtrack_ros.nodes.composed', 'hand_composed', 'ValueError',
+     'read failed on every call'),
+    ('handtrack_ros.nodes.driver_node', 'imu_driver', 'ValueError',
+     'read failed on every call'),
+    ('handtrack_ros.nodes.composed', 'hand_composed', 'SystemExit',
+     'reader thread of'),
+])
+def test_unrecoverable_reader_fault_stops_the_node(tmp_path, domain, module, name, exc, says):
+    """The reader raising on every read, or the reader thread ending: the node exits
+    with code 2 and a one-line reason (never a live node with a dead reader)."""
+    link = tmp_path / 'ttyHAND'
+    script = wrapper(tmp_path, module, PATCH_FEED.format(after=50, exc=exc))
+    with LiveChain(domain, tmp_path / 'logs') as chain:
+        p = start_script(chain, name, script,
+                         {'port': str(link), 'reconnect_interval': 0.05,
+                          'supervisor.fail_exit_after': 1.0})
+        chain.start_device('builtin', link, None, ['--loop'])
+        try:
+            code = p.wait(timeout=40)
+        except Exception:
+            pytest.fail('the node did not stop: ' + chain.log(name)[-3000:])
+        log = chain.log(name)
+    assert code == 2, log[-3000:]
+    fatal = [ln for ln in log.splitlines() if ln.startswith('[FATAL]')]
+    assert len(fatal) == 1, log[-3000:]
+    assert f'{name}: stopping: ' in fatal[0] and says in fatal[0], fatal[0]
+    assert 'injected reader fault' in fatal[0] or exc == 'SystemExit'

@@ -228,7 +228,7 @@ def check_override(node: Node, name: str, default: Any, lo: float | None = None,
                            f'{_TYPE_NAMES.get(want, want.__name__)}')
     if want in (int, float) and lo is not None and hi is not None:
         if not (math.isfinite(value) and lo <= value <= hi):
-            raise StartupError(f'{where} is out of range [{lo:g}, {hi:g}]')
+            raise StartupError(f'{where} is out of range [{want(lo)!r}, {want(hi)!r}]')
     if choices and isinstance(value, str) and \
             value.upper() not in {c.upper() for c in choices}:
         raise StartupError(f'{where} is not one of {", ".join(choices)}')

@@ -218,3 +218,15 @@ def test_unknown_parameter_in_a_params_file(tmp_path, pty, node):
                  f'    reconect_interval: 0.5\n')
     assert_one_line(node, ['--params-file', str(f)], pty, tmp_path,
                     'unknown parameter reconect_interval (known: ')
+
+
+@pytest.mark.parametrize('make,says', [
+    (lambda d: d / 'none.yaml', 'does not exist'),
+    (lambda d: d, 'is a directory, expected a YAML file'),
+])
+def test_params_file_missing_or_a_folder(tmp_path, pty, make, says):
+    """Checked before rcl parses the arguments (rcl's own error is several lines)."""
+    f = make(tmp_path)
+    code, out, err = start('hand_solver', ['--params-file', str(f)], pty, tmp_path)
+    assert code == 1 and len(err) == 1, err
+    assert f"--params-file '{f}' {says}" in err[0], err[0]

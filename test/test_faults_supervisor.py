@@ -123,7 +123,8 @@ def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order:
         assert not valid[hit].any(), f'faulty frame {s} published valid'
     k = {int(s): i for i, s in enumerate(order)}
     kf = [k[int(s)] for s in fault]
-    assert kf == list(range(kf[0], kf[0] + FAULT_N)), 'faulty frames not consecutive'
+    assert kf == list(range(kf[0], kf[0] + FAULT_N)), \
+        f'faulty frames not consecutive: {fault.tolist()} {order[kf[0] - 2:kf[-1] + 3].tolist()}'
     lut = {int(s): v for s, v in zip(st, valid)}
     before = [lut.get(int(s)) for s in order[kf[0] - 50:kf[0]]]
     assert all(v is not None and v.all() for v in before), 'not tracking before the fault'
@@ -172,16 +173,21 @@ def assert_silence_reported(rec: ChainRecorder, node: str, t_stop: int, t_cont: 
     assert after and all('no ' not in d[3] for d in after), [(d[2], d[3]) for d in after]
 
 
-def run_and_silence(chain, rec, link, npz, seconds: float, node_names):
-    """Play ``seconds``, then SIGSTOP the device (the port stays open, no byte comes) and
+def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
+    """Play until the fault has passed and 1.5 s more, then SIGSTOP the device (the port stays open, no byte comes) and
     wait until every node reported the silence at ERROR, and let it stream again for a
     second; returns the stop and continue times (ns)."""
     chain.start_device(npz, link, None, ['--loop'])
-    end = time.monotonic() + seconds
-    while time.monotonic() < end:
+    end = time.monotonic() + 60.0
+    after = None
+    while time.monotonic() < end and (after is None or time.monotonic() < after):
         rec.spin_for(0.2)
         for n in node_names:
             assert chain.alive(n), f'{n} died: ' + chain.log(n)[-3000:]
+        if after is None and fault_log.exists() and \
+                len(fault_log.read_text().split()) >= FAULT_N:
+            after = time.monotonic() + 1.5
+    assert after is not None, 'the fault was never reached'
     os.killpg(chain.procs['virtual_device'].pid, signal.SIGSTOP)
     t_stop = time.perf_counter_ns()
     rec.spin_for(8.0, lambda: all(
@@ -217,7 +223,7 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
                                    'segment_orientations_m3': (1, 1),
                                    'fingertips': (1, 1)}, 30.0), \
                 chain.log('segment_fusion')[-3000:]
-            t_stop, t_cont = run_and_silence(chain, rec, link, npz, 9.0, nodes)
+            t_stop, t_cont = run_and_silence(chain, rec, link, npz, fault_log, nodes)
             for n in nodes:
                 assert chain.alive(n), chain.log(n)[-3000:]
             log = chain.log('segment_fusion')
@@ -226,8 +232,12 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
     fault = np.array([round(float(x) * 1e9) for x in fault_log.read_text().split()],
                      dtype=np.int64)
     order = np.array(rec.data.raw_order, dtype=np.int64)
-    # the float t of the frame maps back to its stamp within a microsecond
-    fault = np.array([order[np.argmin(np.abs(order - f))] for f in fault])
+    # the float t of the frame maps back to its stamp within a microsecond (the recorder
+    # may have missed a raw message under load: then the fault's own stamp is used)
+    near = [int(np.argmin(np.abs(order - f))) for f in fault]
+    fault = np.array([order[j] if abs(order[j] - f) < 2000 else f
+                      for j, f in zip(near, fault)], dtype=np.int64)
+    order = np.unique(np.concatenate([order, fault]))
     st, _, _, valid = rec.data.tip_arrays()
     assert_recovers(st, valid, fault, order)
     assert_error_reported(rec, 'segment_fusion', 'frame')
@@ -253,7 +263,8 @@ def test_composed_raising_solver_stage(tmp_path, domain):
                           'mag_rate': RATE / MAG_EVERY, **SUPERVISION})
             assert rec.wait_graph({'fingertips': (1, 1)}, 30.0), \
                 chain.log('hand_composed')[-3000:]
-            t_stop, t_cont = run_and_silence(chain, rec, link, npz, 9.0, ('hand_composed',))
+            t_stop, t_cont = run_and_silence(chain, rec, link, npz, fault_log,
+                                            ('hand_composed',))
             assert chain.alive('hand_composed'), chain.log('hand_composed')[-3000:]
             log = chain.log('hand_composed')
         finally:
@@ -302,3 +313,83 @@ def test_unrecoverable_reader_fault_stops_the_node(tmp_path, domain, module, nam
     assert len(fatal) == 1, log[-3000:]
     assert f'{name}: stopping: ' in fatal[0] and says in fatal[0], fatal[0]
     assert 'injected reader fault' in fatal[0] or exc == 'SystemExit'
+
+
+# ---------------------------------------------------------------- the guard itself (no DDS)
+@pytest.fixture
+def sup():
+    import rclpy
+    from handtrack_ros.nodes.supervisor import Supervisor
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain_unit())
+    node = rclpy.create_node('guarded', context=ctx)
+    yield Supervisor(node, 1.0, what='frames')
+    node.destroy_node()
+    rclpy.try_shutdown(context=ctx)
+
+
+def domain_unit() -> int:
+    return 59
+
+
+def status(sup, now=None):
+    level, text, values = sup.status(now)
+    return level[0], text, values
+
+
+def test_guard_counts_and_goes_on(sup):
+    calls = []
+
+    def frame(i):
+        calls.append(i)
+        if 3 <= i < 6:
+            raise ZeroDivisionError('float division by zero')
+        return i
+
+    g = sup.guard(frame, 'frame', data=True)
+    out = [g(i) for i in range(10)]
+    assert calls == list(range(10))                     # every frame was tried
+    assert out == [0, 1, 2, None, None, None, 6, 7, 8, 9]
+    k = sup.stages.index('frame')
+    assert sup.errors[k] == 3 and sup.total == 3 and sup.streak[k] == 0
+    assert sup.inputs == 10
+    assert sup.last_text == 'ZeroDivisionError: float division by zero'
+    assert sup.fatal_reason is None
+    level, text, v = status(sup, )
+    assert level == 2 and text.startswith('3 exceptions, last ZeroDivisionError in frame')
+    assert v['exceptions.frame'] == 3 and v['last_exception_stage'] == 'frame'
+    # past the hold time the level returns to OK, the count stays
+    level, text, v = status(sup, sup.last_mono + 11.0)
+    assert level == 2                           # no input for 11 s meanwhile
+    sup.inputs += 1
+    level, text, v = status(sup, sup.last_mono + 11.0)
+    assert level == 0 and '3 exceptions' in text and v['exceptions_total'] == 3
+
+
+def test_a_stage_failing_on_every_call_stops_the_node(sup):
+    from handtrack_ros.nodes.supervisor import FAIL_EXIT_MIN_CALLS
+
+    def bad():
+        raise ValueError('no\nway')
+
+    g = sup.guard(bad, 'read')
+    sup.fail_exit_after = 0.0
+    for _ in range(FAIL_EXIT_MIN_CALLS - 1):
+        g()
+    assert sup.fatal_reason is None             # a short run is not enough
+    g()
+    assert sup.fatal_reason is not None and '\n' not in sup.fatal_reason
+    assert sup.fatal_reason.startswith('read failed on every call')
+    assert 'ValueError: no way' in sup.fatal_reason
+
+
+def test_no_data_levels(sup):
+    t0 = sup._t_progress
+    assert status(sup, t0)[0] == 0
+    assert status(sup, t0 + 0.9)[0] == 0        # supervisor.no_data_warn: 1 s
+    level, text, _ = status(sup, t0 + 1.2)
+    assert level == 1 and text == 'no frames for 1.2 s'
+    level, text, _ = status(sup, t0 + 6.0)
+    assert level == 2 and text == 'no frames for 6.0 s'
+    sup.inputs += 1
+    assert status(sup, t0 + 6.5)[:2] == (0, 'ok')

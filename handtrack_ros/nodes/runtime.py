@@ -14,6 +14,7 @@ import math
 import os
 from pathlib import Path
 import sys
+import traceback
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -59,9 +60,13 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     the ROS log, see :func:`startup_error_text`); 2 (``EXIT_FAULT``) when its supervisor
     (``node.supervisor``, :mod:`.supervisor`) asks it to stop because it cannot go on.
     """
+    bad = params_file_problem(sys.argv if args is None else args)
+    if bad:
+        print(f'[handtrack_ros] cannot start: {bad}', file=sys.stderr, flush=True)
+        return 1
     try:
         rclpy.init(args=args)
-    except _rclpy.RCLError as exc:                # malformed --ros-args
+    except _rclpy.RCLError as exc:                # malformed --ros-args (rcl logs it too)
         print(f'[handtrack_ros] cannot start: {" ".join(str(exc).split())}',
               file=sys.stderr, flush=True)
         return 1
@@ -82,7 +87,18 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         # it out of the collector's full passes, which otherwise stall a frame for ms
         gc.freeze()
         while rclpy.ok():
-            ex.spin_once(timeout_sec=poll)
+            try:
+                ex.spin_once(timeout_sec=poll)
+            except (KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as exc:              # noqa: B902 - a callback without a guard
+                if not rclpy.ok():
+                    break
+                node.get_logger().error(f'unguarded callback raised:\n'
+                                        f'{traceback.format_exc()}')
+                if sup is None:
+                    raise
+                sup.fatal(f'a callback raised {type(exc).__name__}: {exc}')
             if sup is not None and sup.fatal_reason is not None:
                 node.get_logger().fatal(f'{node.get_name()}: stopping: {sup.fatal_reason}')
                 code = EXIT_FAULT
@@ -123,6 +139,22 @@ def _log_startup_error(node: Node | None, exc: BaseException) -> None:
     else:
         log = rclpy.logging.get_logger('handtrack_ros')
     log.fatal(text)
+
+
+def params_file_problem(argv: Sequence[str]) -> str | None:
+    """What is wrong with a ``--params-file`` of the command line (missing, a folder,
+    unreadable), checked before rcl parses it (rcl's own message is several lines)."""
+    argv = list(argv)
+    for i, a in enumerate(argv[:-1]):
+        if a == '--params-file':
+            p = Path(argv[i + 1])
+            if p.is_dir():
+                return f'--params-file {str(p)!r} is a directory, expected a YAML file'
+            if not p.is_file():
+                return f'--params-file {str(p)!r} does not exist'
+            if not os.access(p, os.R_OK):
+                return f'--params-file {str(p)!r} is not readable'
+    return None
 
 
 def check_parameter_keys(node: Node) -> None:

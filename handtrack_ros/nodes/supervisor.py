@@ -167,13 +167,17 @@ class Supervisor:
     def data_age(self, now: float) -> float:
         """Seconds since ``progress()`` last advanced (measured at the diagnostics ticks)."""
         p = self.progress()
-        if p != self._last_progress:
+        if self._last_progress is None:           # first look: silent since start-up
+            self._last_progress = p
+        elif p != self._last_progress:
             self._last_progress = p
             self._t_progress = now
         return now - self._t_progress
 
-    def publish(self) -> None:
-        now = time.monotonic()
+    def status(self, now: float | None = None) -> tuple[int, str, dict]:
+        """(level, message, values) of the ``<node>: supervisor`` status at ``now``
+        (time.monotonic)."""
+        now = time.monotonic() if now is None else now
         age = round(self.data_age(now), 3)          # as reported: level and value agree
         since = round(now - self.last_mono, 3) if self.total else float('inf')
         failing = [s for s, n in zip(self.stages, self.streak) if n]
@@ -196,6 +200,10 @@ class Supervisor:
             text = err if text == 'ok' else f'{err}; {text}'
         elif self.total and text == 'ok':
             text = f'ok ({self.total} exceptions, the last {since:.0f} s ago)'
+        return level, text, values
+
+    def publish(self) -> None:
+        level, text, values = self.status()
         name = self.node.get_name()
         self.pub.publish(diag_array(self.node, [
             diag_status(f'{name}: supervisor', name, level, text, values)]))

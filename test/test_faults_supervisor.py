@@ -315,6 +315,32 @@ def test_unrecoverable_reader_fault_stops_the_node(tmp_path, domain, module, nam
     assert 'injected reader fault' in fatal[0] or exc == 'SystemExit'
 
 
+@pytest.mark.parametrize('module,name', [('handtrack_ros.nodes.composed', 'hand_composed'),
+                                         ('handtrack_ros.nodes.driver_node', 'imu_driver')])
+def test_a_port_gone_for_good_stops_the_node(tmp_path, domain, module, name):
+    """The device streams 3 s and goes away with its pty: with supervisor.port_timeout
+    the node stops (exit code 2, one line); without it, it waits for the port."""
+    link = tmp_path / 'ttyHAND'
+    with LiveChain(domain, tmp_path / 'logs') as chain:
+        p = chain.start_node(name, module, {'port': str(link), 'reconnect_interval': 0.05,
+                                            'supervisor.port_timeout': 1.0})
+        waits = chain.start_node('patient', module, {'port': str(link),
+                                                     'reconnect_interval': 0.05})
+        chain.start_device('builtin', link, None, ['--run-time', '3'])
+        try:
+            code = p.wait(timeout=40)
+        except Exception:
+            pytest.fail('the node did not stop: ' + chain.log(name)[-3000:])
+        log = chain.log(name)
+        assert waits.poll() is None, chain.log('patient')[-3000:]
+    assert 'opened ' in log, log[-3000:]                 # it had the port first
+    assert code == 2, log[-3000:]
+    fatal = [ln for ln in log.splitlines() if ln.startswith('[FATAL]')]
+    assert len(fatal) == 1, log[-3000:]
+    assert f'{name}: stopping: port {link} not open for ' in fatal[0], fatal[0]
+    assert '(supervisor.port_timeout)' in fatal[0]
+
+
 # ---------------------------------------------------------------- the guard itself (no DDS)
 @pytest.fixture
 def sup():

@@ -100,7 +100,7 @@ class HandComposedNode(Node):
                                    read_only=True, lo=0, hi=99)
         self.supervisor = Supervisor(self, diag_period,
                                      progress=lambda: self.stream.stats.frames,
-                                     what='data from the device')
+                                     what='data from the device', port=True)
         # everything is declared: check names, values and files before any port or file
         # is touched
         check_parameter_keys(self)

@@ -112,7 +112,7 @@ class ImuDriverNode(Node):
         self._p = p
         self.supervisor = Supervisor(self, p['diagnostics_period'],
                                      progress=lambda: self._stream.stats.frames,
-                                     what='data from the device')
+                                     what='data from the device', port=True)
         # everything is declared: check names, values and files before any port or file
         # is touched
         check_parameter_keys(self)

@@ -15,7 +15,8 @@ bytes). An exception anywhere else in an iteration (stage ``port``) closes the p
 reopens it after ``reconnect_interval``. Either stage failing on every call for
 ``supervisor.fail_exit_after`` stops the node. If the thread itself ends while the node
 runs (anything but :meth:`stop` or the end of a replay), it asks the supervisor to stop
-the node: never a live node with a dead reader.
+the node: never a live node with a dead reader. A port that cannot be (re)opened for
+``supervisor.port_timeout`` seconds (if > 0) stops the node as well.
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ class PortLoop:
         self.last_error = ''
         self.reconnects = 0
         self.skipped_zero_clock = 0
+        self._down_since: float | None = None   # monotonic time the port went away
         self._stop = threading.Event()
         if supervisor is not None:
             self._handle = supervisor.guard(self._handle, 'read')
@@ -108,8 +110,11 @@ class PortLoop:
                                 f'{self.reconnect_interval:g} s')
                 self.state = 'waiting'
                 self.last_error = str(exc)
+                if self._gone_for_good():
+                    return False
                 self._stop.wait(self.reconnect_interval)
                 return None
+            self._down_since = None
             self.stream.reset()
             if self.state in ('waiting', 'lost'):
                 self.reconnects += 1
@@ -130,6 +135,20 @@ class PortLoop:
         if data:
             return self._handle(data)
         return None
+
+    def _gone_for_good(self) -> bool:
+        """The port has not been open for ``supervisor.port_timeout`` (if set): ask the
+        supervisor to stop the node."""
+        now = time.monotonic()
+        if self._down_since is None:
+            self._down_since = now
+        limit = self.supervisor.port_timeout if self.supervisor is not None else 0.0
+        if limit > 0 and now - self._down_since >= limit:
+            self.supervisor.fatal(f'port {self.transport.name} not open for '
+                                  f'{now - self._down_since:.1f} s '
+                                  f'(supervisor.port_timeout): {self.last_error}')
+            return True
+        return False
 
     def _lost(self, why: str) -> None:
         self.node.get_logger().error(f'port lost: {why}; reconnecting')

@@ -23,6 +23,10 @@ The same status says ``no data for N s`` when the node's input stops advancing
 (``progress()`` is polled at each diagnostics period, so the watchdog costs nothing per
 frame): WARN after ``supervisor.no_data_warn`` seconds, ERROR after
 ``supervisor.no_data_error``.
+
+A node with a serial port (``port=True``) also has ``supervisor.port_timeout``: a port
+that cannot be opened (or reopened after it was lost) for that long stops the node; 0,
+the default, retries for ever (a USB adapter may be plugged in later).
 """
 from __future__ import annotations
 
@@ -51,7 +55,8 @@ class Supervisor:
     by default the number of calls of the guards made with ``data=True``."""
 
     def __init__(self, node: Node, period: float = 1.0,
-                 progress: Callable[[], int] | None = None, what: str = 'data') -> None:
+                 progress: Callable[[], int] | None = None, what: str = 'data',
+                 port: bool = False) -> None:
         self.node = node
         self.log = node.get_logger()
         self.what = what
@@ -64,6 +69,11 @@ class Supervisor:
         self.fail_exit_after = declare(node, 'supervisor.fail_exit_after', 5.0, 'A stage '
                                        'failing on every call for this long stops the node '
                                        '(exit code 2), s', read_only=True, lo=0.1, hi=3600.0)
+        # a node with a serial port: how long the port may stay unopenable
+        self.port_timeout = declare(node, 'supervisor.port_timeout', 0.0, 'A port that '
+                                    'cannot be (re)opened for this long stops the node '
+                                    '(exit code 2), s; 0: retry for ever', read_only=True,
+                                    lo=0.0, hi=1e6) if port else 0.0
         self.inputs = 0                       # calls of the data guards
         self.progress = progress or (lambda: self.inputs)
         self.stages: list[str] = []

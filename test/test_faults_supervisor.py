@@ -419,3 +419,18 @@ def test_no_data_levels(sup):
     assert level == 2 and text == 'no frames for 6.0 s'
     sup.inputs += 1
     assert status(sup, t0 + 6.5)[:2] == (0, 'ok')
+
+
+def test_a_short_drop_keeps_valid_fingertips_within_2_cm():
+    """A dropped frame is a gap for the filters: after 1 or 10 dropped frames during
+    motion, every fingertip flagged valid stays within 2 cm of the fault-free run (longer
+    runs of failing frames do not: see handtrack_ros.tools.drop_study)."""
+    from handtrack_ros.core.model import load_subject
+    from handtrack_ros.tools.drop_study import drop_error, stream_with_drops
+    model = load_subject()
+    imu = synthetic_session(11.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY).imu
+    ref = stream_with_drops(imu, model, set(), 'M2', RATE, RATE / MAG_EVERY)
+    assert ref[1][800:].all()
+    for n, bound in ((1, 0.005), (10, 0.02)):
+        mx, med, vf = drop_error(imu, model, 800, n, 'M2', RATE, RATE / MAG_EVERY, ref)
+        assert vf == 1.0 and 0 < mx < bound, (n, mx)

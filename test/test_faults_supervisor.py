@@ -434,3 +434,46 @@ def test_a_short_drop_keeps_valid_fingertips_within_2_cm():
     for n, bound in ((1, 0.005), (10, 0.02)):
         mx, med, vf = drop_error(imu, model, 800, n, 'M2', RATE, RATE / MAG_EVERY, ref)
         assert vf == 1.0 and 0 < mx < bound, (n, mx)
+
+
+def test_an_unguarded_callback_is_counted_and_the_node_goes_on(tmp_path, domain):
+    """A service handler that raises (no guard of its own): counted as stage 'executor',
+    reported, and the node keeps serving."""
+    from std_srvs.srv import Trigger
+    script = wrapper(tmp_path, 'handtrack_ros.nodes.fusion_node', '''
+        from handtrack_ros.nodes import fusion_node
+        _n = [0]
+        _orig = fusion_node.SegmentFusionNode._on_start_alignment
+
+
+        def handler(self, request, response):
+            _n[0] += 1
+            if _n[0] == 1:
+                raise KeyError('injected service fault')
+            return _orig(self, request, response)
+
+
+        fusion_node.SegmentFusionNode._on_start_alignment = handler
+        ''')
+    with LiveChain(domain + 1, tmp_path / 'logs') as chain:
+        rec = ChainRecorder(domain + 1, raw=False, raw_stamps=False)
+        try:
+            start_script(chain, 'segment_fusion', script, {'diagnostics_period': DIAG})
+            cli = rec.node.create_client(Trigger, 'start_alignment')
+            assert rec.spin_for(30.0, lambda: cli.service_is_ready()), \
+                chain.log('segment_fusion')[-3000:]
+            first = cli.call_async(Trigger.Request())
+            rec.spin_for(2.0, lambda: any(
+                d[4].get('exceptions.executor') == '1'
+                for d in statuses(rec, 'segment_fusion: supervisor')))
+            second = cli.call_async(Trigger.Request())
+            assert rec.spin_for(10.0, lambda: second.done()), chain.log('segment_fusion')
+            assert second.result().success
+            assert chain.alive('segment_fusion')
+        finally:
+            rec.close()
+    sup = statuses(rec, 'segment_fusion: supervisor')
+    last = sup[-1][4]
+    assert last['exceptions.executor'] == '1' and last['exceptions_total'] == '1', last
+    assert last['last_exception'] == "KeyError: 'injected service fault'"
+    assert sup[-1][2] == 2

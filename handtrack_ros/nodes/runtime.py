@@ -14,7 +14,6 @@ import math
 import os
 from pathlib import Path
 import sys
-import traceback
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -59,6 +58,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     bad parameter, file or argument: one line through the logger, i.e. on stderr and in
     the ROS log, see :func:`startup_error_text`); 2 (``EXIT_FAULT``) when its supervisor
     (``node.supervisor``, :mod:`.supervisor`) asks it to stop because it cannot go on.
+    An exception escaping a callback that has no guard is counted by the supervisor
+    (stage ``executor``) and spinning goes on.
     """
     bad = params_file_problem(sys.argv if args is None else args)
     if bad:
@@ -83,6 +84,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         ex = make_executor(executor)
         ex.add_node(node)
         sup = getattr(node, 'supervisor', None)
+        # a callback that escapes the guards (a service, say) is counted as stage 'executor'
+        k_executor = sup.stage_index('executor') if sup is not None else -1
         # everything allocated at start-up (modules, rclpy, the node) is long-lived: keep
         # it out of the collector's full passes, which otherwise stall a frame for ms
         gc.freeze()
@@ -92,13 +95,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:              # noqa: B902 - a callback without a guard
-                if not rclpy.ok():
-                    break
-                node.get_logger().error(f'unguarded callback raised:\n'
-                                        f'{traceback.format_exc()}')
-                if sup is None:
+                if sup is None or not rclpy.ok():
                     raise
-                sup.fatal(f'a callback raised {type(exc).__name__}: {exc}')
+                sup.record(k_executor, exc)       # counted like a guarded one, go on
+            else:
+                if sup is not None and sup.streak[k_executor]:
+                    sup.streak[k_executor] = 0
             if sup is not None and sup.fatal_reason is not None:
                 node.get_logger().fatal(f'{node.get_name()}: stopping: {sup.fatal_reason}')
                 code = EXIT_FAULT

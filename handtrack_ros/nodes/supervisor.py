@@ -94,6 +94,10 @@ class Supervisor:
         self.timer = node.create_timer(period, self.guard(self.publish, 'diagnostics'))
 
     # ------------------------------------------------------------ guards
+    def stage_index(self, stage: str) -> int:
+        """The index of ``stage`` in the counters (created on first use)."""
+        return self._stage(stage)
+
     def _stage(self, stage: str) -> int:
         if stage in self.stages:
             return self.stages.index(stage)
@@ -156,8 +160,9 @@ class Supervisor:
         if seen is None:
             self._seen[(stage, kind)] = [1, now]
             tb = ''.join(traceback.format_exception(type(exc), exc, exc.__traceback__))
-            self.log.error(f'{stage}: {self.last_text}; the frame is dropped and the next '
-                           f'one processed (logged once; counted in /diagnostics)\n{tb}')
+            self.log.error(f'{stage}: {self.last_text}; this call (frame) is dropped and '
+                           f'the node goes on (traceback logged once per kind; counted in '
+                           f'/diagnostics)\n{tb}')
         else:
             seen[0] += 1
             if now - seen[1] >= LOG_EVERY_S:

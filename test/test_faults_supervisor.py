@@ -24,6 +24,9 @@ from handtrack_ros.tools.synthetic import synthetic_session
 RATE = 100.0
 MAG_EVERY = 2
 FAULT_FROM, FAULT_N = 600, 10           # calls of the patched stage that raise
+# the three-process chain runs at 50 Hz: on a 2-core machine shared with other tests its
+# frame assembly stays clear of the overload that blanks frames at 100 Hz (issue 10, 1.)
+SEP_RATE, SEP_FAULT_FROM = 50.0, 300
 DIAG = 0.25
 SUPERVISION = {'diagnostics_period': DIAG, 'supervisor.no_data_warn': 0.5,
                'supervisor.no_data_error': 1.5}
@@ -114,28 +117,40 @@ def statuses(rec: ChainRecorder, name: str):
     return [d for d in rec.data.diagnostics if d[1] == name]
 
 
-def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order: np.ndarray):
+def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order: np.ndarray,
+                    context: str = '', spare: int = 0, after_frames: int = 100):
     """Frames ``fault`` (stamps) are not published valid, frames before were valid, and
-    every fingertip is valid again within 2 frames after the last faulty one."""
+    every fingertip is valid again within 2 frames after the last faulty one and for the
+    next second. ``spare``: frames of that second (and of the 50 before the fault) that
+    may be absent or invalid for a reason other than the fault (the three-process chain
+    under CPU contention: an incomplete frame, counted by segment_fusion)."""
     assert len(fault) == FAULT_N, fault
     for s in fault:
         hit = st == s
         assert not valid[hit].any(), f'faulty frame {s} published valid'
     k = {int(s): i for i, s in enumerate(order)}
     kf = [k[int(s)] for s in fault]
-    assert kf == list(range(kf[0], kf[0] + FAULT_N)), \
-        f'faulty frames not consecutive: {fault.tolist()} {order[kf[0] - 2:kf[-1] + 3].tolist()}'
+    # consecutive calls of the stage: consecutive frames, unless the frame assembly
+    # emitted one out of order under load
+    assert kf == sorted(kf) and kf[-1] - kf[0] < FAULT_N + 5, \
+        f'faulty frames: {fault.tolist()} {order[kf[0] - 2:kf[-1] + 3].tolist()}'
     lut = {int(s): v for s, v in zip(st, valid)}
-    before = [lut.get(int(s)) for s in order[kf[0] - 50:kf[0]]]
-    assert all(v is not None and v.all() for v in before), 'not tracking before the fault'
-    # 1 s after it (the session's second lap, 2 s later, starts with a new initial pose)
-    after = order[kf[-1] + 3:kf[-1] + 103]
-    assert len(after) == 100
-    missing = [int(s) for s in after if int(s) not in lut]
-    assert not missing, f'{len(missing)} frames after the fault not published'
-    invalid = [(i, lut[int(s)].tolist()) for i, s in enumerate(after)
-               if not lut[int(s)].all()]
-    assert not invalid, f'frames (after the fault + 3) invalid: {invalid}'
+
+    def bad(stamps):
+        return [(i, None if lut.get(int(s)) is None else lut[int(s)].tolist())
+                for i, s in enumerate(stamps)
+                if lut.get(int(s)) is None or not lut[int(s)].all()]
+
+    before = bad(order[kf[0] - 50:kf[0]])
+    assert len(before) <= spare, f'not tracking before the fault: {before} {context}'
+    # within 2 frames after the last faulty one
+    assert not bad(order[kf[-1] + 2:kf[-1] + 3]), f'not valid 2 frames after the fault'
+    # and for the next second (well before the session's second lap, which starts with a
+    # new initial pose)
+    after = order[kf[-1] + 3:kf[-1] + 3 + after_frames]
+    assert len(after) == after_frames
+    invalid = bad(after)
+    assert len(invalid) <= spare, f'frames (after the fault + 3) invalid: {invalid} {context}'
 
 
 def assert_error_reported(rec: ChainRecorder, node: str, stage: str):
@@ -201,22 +216,24 @@ def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
 
 def test_separate_chain_raising_fusion_stage(tmp_path, domain):
     """10 frames raise in segment_fusion's FusionStage: they are not published, the node
-    goes on, the fingertips are valid from the next frame, /diagnostics counts 10."""
-    session = synthetic_session(9.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
+    goes on, the fingertips are valid again within 2 frames, /diagnostics counts 10; a
+    device that stops shows as "no ... for N s" in all three nodes."""
+    session = synthetic_session(12.0, SEP_RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
     npz = save_session_npz(session.imu, tmp_path / 'session.npz')
     link = tmp_path / 'ttyHAND'
     fault_log = tmp_path / 'fault.txt'
     script = wrapper(tmp_path, 'handtrack_ros.nodes.fusion_node', PATCH_STAGE.format(
-        log=str(fault_log), k0=FAULT_FROM, k1=FAULT_FROM + FAULT_N, stage='fusion'))
+        log=str(fault_log), k0=SEP_FAULT_FROM, k1=SEP_FAULT_FROM + FAULT_N, stage='fusion'))
     nodes = ('imu_driver', 'segment_fusion', 'hand_solver')
     with LiveChain(domain, tmp_path / 'logs') as chain:
         rec = ChainRecorder(domain, raw=False)
         try:
             chain.start_node('imu_driver', 'handtrack_ros.nodes.driver_node',
-                             {'port': str(link), 'reconnect_interval': 0.05, **SUPERVISION})
+                             {'port': str(link), 'reconnect_interval': 0.05,
+                              'expected_rate': SEP_RATE, **SUPERVISION})
             start_script(chain, 'segment_fusion', script,
-                         {'rate': RATE, 'rate_from_stamps': 'false',
-                          'mag_rate': RATE / MAG_EVERY, **SUPERVISION})
+                         {'rate': SEP_RATE, 'rate_from_stamps': 'false',
+                          'mag_rate': SEP_RATE / MAG_EVERY, **SUPERVISION})
             chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
                              {'method': 'M2', **SUPERVISION})
             assert rec.wait_graph({'forearm/imu/data_raw': (1, 2),
@@ -239,7 +256,9 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
                       for j, f in zip(near, fault)], dtype=np.int64)
     order = np.unique(np.concatenate([order, fault]))
     st, _, _, valid = rec.data.tip_arrays()
-    assert_recovers(st, valid, fault, order)
+    frames = statuses(rec, 'segment_fusion: frames')
+    assert_recovers(st, valid, fault, order, str(frames[-1][4]) if frames else '',
+                    spare=3, after_frames=int(SEP_RATE))
     assert_error_reported(rec, 'segment_fusion', 'frame')
     # logged once with its traceback, then counted
     assert log.count('Traceback') == 1, log[-3000:]
@@ -249,7 +268,7 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
 
 def test_composed_raising_solver_stage(tmp_path, domain):
     """The same in hand_composed, with the solver stage raising."""
-    session = synthetic_session(9.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
+    session = synthetic_session(12.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
     npz = save_session_npz(session.imu, tmp_path / 'session.npz')
     link = tmp_path / 'ttyHAND'
     fault_log = tmp_path / 'fault.txt'

@@ -55,6 +55,7 @@ setup(
             'handtrack-bench-core = handtrack_ros.tools.bench_core:main',
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
+            'handtrack-fuzz = handtrack_ros.tools.fuzz_protocol:main',
         ],
     },
 )

@@ -5,10 +5,10 @@ import numpy as np
 import pytest
 
 from handtrack_ros.driver.protocol import (
-    ALL_MASK, bools_from_mask, crc16, CrcError, decode_frame, encode_frame, EncodeError,
-    frame_length, FrameHeaderError, FrameLengthError, FrameParser, FullScale, GRAVITY,
-    HEADER_SIZE, mask_from_bools, MAX_FRAME_SIZE, MIN_LENGTH, ProtocolError, SyncError,
-    TruncatedFrameError)
+    ALL_MASK, bools_from_mask, crc16, crc32, CrcError, decode_frame, encode_frame,
+    EncodeError, frame_length, frame_size, FrameHeaderError, FrameLengthError, FrameParser,
+    FullScale, GRAVITY, HEADER_SIZE, mask_from_bools, MAX_FRAME_SIZE, MIN_LENGTH,
+    ProtocolError, SyncError, TruncatedFrameError)
 
 
 def random_frame(rng, seq, t_us=None, present=None, mag_mask=None):
@@ -38,9 +38,11 @@ def garbage(rng, n):
 
 def test_crc_check_value():
     assert crc16(b'123456789') == 0x29B1
+    assert crc32(b'123456789') == 0xCBF43926
 
 
-def test_round_trip_randomised():
+@pytest.mark.parametrize('version', [1, 2])
+def test_round_trip_randomised(version):
     rng = np.random.default_rng(1)
     parser = FrameParser()
     for k in range(300):
@@ -49,8 +51,10 @@ def test_round_trip_randomised():
         seq = int(rng.integers(0, 70000))
         t_us = int(rng.integers(0, 2 ** 33))
         acc, gyr, mag = (rng.integers(-32768, 32768, (17, 3)) for _ in range(3))
-        data = encode_frame(seq, t_us, acc, gyr, mag, present, mag_mask)
-        assert len(data) == frame_length(present, mag_mask) + 6 <= MAX_FRAME_SIZE
+        data = encode_frame(seq, t_us, acc, gyr, mag, present, mag_mask, version=version)
+        assert len(data) == frame_length(present, mag_mask) + 4 + 2 * version
+        assert len(data) == frame_size(frame_length(present, mag_mask), version)
+        assert len(data) <= MAX_FRAME_SIZE and data[4] == version
         for f in (decode_frame(data), parser.feed(data)[0]):
             assert (f.seq, f.t_us) == (seq & 0xFFFF, t_us & 0xFFFFFFFF)
             assert (f.present, f.mag_mask) == (present, mag_mask)
@@ -60,6 +64,7 @@ def test_round_trip_randomised():
             np.testing.assert_array_equal(f.mag[mb], mag[mb])
             assert not f.acc[~pb].any() and not f.mag[~mb].any()
     assert parser.stats.frames == 300 and parser.stats.errors == 0
+    assert parser.stats.v1_frames == (300 if version == 1 else 0)
 
 
 def test_mask_helpers_and_lengths():
@@ -69,7 +74,8 @@ def test_mask_helpers_and_lengths():
     assert m == (1 | 1 << 5 | 1 << 16)
     np.testing.assert_array_equal(bools_from_mask(m), b)
     assert frame_length(0, 0) == MIN_LENGTH == 16
-    assert frame_length(ALL_MASK, ALL_MASK) + 6 == MAX_FRAME_SIZE == 328
+    assert frame_size(frame_length(ALL_MASK, ALL_MASK), 1) == 328
+    assert frame_size(frame_length(ALL_MASK, ALL_MASK), 2) == MAX_FRAME_SIZE == 330
 
 
 def test_encode_rejects_bad_input():
@@ -98,7 +104,7 @@ def test_decode_typed_errors():
     with pytest.raises(CrcError):
         decode_frame(bytes(bad))
     bad = bytearray(data)
-    bad[4] = 2                                   # version
+    bad[4] = 3                                   # version
     with pytest.raises(FrameHeaderError):
         decode_frame(bytes(bad))
     bad = bytearray(data)
@@ -202,7 +208,10 @@ def test_bit_flips_in_data_counted_exactly():
     out = p.feed(b''.join(parts))
     assert [f.seq for f in out] == [i for i in range(150) if i not in flipped]
     assert p.stats.crc_errors == len(flipped)
-    assert p.stats.resyncs == 0                # the bad frames were skipped whole
+    # each bad frame is searched byte by byte from after its sync (one run of skipped
+    # bytes each) and thrown away whole
+    assert p.stats.resyncs == len(flipped)
+    assert p.stats.bytes_discarded == sum(len(frames[i]) for i in flipped)
     assert p.stats.lost_frames == len(flipped)
 
 

@@ -7,8 +7,9 @@ No ROS here. :class:`VirtualDevice` turns the session's SI arrays back into raw 
 absolute deadlines of ``time.perf_counter_ns()``, so timing errors do not accumulate.
 
 Options for tests: unplugging strips for a time window (their present bits are cleared),
-injecting garbage bytes and bit flips, and a send log of ``(seq, send time)`` per frame
-for latency measurements.
+injecting garbage bytes and bit flips, the frame format version (2 by default, 1 as old
+base units send), and a send log of ``(seq, send time)`` per frame for latency
+measurements.
 """
 from __future__ import annotations
 
@@ -27,7 +28,7 @@ from ..core.model import FINGER_SEGMENTS, FINGERS, SEG_INDEX, SEGMENTS
 from ..core.quaternion import qconj, qfrom_axis_angle, qmul, qrotate, qx, qz
 from ..core.session import ImuStreams, Session, SessionError
 from .calibration import Calibration
-from .protocol import encode_frame, FullScale, mask_from_bools
+from .protocol import encode_frame, FullScale, mask_from_bools, VERSION, VERSIONS
 
 __all__ = ['UnplugWindow', 'parse_unplug', 'VirtualDevice', 'PtyPort', 'SendLog',
            'PlayStats', 'play', 'builtin_session', 'load_or_simulate_session',
@@ -89,12 +90,17 @@ class VirtualDevice:
     def __init__(self, session: Session | ImuStreams, calibration: Calibration | None = None,
                  full_scale: FullScale | None = None, unplug: Sequence[UnplugWindow] = (),
                  loop: bool = False, device_time_start_us: int = 0, seq_start: int = 0,
-                 garbage_rate: float = 0.0, seed: int = 0) -> None:
+                 garbage_rate: float = 0.0, seed: int = 0,
+                 protocol_version: int = VERSION) -> None:
         imu = session.imu if isinstance(session, Session) else session
         if len(imu) < 2:
             raise SessionError('virtual device: the session needs at least two samples')
         if not 0.0 <= garbage_rate <= 1.0:
             raise ValueError(f'garbage_rate: {garbage_rate} is not a probability')
+        if protocol_version not in VERSIONS:
+            raise ValueError(f'protocol_version: {protocol_version!r} (known: '
+                             f'{", ".join(map(str, VERSIONS))})')
+        self.protocol_version = int(protocol_version)
         self.imu = imu
         cal = calibration if calibration is not None else Calibration.identity()
         fs = full_scale if full_scale is not None else FullScale()
@@ -143,7 +149,8 @@ class VirtualDevice:
         magm = self.mag_valid[r] & pres
         t_us = self.device_time_start_us + int(round(self.elapsed(i) * 1e6))
         return encode_frame(self.seq_start + i, t_us, self.acc[r], self.gyr[r], self.mag[r],
-                            mask_from_bools(pres), mask_from_bools(magm))
+                            mask_from_bools(pres), mask_from_bools(magm),
+                            version=self.protocol_version)
 
     def corrupt(self, data: bytes, stats: PlayStats) -> bytes:
         """With probability ``garbage_rate``: prepend 1-32 random bytes, or flip one bit."""

@@ -16,7 +16,7 @@ import sys
 import threading
 
 from handtrack_ros.driver.calibration import CalibrationError, load_calibration
-from handtrack_ros.driver.protocol import FullScale
+from handtrack_ros.driver.protocol import FullScale, VERSION, VERSIONS
 from handtrack_ros.driver.virtual_device import (load_or_simulate_session, parse_unplug,
                                                  play, PtyPort, SendLog, VirtualDevice)
 
@@ -51,6 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--device-time-start', type=int, default=0,
                     help='device timestamp of the first frame, us (uint32, wraps)')
     ap.add_argument('--seq-start', type=int, default=0)
+    ap.add_argument('--protocol-version', type=int, default=VERSION, choices=VERSIONS,
+                    help=f'frame format version (default {VERSION}; 1: CRC-16 frames of '
+                         'older base units)')
     ap.add_argument('--send-log', default=None,
                     help='write (index, seq, device time, row, send times) per frame '
                          '(.csv or .npz)')
@@ -68,7 +71,7 @@ def main(args: list[str] | None = None) -> int:
         device = VirtualDevice(session, cal, fs, unplug, loop=opt.loop,
                                device_time_start_us=opt.device_time_start,
                                seq_start=opt.seq_start, garbage_rate=opt.garbage_rate,
-                               seed=opt.seed)
+                               seed=opt.seed, protocol_version=opt.protocol_version)
     except (ValueError, CalibrationError, OSError) as exc:
         print(f'virtual_device: {exc}', file=sys.stderr)
         return 2

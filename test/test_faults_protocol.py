@@ -150,7 +150,7 @@ def test_each_damage_kind_loses_only_the_damaged_frame(kind):
 def test_short_fuzz_v2_nothing_corrupt_nothing_intact_lost():
     res = run_fuzz(frames=20_000, version=2, damage_rate=0.1, garbage_rate=0.02, seed=1)
     assert res.sent == 20_000 and res.damaged > 1500 and res.intact > 17_000
-    assert all(v > 200 for v in res.damaged_by_kind.values())
+    assert all(res.damaged_by_kind[k] > 200 for k in DAMAGE_KINDS)
     assert res.corrupt_accepted == 0
     assert res.intact_lost == 0
     assert res.accepted == res.intact

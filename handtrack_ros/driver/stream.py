@@ -16,7 +16,7 @@ from ..core.model import FINGER_SEGMENTS, FINGERS, SEG_INDEX, SEGMENTS
 from ..core.session import ImuStreams
 from .calibration import Calibration
 from .protocol import Frame, FrameParser, FullScale, ParserStats, ProtocolError
-from .timesync import TimeSync
+from .timesync import TimeSync, TimeSyncState
 
 __all__ = ['Sample', 'DriverStream', 'samples_to_streams', 'strip_state', 'STRIPS']
 
@@ -71,9 +71,21 @@ class DriverStream:
     def stats(self) -> ParserStats:
         return self.parser.stats
 
+    @property
+    def clock(self) -> TimeSyncState:
+        """Time mapping state: sample period estimate and device clock fault counters."""
+        return self.timesync.state
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Sample rate estimated from the device time steps per frame (robust to a stuck
+        or jumping device clock; see :mod:`handtrack_ros.driver.timesync`)."""
+        return 1.0 / self.timesync.period_s
+
     def reset(self) -> None:
-        """After a reconnect: drop partial bytes and sequence history, keep counters and
-        the time mapping (a restarted device is detected by the time sync itself)."""
+        """After a reconnect: drop partial bytes (counted) and sequence history, keep
+        counters and the time mapping (a restarted device is detected by the time sync
+        itself)."""
         self.parser.reset()
 
     def convert(self, frame: Frame, stamp_ns: int) -> Sample:
@@ -95,11 +107,12 @@ class DriverStream:
 
     def feed(self, data: bytes, host_ns: int) -> list[Sample]:
         """Decode ``data`` (any chunk of the byte stream) received at ``host_ns``."""
-        out = []
-        for frame in self.parser.feed(data):
-            stamp = self.timesync.update(frame.t_us, host_ns)
-            out.append(self.convert(frame, stamp))
-        return out
+        frames = self.parser.feed(data)
+        if len(frames) == 1:
+            f = frames[0]
+            return [self.convert(f, self.timesync.update(f.t_us, host_ns, f.seq))]
+        stamps = self.timesync.update_many([(f.t_us, f.seq) for f in frames], host_ns)
+        return [self.convert(f, s) for f, s in zip(frames, stamps)]
 
 
 def samples_to_streams(samples: Sequence[Sample]) -> ImuStreams:

@@ -11,12 +11,36 @@ gives offset and skew. Latency jitter therefore does not enter the stamps; what 
 the minimal transport latency, which ``fixed_delay_s`` can subtract if it is known.
 
 Stamps are strictly increasing (each at least 1 ns after the previous one). The uint32
-wrap (every 71.6 min) is unwrapped. A device restart or a device-time jump -- the device
-time runs backwards, or disagrees with the host clock by more than ``reset_threshold_s``
--- restarts the estimation from the new sample (counted in :attr:`TimeSync.resets`); the
-stamps still never go backwards across it. If the *host* clock jumps backwards by more
-than the threshold (e.g. a simulated clock restarting), the monotonic guard is released
-too, since the old stamps no longer belong to the same time line.
+wrap (every 71.6 min) is unwrapped. If the *host* clock jumps backwards by more than
+``reset_threshold_s`` (e.g. a simulated clock restarting), the monotonic guard is released,
+since the old stamps no longer belong to the same time line.
+
+Device clock faults. Each frame's device time is checked against the previous one, the
+frame sequence counter (``seq``, frames elapsed) and the sample period, which is the median
+of the last 31 per-frame device time steps (before three of them exist: the host time per
+frame since the first one; before that, ``nominal_period_s``):
+
+* stuck -- the device time did not advance (also from the first frame on): the frame's
+  device time is replaced by the previous one plus (frames elapsed) x (period); counted
+  once per run (``clock_stuck``) and per frame (``clock_stuck_frames``). When the clock
+  moves again, both a clock that kept counting and one that stood still are taken up
+  without a further fault;
+* jump back -- earlier than the previous frame, or by more than half a period less than
+  the sequence counter says (``clock_back``);
+* jump ahead -- more than half a period (plus 0.2 % of the step) ahead of what the
+  sequence counter says (``clock_ahead``), e.g. +10 s;
+* restart -- the device time went back to below ``restart_window_s`` (the device was
+  reset; the uint32 wrap is not a restart) (``clock_restarts``).
+
+A jump or restart with a usable sequence counter (it advanced by 1 ... 32767 frames, not
+more than the host clock allows within ``reset_threshold_s``, and less than 32768 frames
+behind it) is bridged the same way as a stuck clock: the device time line continues by
+(frames elapsed) x (period) and the fit goes on undisturbed. Without one (no ``seq``
+given, or the counter restarted too), the estimation restarts from the new sample
+(counted in :attr:`TimeSync.resets`). A read that comes late (the reader was held up) is
+not a fault when the counter vouches for the device time. So stamps stay monotonic and
+their rate that of the sequence counter; the fault never reaches the stamps as a 1 ns
+step (a "1 GHz" rate) or a jump.
 
 Pure Python, no ROS: ``host_ns`` is whatever clock the caller uses (the node's clock,
 which honours ``use_sim_time``).
@@ -25,6 +49,7 @@ from __future__ import annotations
 
 from collections import deque
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 
@@ -32,17 +57,37 @@ __all__ = ['TimeSync', 'TimeSyncState']
 
 _WRAP = 1 << 32
 _HALF = 1 << 31
+_MIN_PERIOD_US = 20.0        # 50 kHz
+_MAX_PERIOD_US = 1e6         # 1 Hz
 
 
 @dataclass(frozen=True)
 class TimeSyncState:
     """Snapshot for diagnostics: current offset (s, host minus device at the reference),
-    skew (ppm, device clock slow = positive), number of bins in the fit, resets."""
+    skew (ppm, device clock slow = positive), number of bins in the fit, resets of the
+    estimation, whether a fit exists, the sample period estimate (s) and the device clock
+    fault counters (see the module docstring)."""
     offset_s: float
     skew_ppm: float
     bins: int
     resets: int
     locked: bool
+    period_s: float = 0.0
+    clock_stuck: int = 0
+    clock_stuck_frames: int = 0
+    clock_back: int = 0
+    clock_ahead: int = 0
+    clock_restarts: int = 0
+
+    @property
+    def rate_hz(self) -> float:
+        """Sample rate from the period estimate."""
+        return 1.0 / self.period_s if self.period_s > 0 else 0.0
+
+    @property
+    def clock_faults(self) -> int:
+        """Device clock faults of every kind (stuck runs, jumps, restarts)."""
+        return self.clock_stuck + self.clock_back + self.clock_ahead + self.clock_restarts
 
 
 class TimeSync:
@@ -50,23 +95,49 @@ class TimeSync:
 
     def __init__(self, bin_s: float = 0.5, window_s: float = 20.0,
                  reset_threshold_s: float = 0.5, fixed_delay_s: float = 0.0,
-                 outlier_s: float = 1e-3) -> None:
-        if not (bin_s > 0 and window_s >= 2 * bin_s and reset_threshold_s > 0):
+                 outlier_s: float = 1e-3, nominal_period_s: float = 0.01,
+                 restart_window_s: float = 60.0) -> None:
+        if not (bin_s > 0 and window_s >= 2 * bin_s and reset_threshold_s > 0 and
+                _MIN_PERIOD_US * 1e-6 <= nominal_period_s <= _MAX_PERIOD_US * 1e-6 and
+                restart_window_s >= 0):
             raise ValueError('TimeSync: need bin_s > 0, window_s >= 2 bin_s, '
-                             'reset_threshold_s > 0')
+                             'reset_threshold_s > 0, nominal_period_s in [20 us, 1 s], '
+                             'restart_window_s >= 0')
         self.bin_s = float(bin_s)
         self.window_s = float(window_s)
         self.reset_threshold_s = float(reset_threshold_s)
         self.fixed_delay_ns = int(round(fixed_delay_s * 1e9))
         self.outlier_s = float(outlier_s)
         self.resets = 0
+        self.nominal_period_us = float(nominal_period_s) * 1e6
+        self.restart_window_us = float(restart_window_s) * 1e6
+        self.clock_stuck = 0
+        self.clock_stuck_frames = 0
+        self.clock_back = 0
+        self.clock_ahead = 0
+        self.clock_restarts = 0
+        self._steps: deque[float] = deque(maxlen=31)    # device us per frame, good frames
+        self._period_med: float | None = None
+        self._n_steps = 0
+        self._stuck = False
+        self._last_seq: int | None = None
+        self._prev_host: int | None = None
+        self._host0: int | None = None                  # host time of the first frame
+        self._seq_frames = 0                           # frames counted since then
+        self._ls = [1.0, 0.0, 0.0, 0.0, 0.0]            # sums of 1, n, n^2, h, n h
         self._last_stamp: int | None = None
         self._last_host: int | None = None
+        self._pending: list[float] | None = None        # update_many: observed, unstamped
+        self._by_seq = False                           # the last step was by the counter
         self._start(None, None)
 
     def _start(self, t_us: int | None, host_ns: int | None) -> None:
         self._raw: int | None = t_us
-        self._dev_us = 0                         # unwrapped device time since reference
+        self._dev_us = 0.0                       # unwrapped (repaired) device time, us
+        self._raw_good = t_us                    # last device time taken as it came
+        self._dev_good = 0.0
+        self._n_since = 0                        # frames since the anchor (_dev_good)
+        self._stuck = False
         self._ref_host = host_ns
         self._bins: deque[tuple[float, float]] = deque()
         self._bin_start = 0.0
@@ -108,44 +179,196 @@ class TimeSync:
     def state(self) -> TimeSyncState:
         a, b = self._fit if self._fit is not None else (self._min_o, 0.0)
         return TimeSyncState(float(a), float(b * 1e6), len(self._bins), self.resets,
-                             self._fit is not None)
+                             self._fit is not None, self.period_s, self.clock_stuck,
+                             self.clock_stuck_frames, self.clock_back, self.clock_ahead,
+                             self.clock_restarts)
+
+    @property
+    def period_s(self) -> float:
+        """Sample period estimate, s (see the module docstring)."""
+        return self._period_us() * 1e-6
+
+    def _period_us(self) -> float:
+        if self._period_med is not None:
+            return self._period_med
+        s0, s1, s2, sh, snh = self._ls
+        den = s0 * s2 - s1 * s1
+        if s0 >= 3 and den > 0:
+            # least-squares slope of receive time over frame number: latency jitter and
+            # reads of several frames average out (the newest frame alone would not)
+            p = (s0 * snh - s1 * sh) / den
+            if _MIN_PERIOD_US <= p <= _MAX_PERIOD_US:
+                return p
+        return self.nominal_period_us
 
     # ---------------------------------------------------------------- update
-    def update(self, t_us: int, host_ns: int) -> int:
+    def update(self, t_us: int, host_ns: int, seq: int | None = None) -> int:
         """Stamp (ns on the host clock) of the sample with device time ``t_us``
-        (uint32 us) that was received at ``host_ns``."""
-        t_us = int(t_us) & 0xFFFFFFFF
-        host_ns = int(host_ns)
-        if self._last_host is not None and \
-                host_ns < self._last_host - self.reset_threshold_s * 1e9:
-            self._last_stamp = None          # host clock restarted: a new time line
-            self._start(None, None)
-            self.resets += 1
-        self._last_host = host_ns
-        if self._raw is None:
-            self._start(t_us, host_ns)
-        else:
-            delta = (t_us - self._raw) & 0xFFFFFFFF
-            if delta >= _HALF:               # device time ran backwards: restart
-                self._restart(t_us, host_ns)
-            else:
-                self._raw = t_us
-                self._dev_us += delta
-                d = self._dev_us * 1e-6
-                h = (host_ns - self._ref_host) * 1e-9
-                resid = h - d - self._offset(d)
-                if abs(resid) > self.reset_threshold_s:
-                    self._restart(t_us, host_ns)
-        d = self._dev_us * 1e-6
-        o = (host_ns - self._ref_host) * 1e-9 - d
-        self._add(d, o)
+        (uint32 us) that was received at ``host_ns``; ``seq`` (the frame's uint16
+        sequence counter) lets device clock faults be bridged exactly."""
+        return self._stamp(self._observe(t_us, host_ns, seq))
+
+    def update_many(self, frames: Sequence[tuple[int, int | None]], host_ns: int) -> list[int]:
+        """Stamps of several frames ``(t_us, seq)`` received together (one read) at
+        ``host_ns``. All are observed before any is stamped, so that the earlier frames
+        of the read are stamped with the offset the later ones show (before the fit
+        exists, a read of many buffered frames would otherwise be stamped at its
+        receive time, 1 ns apart)."""
+        self._pending = []
+        self._batch: list[int] = []
+        try:
+            for t_us, seq in frames:
+                self._pending.append(self._observe(t_us, host_ns, seq))
+            self._flush()
+            return self._batch
+        finally:
+            self._pending = None
+
+    def _flush(self) -> None:
+        """Stamp the frames observed so far in :meth:`update_many` (also before the
+        estimation restarts, with the mapping they belong to)."""
+        if self._pending:
+            self._batch += [self._stamp(d) for d in self._pending]
+            self._pending.clear()
+
+    def _stamp(self, d: float) -> int:
         stamp = self._ref_host + int(round((d + self._offset(d)) * 1e9)) - self.fixed_delay_ns
         if self._last_stamp is not None and stamp <= self._last_stamp:
             stamp = self._last_stamp + 1
         self._last_stamp = stamp
         return stamp
 
+    def _observe(self, t_us: int, host_ns: int, seq: int | None) -> float:
+        """Take one frame into the estimation; its device time (s since the reference)."""
+        t_us = int(t_us) & 0xFFFFFFFF
+        host_ns = int(host_ns)
+        if self._last_host is not None and \
+                host_ns < self._last_host - self.reset_threshold_s * 1e9:
+            self._flush()
+            self._last_stamp = None          # host clock restarted: a new time line
+            self._start(None, None)
+            self._prev_host = self._host0 = None
+            self._ls = [1.0, 0.0, 0.0, 0.0, 0.0]
+            self.resets += 1
+        self._last_host = host_ns
+        if self._raw is None:
+            self._start(t_us, host_ns)
+            if self._host0 is None:
+                self._host0, self._seq_frames = host_ns, 0
+        elif self._device_step(t_us, host_ns, seq):
+            d = self._dev_us * 1e-6
+            h = (host_ns - self._ref_host) * 1e-9
+            resid = h - d - self._offset(d)
+            # received long after the fit says: a late read (the reader was held up) if
+            # the sequence counter vouched for the device time, else the device clock;
+            # received before it was taken: the device clock is wrong either way
+            if resid < -self.reset_threshold_s or \
+                    (resid > self.reset_threshold_s and not self._by_seq):
+                self._restart(t_us, host_ns)
+        self._prev_host = host_ns
+        self._last_seq = None if seq is None else int(seq) & 0xFFFF
+        d = self._dev_us * 1e-6
+        o = (host_ns - self._ref_host) * 1e-9 - d
+        self._add(d, o)
+        return d
+
+    def _frames_elapsed(self, host_ns: int, seq: int | None,
+                        period: float) -> tuple[int, bool]:
+        """(frames since the previous one, whether the sequence counter gave it)."""
+        h_el = (host_ns - self._prev_host) * 1e-3 if self._prev_host is not None else period
+        if seq is not None and self._last_seq is not None:
+            k = (int(seq) - self._last_seq) & 0xFFFF
+            # not more frames than the host saw time for; and if far more time passed,
+            # the 16-bit counter may have wrapped (a late read is not: it came later)
+            if 0 < k < 0x8000 and k * period - h_el <= self.reset_threshold_s * 1e6 and \
+                    h_el - k * period < 0x8000 * period:
+                return k, True
+        return max(1, int(round(h_el / period))), False
+
+    def _device_step(self, t_us: int, host_ns: int, seq: int | None) -> bool:
+        """Advance the device time line by this frame; False if the estimation was
+        restarted (nothing more to check)."""
+        period = self._period_us()
+        k, by_seq = self._frames_elapsed(host_ns, seq, period)
+        self._by_seq = by_seq
+        if by_seq and self._period_med is None:     # until the device clock gives it
+            self._seq_frames += k
+            n_f, h = float(self._seq_frames), (host_ns - self._host0) * 1e-3
+            ls = self._ls
+            ls[0] += 1.0
+            ls[1] += n_f
+            ls[2] += n_f * n_f
+            ls[3] += h
+            ls[4] += n_f * h
+        expect = k * period
+        n = self._n_since + k                         # frames since the last anchor
+        du = (t_us - self._raw) & 0xFFFFFFFF
+        back = du >= _HALF
+        if du == 0:                                   # stuck
+            if not self._stuck:
+                self.clock_stuck += 1
+                self._stuck = True
+            self.clock_stuck_frames += 1
+            # from the anchor, so that an early (host-based) period does not accumulate
+            self._n_since = n
+            self._dev_us = self._dev_good + n * period
+            return True
+        tight = by_seq and len(self._steps) >= 3
+        if tight:
+            tol = 0.5 * period + 2e-3 * expect
+            err = du - expect
+        else:                                         # start-up or no counter: the host
+            tol = self.reset_threshold_s * 1e6
+            err = du - (host_ns - self._prev_host) * 1e-3
+        if self._stuck and not back:
+            self._stuck = False
+            kept = (t_us - self._raw_good) & 0xFFFFFFFF
+            if abs(kept - n * period) <= tol:
+                self._good(t_us, self._dev_good + kept, None)   # the clock kept counting
+                return True
+            if err <= tol:                            # it stood still, now it runs again
+                self._bridge(t_us, n * period)
+                return True
+        self._stuck = False
+        if back:
+            if t_us < self.restart_window_us and t_us < self._raw // 2:
+                self.clock_restarts += 1
+            else:
+                self.clock_back += 1
+        elif err > tol:
+            self.clock_ahead += 1
+        elif err < -tol:
+            self.clock_back += 1
+        else:
+            self._good(t_us, self._dev_us + du, du / k)
+            return True
+        if by_seq:
+            self._bridge(t_us, n * period)
+            return True
+        self._restart(t_us, host_ns)
+        return False
+
+    def _good(self, t_us: int, dev_us: float, step_us: float | None) -> None:
+        self._raw = self._raw_good = t_us
+        self._dev_us = self._dev_good = dev_us
+        self._n_since = 0
+        if step_us is not None and _MIN_PERIOD_US <= step_us <= _MAX_PERIOD_US:
+            steps = self._steps
+            steps.append(step_us)
+            self._n_steps += 1
+            if len(steps) >= 3 and (len(steps) < steps.maxlen or self._n_steps % 8 == 0):
+                self._period_med = sorted(steps)[len(steps) // 2]   # cheaper than np
+
+    def _bridge(self, t_us: int, advance: float) -> None:
+        """Continue the device time line ``advance`` us after the last anchor and take
+        ``t_us`` as the new reference of the device clock."""
+        self._dev_us = self._dev_good + advance
+        self._raw = self._raw_good = t_us
+        self._dev_good = self._dev_us
+        self._n_since = 0
+
     def _restart(self, t_us: int, host_ns: int) -> None:
+        self._flush()
         self.resets += 1
         self._start(t_us, host_ns)
 

@@ -7,9 +7,9 @@ No ROS here. :class:`VirtualDevice` turns the session's SI arrays back into raw 
 absolute deadlines of ``time.perf_counter_ns()``, so timing errors do not accumulate.
 
 Options for tests: unplugging strips for a time window (their present bits are cleared),
-injecting garbage bytes and bit flips, the frame format version (2 by default, 1 as old
-base units send), and a send log of ``(seq, send time)`` per frame for latency
-measurements.
+injecting garbage bytes and bit flips, device clock faults (:class:`ClockFault`), the
+frame format version (2 by default, 1 as old base units send), and a send log of
+``(seq, send time)`` per frame for latency measurements.
 """
 from __future__ import annotations
 
@@ -30,9 +30,9 @@ from ..core.session import ImuStreams, Session, SessionError
 from .calibration import Calibration
 from .protocol import encode_frame, FullScale, mask_from_bools, VERSION, VERSIONS
 
-__all__ = ['UnplugWindow', 'parse_unplug', 'VirtualDevice', 'PtyPort', 'SendLog',
-           'PlayStats', 'play', 'builtin_session', 'load_or_simulate_session',
-           'EARTH_FIELD_ENU', 'GRAVITY_ENU']
+__all__ = ['UnplugWindow', 'parse_unplug', 'CLOCK_FAULTS', 'ClockFault', 'parse_clock_fault',
+           'VirtualDevice', 'PtyPort', 'SendLog', 'PlayStats', 'play', 'builtin_session',
+           'load_or_simulate_session', 'EARTH_FIELD_ENU', 'GRAVITY_ENU']
 
 GRAVITY_ENU = np.array([0.0, 0.0, 9.81])            # specific force at rest, ENU, m/s^2
 EARTH_FIELD_ENU = np.array([0.0, 19.5e-6, -45.0e-6])  # central Europe, ENU, tesla
@@ -74,6 +74,44 @@ def parse_unplug(spec: str) -> UnplugWindow:
     return UnplugWindow(name, idx, start, end)
 
 
+CLOCK_FAULTS = ('stuck', 'back', 'ahead', 'restart')
+
+
+@dataclass(frozen=True)
+class ClockFault:
+    """A fault of the device clock from ``start`` (s of playback) on.
+
+    stuck: the reported device time stays at its value at ``start`` until ``start +
+    value``, then is right again (the clock kept counting inside); back / ahead: the
+    reported time is ``value`` seconds earlier / later from ``start`` on; restart: the
+    device resets at ``start``: device time and sequence counter start again from 0.
+    """
+    kind: str
+    start: float
+    value: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in CLOCK_FAULTS:
+            raise ValueError(f'clock fault {self.kind!r}: one of {", ".join(CLOCK_FAULTS)}')
+        if not self.start >= 0 or (self.kind != 'restart' and not self.value > 0):
+            raise ValueError(f'clock fault {self.kind}: need START >= 0 and a positive '
+                             'duration/amount')
+
+
+def parse_clock_fault(spec: str) -> ClockFault:
+    """``'stuck:2.0:1.5'`` (stuck from 2 s for 1.5 s), ``'ahead:5:10'`` (+10 s from 5 s),
+    ``'back:5:0.2'``, ``'restart:8'``."""
+    parts = spec.split(':')
+    try:
+        vals = [float(v) for v in parts[1:]]
+    except ValueError:
+        raise ValueError(f'clock fault {spec!r}: START and VALUE must be seconds') from None
+    if not parts or len(vals) not in (1, 2) or (parts[0] != 'restart' and len(vals) != 2):
+        raise ValueError(f'clock fault {spec!r}: expected KIND:START:VALUE (stuck, back, '
+                         'ahead) or restart:START')
+    return ClockFault(parts[0], *vals)
+
+
 @dataclass
 class PlayStats:
     frames_sent: int = 0
@@ -91,7 +129,8 @@ class VirtualDevice:
                  full_scale: FullScale | None = None, unplug: Sequence[UnplugWindow] = (),
                  loop: bool = False, device_time_start_us: int = 0, seq_start: int = 0,
                  garbage_rate: float = 0.0, seed: int = 0,
-                 protocol_version: int = VERSION) -> None:
+                 protocol_version: int = VERSION,
+                 clock_faults: Sequence[ClockFault] = ()) -> None:
         imu = session.imu if isinstance(session, Session) else session
         if len(imu) < 2:
             raise SessionError('virtual device: the session needs at least two samples')
@@ -101,6 +140,8 @@ class VirtualDevice:
             raise ValueError(f'protocol_version: {protocol_version!r} (known: '
                              f'{", ".join(map(str, VERSIONS))})')
         self.protocol_version = int(protocol_version)
+        self.clock_faults = tuple(sorted(clock_faults, key=lambda f: f.start))
+        self._first: dict[ClockFault, int] = {}     # first frame index of each restart
         self.imu = imu
         cal = calibration if calibration is not None else Calibration.identity()
         fs = full_scale if full_scale is not None else FullScale()
@@ -142,15 +183,45 @@ class VirtualDevice:
                 pres[list(w.indices)] = False
         return pres
 
+    def device_time_us(self, i: int) -> int:
+        """Device timestamp of frame ``i`` (uint32 us), clock faults included."""
+        el = self.elapsed(i)
+        t = self.device_time_start_us + el * 1e6
+        for f in self.clock_faults:
+            if el < f.start:
+                break
+            if f.kind == 'stuck' and el < f.start + f.value:
+                t = self.device_time_start_us + f.start * 1e6
+            elif f.kind == 'back':
+                t -= f.value * 1e6
+            elif f.kind == 'ahead':
+                t += f.value * 1e6
+            elif f.kind == 'restart':
+                t = (el - f.start) * 1e6
+        return int(round(t)) & 0xFFFFFFFF
+
+    def seq_of(self, i: int) -> int:
+        """Sequence counter of frame ``i`` (uint16; from 0 again after a restart)."""
+        seq = self.seq_start + i
+        el = self.elapsed(i)
+        for f in self.clock_faults:
+            if f.kind == 'restart' and el >= f.start:
+                if f not in self._first:
+                    k = 0
+                    while self.elapsed(k) < f.start:
+                        k += 1
+                    self._first[f] = k
+                seq = i - self._first[f]
+        return seq & 0xFFFF
+
     def frame(self, i: int) -> bytes:
         """The intact frame ``i`` (sequence counter ``seq_start + i``, wrapping)."""
         r = self.row(i)
         pres = self.present_at(i)
         magm = self.mag_valid[r] & pres
-        t_us = self.device_time_start_us + int(round(self.elapsed(i) * 1e6))
-        return encode_frame(self.seq_start + i, t_us, self.acc[r], self.gyr[r], self.mag[r],
-                            mask_from_bools(pres), mask_from_bools(magm),
-                            version=self.protocol_version)
+        return encode_frame(self.seq_of(i), self.device_time_us(i), self.acc[r],
+                            self.gyr[r], self.mag[r], mask_from_bools(pres),
+                            mask_from_bools(magm), version=self.protocol_version)
 
     def corrupt(self, data: bytes, stats: PlayStats) -> bytes:
         """With probability ``garbage_rate``: prepend 1-32 random bytes, or flip one bit."""
@@ -278,8 +349,7 @@ def play(device: VirtualDevice, write: Callable[[bytes], bool], speed: float = 1
             stats.frames_dropped += 1
         if send_log is not None:
             pres = mask_from_bools(device.present_at(i))
-            send_log.add(i, (device.seq_start + i) & 0xFFFF,
-                         (device.device_time_start_us + int(round(el * 1e6))) & 0xFFFFFFFF,
+            send_log.add(i, device.seq_of(i), device.device_time_us(i),
                          device.row(i), now, time.time_ns(), pres if sent else -1)
     return stats
 

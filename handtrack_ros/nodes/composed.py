@@ -167,14 +167,14 @@ class HandComposedNode(Node):
             self._on_sample(s)
 
     def _start(self) -> None:
-        t_us = np.array([s.t_us for s in self._held], dtype=np.int64)
-        dt = np.diff(t_us) & 0xFFFFFFFF
-        rate = self.rate or (1e6 / float(np.median(dt)) if len(dt) else 100.0)
+        # rates from the driver's period estimate and the stamps, which a stuck or
+        # jumping device clock does not bend (raw device times could give a zero step)
+        rate = self.rate or self.stream.sample_rate_hz
         mag_rate = self.mag_rate
         if not mag_rate:
-            mrows = t_us[[bool(s.mag_present.any()) for s in self._held]]
-            mag_rate = (1e6 / float(np.median(np.diff(mrows) & 0xFFFFFFFF))
-                        if len(mrows) >= 2 else rate)
+            st = np.array([s.stamp_ns for s in self._held if s.mag_present.any()], np.int64)
+            step = float(np.median(np.diff(st))) if len(st) >= 2 else 0.0
+            mag_rate = min(1e9 / step, rate) if step > 0 else rate
         self.fusion = FusionStage(self.model, rate, mag_rate, self.ip_params,
                                   neutral_check=self.neutral_check)
         if self._align_requested:
@@ -251,16 +251,26 @@ class HandComposedNode(Node):
                                                 if v) or 'none',
                   'processing_ms_p50': float(np.percentile(proc, 50)) if len(proc) else 0.0,
                   'processing_ms_p99': float(np.percentile(proc, 99)) if len(proc) else 0.0}
+        values.update(_link_values(self.stream))
+        new_clock = values['clock_faults'] != getattr(self, '_clock_faults_seen', 0)
+        self._clock_faults_seen = values['clock_faults']
         if self._loop.state != 'open':
             level, text = DIAG_ERROR, f'port {self._loop.state}'
         elif missing:
             level, text = DIAG_WARN, 'missing: ' + ', '.join(missing)
+        elif new_clock:
+            level, text = DIAG_WARN, f'device clock fault ({self._clock_text(values)})'
         elif state != 'tracking':
             level, text = DIAG_WARN, state
         else:
             level, text = DIAG_OK, f'{self.method}: {rate:.0f} Hz'
         self.pub_diag.publish(diag_array(self, [
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
+
+    @staticmethod
+    def _clock_text(values: dict) -> str:
+        return ', '.join(f'{k} {values[k]}' for k in ('clock_stuck', 'clock_back',
+                                                       'clock_ahead', 'clock_restarts'))
 
     def destroy_node(self) -> None:
         self._loop.stop()
@@ -271,6 +281,19 @@ class HandComposedNode(Node):
             except OSError as exc:
                 self.get_logger().error(f'timing_log {self.timing_file}: {exc}')
         super().destroy_node()
+
+
+def _link_values(stream: DriverStream) -> dict:
+    """Protocol and device clock counters of the driver stream for /diagnostics."""
+    st, ck = stream.stats, stream.clock
+    return {'truncated_frames': st.truncated_frames, 'header_errors': st.header_errors,
+            'length_errors': st.length_errors, 'duplicates': st.duplicates,
+            'bytes_discarded': st.bytes_discarded,
+            'protocol_version': stream.parser.last_version or 0,
+            'sample_rate_hz': round(ck.rate_hz, 3), 'clock_faults': ck.clock_faults,
+            'clock_stuck': ck.clock_stuck, 'clock_stuck_frames': ck.clock_stuck_frames,
+            'clock_back': ck.clock_back, 'clock_ahead': ck.clock_ahead,
+            'clock_restarts': ck.clock_restarts, 'timesync_resets': ck.resets}
 
 
 def main(args=None) -> int:

@@ -194,6 +194,11 @@ class ImuDriverNode(Node):
             link.level = WARN
             link.message = (f'{rate:.1f} Hz, {new_lost} frames lost, {new_err} bad frames '
                             'in the last period')
+        elif ts.clock_faults != getattr(self, '_clock_faults_seen', 0):
+            link.level = WARN
+            link.message = (f'{rate:.1f} Hz, device clock fault: stuck {ts.clock_stuck}, '
+                            f'back {ts.clock_back}, ahead {ts.clock_ahead}, restarts '
+                            f'{ts.clock_restarts}')
         else:
             link.level, link.message = OK, f'{rate:.1f} Hz'
         values = {
@@ -205,8 +210,14 @@ class ImuDriverNode(Node):
             'reconnects': self._loop.reconnects, 'timesync_resets': ts.resets,
             'clock_skew_ppm': f'{ts.skew_ppm:.1f}', 'timesync_locked': ts.locked,
             'last_error': self._loop.last_error,
+            'truncated_frames': st.truncated_frames, 'duplicates': st.duplicates,
+            'protocol_version': self._stream.parser.last_version or 0,
+            'sample_rate_hz': f'{ts.rate_hz:.3f}', 'clock_stuck': ts.clock_stuck,
+            'clock_stuck_frames': ts.clock_stuck_frames, 'clock_back': ts.clock_back,
+            'clock_ahead': ts.clock_ahead, 'clock_restarts': ts.clock_restarts,
         }
         link.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+        self._clock_faults_seen = ts.clock_faults
         strips = DiagnosticStatus(name=f'{name}: sensor strips', hardware_id=port)
         pres = self._last_present
         if pres is None or link.message == 'no data' or self._loop.state != 'open':

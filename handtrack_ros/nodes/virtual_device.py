@@ -17,8 +17,9 @@ import threading
 
 from handtrack_ros.driver.calibration import CalibrationError, load_calibration
 from handtrack_ros.driver.protocol import FullScale, VERSION, VERSIONS
-from handtrack_ros.driver.virtual_device import (load_or_simulate_session, parse_unplug,
-                                                 play, PtyPort, SendLog, VirtualDevice)
+from handtrack_ros.driver.virtual_device import (load_or_simulate_session,
+                                                 parse_clock_fault, parse_unplug, play,
+                                                 PtyPort, SendLog, VirtualDevice)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,6 +52,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument('--device-time-start', type=int, default=0,
                     help='device timestamp of the first frame, us (uint32, wraps)')
     ap.add_argument('--seq-start', type=int, default=0)
+    ap.add_argument('--clock-fault', action='append', default=[],
+                    metavar='KIND:START[:VALUE]',
+                    help='device clock fault: stuck:START:DURATION, back:START:SECONDS, '
+                         'ahead:START:SECONDS or restart:START (s of playback); repeatable')
     ap.add_argument('--protocol-version', type=int, default=VERSION, choices=VERSIONS,
                     help=f'frame format version (default {VERSION}; 1: CRC-16 frames of '
                          'older base units)')
@@ -64,6 +69,7 @@ def main(args: list[str] | None = None) -> int:
     opt = build_parser().parse_args(args)
     try:
         unplug = [parse_unplug(s) for s in opt.unplug]
+        clock = [parse_clock_fault(s) for s in opt.clock_fault]
         cal = load_calibration(opt.calibration) if opt.calibration else None
         fs = FullScale(opt.acc_range_g, opt.gyr_range_dps, opt.mag_range_ut)
         session = load_or_simulate_session(opt.session, opt.duration, opt.rate,
@@ -71,7 +77,8 @@ def main(args: list[str] | None = None) -> int:
         device = VirtualDevice(session, cal, fs, unplug, loop=opt.loop,
                                device_time_start_us=opt.device_time_start,
                                seq_start=opt.seq_start, garbage_rate=opt.garbage_rate,
-                               seed=opt.seed, protocol_version=opt.protocol_version)
+                               seed=opt.seed, protocol_version=opt.protocol_version,
+                               clock_faults=clock)
     except (ValueError, CalibrationError, OSError) as exc:
         print(f'virtual_device: {exc}', file=sys.stderr)
         return 2

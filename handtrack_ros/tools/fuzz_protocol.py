@@ -92,6 +92,7 @@ class FuzzResult:
     intact_lost: int = 0
     damaged_accepted: int = 0           # a damaged frame whose bytes still decode to it
     accepted_bytes: int = 0
+    trailing_lost: int = 0              # damaged frames after the last accepted one
     parse_s: float = 0.0
     total_s: float = 0.0
     stats: ParserStats = field(default_factory=ParserStats)
@@ -103,8 +104,11 @@ class FuzzResult:
 
     @property
     def losses_counted(self) -> bool:
+        """Every frame not accepted is in lost_frames (but those after the last accepted
+        frame, which no sequence counter can reveal), every byte is accounted for."""
         st = self.stats
-        return (st.lost_frames == self.not_accepted and st.seq_restarts == 0 and
+        return (st.lost_frames + self.trailing_lost == self.not_accepted and
+                st.seq_restarts == 0 and
                 st.duplicates == 0 and st.bytes_in == self.bytes_sent and
                 st.bytes_in == self.accepted_bytes + st.bytes_discarded)
 
@@ -127,7 +131,8 @@ class FuzzResult:
             f'intact lost       {self.intact_lost}   (must be 0)',
             f'damaged accepted  {self.damaged_accepted}',
             f'every loss counted: {"yes" if self.losses_counted else "NO"} '
-            f'(lost_frames {st.lost_frames} = sent - accepted {self.not_accepted}; bytes in '
+            f'(lost_frames {st.lost_frames} + after the last accepted frame '
+            f'{self.trailing_lost} = sent - accepted {self.not_accepted}; bytes in '
             f'{st.bytes_in} = in accepted frames {self.accepted_bytes} + discarded '
             f'{st.bytes_discarded})',
             'rejected candidates: ' + ', '.join(
@@ -190,6 +195,8 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
     while done < frames:
         n = min(block, frames - done)
         parts = []
+        placed = []                      # (index, offset in the block, frame, damage)
+        off = 0
         for i in range(done, done + n):
             present = ALL_MASK if rnd.random() < 0.5 else rnd.getrandbits(17)
             mag = 0 if rnd.random() < 0.5 else present & rnd.getrandbits(17)
@@ -202,20 +209,35 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
                 res.garbage_bursts += 1
                 res.garbage_bytes += len(g)
                 parts.append(g)
+                off += len(g)
+            kind = None
+            d = f
             if rnd.random() < damage_rate:
                 kind = DAMAGE_KINDS[rnd.randrange(len(DAMAGE_KINDS))]
                 d = damage(f, kind, rnd)
-                if d != f:
-                    res.damaged += 1
-                    res.damaged_by_kind[kind] += 1
-                    parts.append(d)
-                    continue
-            res.intact += 1
-            intact_idx.add(i)
-            parts.append(f)
+            placed.append((i, off, f, kind))
+            parts.append(d)
+            off += len(d)
+        block_bytes = b''.join(parts)
+        # A frame is intact when its exact bytes are in the stream, not overlapping the
+        # intact frame before it. So a damage that the next bytes happen to repair (the
+        # last byte dropped and the next frame's first byte equal to it) leaves that frame
+        # intact and spoils the next one ('neighbour'); one byte inserted before an equal
+        # last byte leaves it intact with garbage after it.
+        prev_end = 0
+        for i, o, f, kind in placed:
+            intact = o >= prev_end and (kind is None or block_bytes[o:o + len(f)] == f)
+            if intact:
+                prev_end = o + len(f)
+                res.intact += 1
+                intact_idx.add(i)
+            else:
+                k = kind if kind is not None else 'neighbour'
+                res.damaged += 1
+                res.damaged_by_kind[k] = res.damaged_by_kind.get(k, 0) + 1
         res.sent += n
         done += n
-        blob = carry + b''.join(parts)
+        blob = carry + block_bytes
         res.bytes_sent += len(blob) - len(carry)
         # random chunks; the tail of the block is carried into the next block's first chunk
         pos = 0
@@ -257,6 +279,7 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
         res.intact_lost += sum(1 for j in intact_idx if j < expect_idx)
         intact_idx = {j for j in intact_idx if j >= expect_idx}
     res.intact_lost += len(intact_idx)
+    res.trailing_lost = frames - expect_idx
     res.stats = parser.stats
     res.total_s = time.perf_counter() - t_start
     return res

@@ -195,3 +195,67 @@ def test_imu_driver_stuck_then_jumping_clock_dds(tmp_path):
         kill(driver)
         if listener is not None:
             listener.close()
+
+
+def test_hand_composed_stuck_clock_from_start_keeps_tracking_dds(tmp_path):
+    """The device time does not advance for the first 3 s (hand_composed's warm-up falls
+    into it): before, the rate measurement divided by zero and the reader thread died."""
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from driver_helpers import kill, spawn, wait_for
+    link = tmp_path / 'ttyCMP'
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=82)
+    node = rclpy.create_node('composed_clock_listener', context=ctx)
+    tips, diag = [], []
+    node.create_subscription(PoseArray, '/hand/fingertips', tips.append,
+                             QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE))
+    node.create_subscription(DiagnosticArray, '/diagnostics', diag.append, 50)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+
+    def spin(t):
+        end = time.monotonic() + t
+        while time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+
+    def values():
+        for arr in reversed(diag):
+            for st in arr.status:
+                if st.name == 'hand_composed: pipeline':
+                    return {kv.key: kv.value for kv in st.values}
+        return {}
+    composed = device = None
+    try:
+        composed = spawn('handtrack_ros.nodes.composed', [
+            '--ros-args', '-r', '__ns:=/hand', '-p', f'port:={link}',
+            '-p', 'reconnect_interval:=0.05', '-p', 'diagnostics_period:=0.5'],
+            82, tmp_path / 'composed.log')
+        spin(1.0)
+        device = spawn('handtrack_ros.nodes.virtual_device', [
+            '--link', str(link), '--duration', '12', '--clock-fault', 'stuck:0:3'],
+            None, tmp_path / 'device.log')
+        end = time.monotonic() + 40
+        while time.monotonic() < end and (len(tips) < 300 or
+                                          values().get('clock_stuck') != '1'):
+            spin(0.2)
+        log = (tmp_path / 'composed.log').read_text()
+        assert len(tips) >= 300, log
+        assert composed.poll() is None
+        assert 'ZeroDivisionError' not in log and 'Traceback' not in log
+        assert 'tracking at 100.' in log, log                # not 1000000000 Hz
+        v = values()
+        assert v['clock_stuck'] == '1' and int(v['clock_stuck_frames']) >= 20
+        assert v['clock_back'] == '0' and v['clock_ahead'] == '0'
+        assert float(v['sample_rate_hz']) == pytest.approx(100.0, rel=0.02)
+        st = np.array([m.header.stamp.sec * 10 ** 9 + m.header.stamp.nanosec for m in tips])
+        assert np.all(np.diff(st) > 0)
+        assert np.median(np.diff(st)) * 1e-9 == pytest.approx(0.01, abs=5e-4)
+    finally:
+        kill(device)
+        kill(composed)
+        ctx.try_shutdown()
+        ex.shutdown()
+        node.destroy_node()

@@ -355,9 +355,9 @@ class TimeSync:
         if step_us is not None and _MIN_PERIOD_US <= step_us <= _MAX_PERIOD_US:
             steps = self._steps
             steps.append(step_us)
-            self._n_steps += 1
-            if len(steps) >= 3 and (len(steps) < steps.maxlen or self._n_steps % 8 == 0):
-                self._period_med = sorted(steps)[len(steps) // 2]   # cheaper than np
+            n = self._n_steps = self._n_steps + 1
+            if n >= 3 and (n < 31 or not n & 15):     # the median every 16 frames
+                self._period_med = sorted(steps)[len(steps) // 2]
 
     def _bridge(self, t_us: int, advance: float) -> None:
         """Continue the device time line ``advance`` us after the last anchor and take

@@ -11,7 +11,9 @@ random chunk sizes and checks every accepted frame against what was sent:
   sequence counter at that place in the stream (must be 0);
 * intact lost: an undamaged frame that was not accepted (must be 0);
 * every loss counted: the parser's ``lost_frames`` (by sequence counter) equals the frames
-  not accepted, and every byte fed is in an accepted frame or in ``bytes_discarded``.
+  not accepted (but those before the first and after the last accepted frame, which no
+  counter can reveal), and every byte fed is in an accepted frame or in
+  ``bytes_discarded``.
 
 Usage: ``handtrack-fuzz --frames 1000000 [--version 2] [--damage 0.1] [--seed 0]``.
 The exit status is 0 when all three checks hold.
@@ -92,7 +94,8 @@ class FuzzResult:
     intact_lost: int = 0
     damaged_accepted: int = 0           # a damaged frame whose bytes still decode to it
     accepted_bytes: int = 0
-    trailing_lost: int = 0              # damaged frames after the last accepted one
+    unseen_lost: int = 0                # damaged frames before the first / after the
+    #                                     last accepted one (no counter can reveal them)
     parse_s: float = 0.0
     total_s: float = 0.0
     stats: ParserStats = field(default_factory=ParserStats)
@@ -104,10 +107,11 @@ class FuzzResult:
 
     @property
     def losses_counted(self) -> bool:
-        """Every frame not accepted is in lost_frames (but those after the last accepted
-        frame, which no sequence counter can reveal), every byte is accounted for."""
+        """Every frame not accepted is in lost_frames (but those before the first and
+        after the last accepted frame, which no sequence counter can reveal), every byte
+        is accounted for."""
         st = self.stats
-        return (st.lost_frames + self.trailing_lost == self.not_accepted and
+        return (st.lost_frames + self.unseen_lost == self.not_accepted and
                 st.seq_restarts == 0 and
                 st.duplicates == 0 and st.bytes_in == self.bytes_sent and
                 st.bytes_in == self.accepted_bytes + st.bytes_discarded)
@@ -131,8 +135,9 @@ class FuzzResult:
             f'intact lost       {self.intact_lost}   (must be 0)',
             f'damaged accepted  {self.damaged_accepted}',
             f'every loss counted: {"yes" if self.losses_counted else "NO"} '
-            f'(lost_frames {st.lost_frames} + after the last accepted frame '
-            f'{self.trailing_lost} = sent - accepted {self.not_accepted}; bytes in '
+            f'(lost_frames {st.lost_frames} + before the first and after the last '
+            f'accepted frame {self.unseen_lost} = sent - accepted {self.not_accepted}; '
+            'bytes in '
             f'{st.bytes_in} = in accepted frames {self.accepted_bytes} + discarded '
             f'{st.bytes_discarded})',
             'rejected candidates: ' + ', '.join(
@@ -272,6 +277,8 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
                 intact_idx.discard(idx)
             else:
                 res.damaged_accepted += 1
+            if res.accepted == 1 + res.corrupt_accepted:      # the first good frame
+                res.unseen_lost = idx
             for j in range(expect_idx, idx + 1):
                 sent_payload.pop(j, None)
             expect_idx = idx + 1
@@ -279,7 +286,7 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
         res.intact_lost += sum(1 for j in intact_idx if j < expect_idx)
         intact_idx = {j for j in intact_idx if j >= expect_idx}
     res.intact_lost += len(intact_idx)
-    res.trailing_lost = frames - expect_idx
+    res.unseen_lost += frames - expect_idx
     res.stats = parser.stats
     res.total_s = time.perf_counter() - t_start
     return res

@@ -374,7 +374,8 @@ class ParserStats:
     (length out of range or not 16 + 12 n + 6 m). Every sync pattern in garbage is a
     candidate, so these can exceed the number of damaged frames. By the sequence counter:
     seq_gaps: gaps; lost_frames: frames missing in those gaps (each frame that did not
-    arrive intact is one of them); seq_restarts: the counter stepped back (device restart
+    arrive intact is one of them, except before the first and after the last frame
+    received, which no counter can show); seq_restarts: the counter stepped back (device restart
     or reordering, not counted as loss); duplicates: a frame equal in sequence counter and
     device time to the one before, dropped.
     """

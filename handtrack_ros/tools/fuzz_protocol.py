@@ -96,7 +96,8 @@ class FuzzResult:
     accepted_bytes: int = 0
     unseen_lost: int = 0                # damaged frames before the first / after the
     #                                     last accepted one (no counter can reveal them)
-    parse_s: float = 0.0
+    parse_s: float = 0.0                # wall time in FrameParser.feed / flush
+    parse_cpu_s: float = 0.0            # CPU time of this process in it
     total_s: float = 0.0
     stats: ParserStats = field(default_factory=ParserStats)
     corrupt_examples: list[str] = field(default_factory=list)
@@ -146,8 +147,9 @@ class FuzzResult:
             f'parser counters: {st.as_dict()}',
             f'throughput: {self.bytes_sent / 1e6:.1f} MB in {self.parse_s:.2f} s of parsing = '
             f'{rate / 1e6:.2f} MB/s, {self.sent / self.parse_s:.0f} frames/s, '
-            f'{self.parse_s / self.sent * 1e6:.2f} us per frame '
-            f'(total run {self.total_s:.1f} s)',
+            f'{self.parse_s / self.sent * 1e6:.2f} us per frame; CPU time '
+            f'{self.parse_cpu_s / self.sent * 1e6:.2f} us per frame (total run '
+            f'{self.total_s:.1f} s)',
             'result: ' + ('PASS' if self.ok else 'FAIL'),
         ]
         lines += [f'  corrupt: {e}' for e in self.corrupt_examples]
@@ -252,13 +254,14 @@ def run_fuzz(frames: int = 1_000_000, version: int = 2, damage_rate: float = 0.1
             chunks.append(blob[pos:pos + k])
             pos += k
         carry = blob[pos:]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = []
         for c in chunks:
             out += parser.feed(c)
         if done >= frames:
             parser.flush()
         res.parse_s += time.perf_counter() - t0
+        res.parse_cpu_s += time.process_time() - c0
         for fr in out:
             res.accepted += 1
             idx = expect_idx + ((fr.seq - expect_idx) & 0xFFFF)

@@ -288,8 +288,14 @@ class TimeSync:
     def _device_step(self, t_us: int, host_ns: int, seq: int | None) -> bool:
         """Advance the device time line by this frame; False if the estimation was
         restarted (nothing more to check)."""
-        period = self._period_us()
-        k, by_seq = self._frames_elapsed(host_ns, seq, period)
+        period = self._period_med or self._period_us()
+        last = self._last_seq
+        if seq is not None and last is not None and (seq - last) & 0xFFFF == 1 and \
+                self._prev_host is not None and \
+                host_ns - self._prev_host < 0x8000 * period * 1e3:
+            k, by_seq = 1, True                       # the common case, checked quickly
+        else:
+            k, by_seq = self._frames_elapsed(host_ns, seq, period)
         self._by_seq = by_seq
         if by_seq and self._period_med is None:     # until the device clock gives it
             self._seq_frames += k

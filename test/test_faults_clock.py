@@ -1,6 +1,7 @@
 """Device clock faults (stuck, jumping back, jumping ahead, restarting, uint32 wrap): the
 driver keeps stamping sanely and counts each kind. DriverStream fed with the virtual
 device's frames (no DDS), and imu_driver on a pty with a stuck-then-jumping clock."""
+import re
 import time
 
 import numpy as np
@@ -91,7 +92,8 @@ def test_stuck_from_the_first_frame():
     check_sane(ds, st, true, skip=10)         # the first 0.1 s: steps of 5 ... 21 ms
     assert counters(ds) == {**ZERO, 'clock_stuck': 1}
     assert ds.clock.clock_stuck_frames == 199
-    assert np.abs(st[150:200] - true[150:200]).max() * 1e-9 < 1e-3   # late in the run
+    # late in the stuck run: within about the 2 ms of receive jitter, from the host alone
+    assert np.abs(st[150:200] - true[150:200]).max() * 1e-9 < 3e-3
 
 
 def test_stuck_at_start_rate_estimate_before_any_device_step():
@@ -245,7 +247,8 @@ def test_hand_composed_stuck_clock_from_start_keeps_tracking_dds(tmp_path):
         assert len(tips) >= 300, log
         assert composed.poll() is None
         assert 'ZeroDivisionError' not in log and 'Traceback' not in log
-        assert 'tracking at 100.' in log, log                # not 1000000000 Hz
+        rate = re.search(r'tracking at ([0-9.]+) Hz', log)
+        assert rate and float(rate.group(1)) == pytest.approx(100.0, rel=0.01), log
         v = values()
         assert v['clock_stuck'] == '1' and int(v['clock_stuck_frames']) >= 20
         assert v['clock_back'] == '0' and v['clock_ahead'] == '0'

@@ -18,7 +18,8 @@ since the old stamps no longer belong to the same time line.
 Device clock faults. Each frame's device time is checked against the previous one, the
 frame sequence counter (``seq``, frames elapsed) and the sample period, which is the median
 of the last 31 per-frame device time steps (before three of them exist: the host time per
-frame since the first one; before that, ``nominal_period_s``):
+frame over the reads so far, from the fifth read on; before that,
+``nominal_period_s``; see :attr:`TimeSync.period_source`):
 
 * stuck -- the device time did not advance (also from the first frame on): the frame's
   device time is replaced by the previous one plus (frames elapsed) x (period); counted
@@ -122,9 +123,8 @@ class TimeSync:
         self._stuck = False
         self._last_seq: int | None = None
         self._prev_host: int | None = None
-        self._host0: int | None = None                  # host time of the first frame
-        self._seq_frames = 0                           # frames counted since then
-        self._ls = [1.0, 0.0, 0.0, 0.0, 0.0]            # sums of 1, n, n^2, h, n h
+        self._read_sums = [0.0, 0, 0]                  # host us, frames, reads
+        self._read = [None, None, 0]                   # previous, current read time, frames
         self._last_stamp: int | None = None
         self._last_host: int | None = None
         self._pending: list[float] | None = None        # update_many: observed, unstamped
@@ -191,12 +191,8 @@ class TimeSync:
     def _period_us(self) -> float:
         if self._period_med is not None:
             return self._period_med
-        s0, s1, s2, sh, snh = self._ls
-        den = s0 * s2 - s1 * s1
-        if s0 >= 3 and den > 0:
-            # least-squares slope of receive time over frame number: latency jitter and
-            # reads of several frames average out (the newest frame alone would not)
-            p = (s0 * snh - s1 * sh) / den
+        if self._read_sums[2] >= 5:
+            p = self._read_sums[0] / self._read_sums[1]
             if _MIN_PERIOD_US <= p <= _MAX_PERIOD_US:
                 return p
         return self.nominal_period_us
@@ -247,14 +243,13 @@ class TimeSync:
             self._flush()
             self._last_stamp = None          # host clock restarted: a new time line
             self._start(None, None)
-            self._prev_host = self._host0 = None
-            self._ls = [1.0, 0.0, 0.0, 0.0, 0.0]
+            self._prev_host = None
+            self._read = [None, None, 0]
             self.resets += 1
         self._last_host = host_ns
         if self._raw is None:
             self._start(t_us, host_ns)
-            if self._host0 is None:
-                self._host0, self._seq_frames = host_ns, 0
+            self._read = [None, host_ns, 1]
         elif self._device_step(t_us, host_ns, seq):
             d = self._dev_us * 1e-6
             h = (host_ns - self._ref_host) * 1e-9
@@ -298,14 +293,7 @@ class TimeSync:
             k, by_seq = self._frames_elapsed(host_ns, seq, period)
         self._by_seq = by_seq
         if by_seq and self._period_med is None:     # until the device clock gives it
-            self._seq_frames += k
-            n_f, h = float(self._seq_frames), (host_ns - self._host0) * 1e-3
-            ls = self._ls
-            ls[0] += 1.0
-            ls[1] += n_f
-            ls[2] += n_f * n_f
-            ls[3] += h
-            ls[4] += n_f * h
+            self._host_period(host_ns, k)
         expect = k * period
         n = self._n_since + k                         # frames since the last anchor
         du = (t_us - self._raw) & 0xFFFFFFFF
@@ -353,6 +341,30 @@ class TimeSync:
             return True
         self._restart(t_us, host_ns)
         return False
+
+    def _host_period(self, host_ns: int, k: int) -> None:
+        """Host time per frame over the reads so far: the frames of a read were taken
+        between the previous read and this one, so the sum of the times between reads
+        over the sum of their frames is unbiased by several frames per read, a backlog
+        read first or a stalled reader."""
+        r = self._read
+        if host_ns == r[1]:
+            r[2] += k
+            return
+        if r[0] is not None and r[2] > 0:
+            sums = self._read_sums
+            sums[0] += (r[1] - r[0]) * 1e-3
+            sums[1] += r[2]
+            sums[2] += 1
+        r[0], r[1], r[2] = r[1], host_ns, k
+
+    @property
+    def period_source(self) -> str:
+        """Where :attr:`period_s` comes from: 'device' (device time steps), 'host' (host
+        time per frame of the reads) or 'nominal' (``nominal_period_s``)."""
+        if self._period_med is not None:
+            return 'device'
+        return 'host' if self._read_sums[2] >= 5 else 'nominal'
 
     def _good(self, t_us: int, dev_us: float, step_us: float | None) -> None:
         self._raw = self._raw_good = t_us

@@ -188,6 +188,11 @@ class HandComposedNode(Node):
                 self._held.append(s)
                 if len(self._held) < (self.warmup if not self.rate else 1):
                     return
+                # a device clock stuck from the start: wait (up to 10 warm-ups) for the
+                # period from device time steps; then the host's time per frame will do
+                if not self.rate and len(self._held) < 10 * self.warmup and \
+                        self.stream.timesync.period_source != 'device':
+                    return
                 self._start()
                 held, self._held = self._held, []
                 for h in held:

@@ -59,6 +59,7 @@ setup(
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
             'handtrack-urdf = handtrack_ros.tools.urdf:main',
             'handtrack-soak = handtrack_ros.tools.soak:main',
+            'handtrack-fuzz = handtrack_ros.tools.fuzz_protocol:main',
         ],
     },
 )

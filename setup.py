@@ -16,6 +16,7 @@ setup(
         ('share/' + package_name, ['package.xml', 'LICENSE']),
         ('share/' + package_name + '/config', glob('config/*.yaml')),
         ('share/' + package_name + '/msg_defs', glob('msg_defs/*.msg')),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
         ('share/' + package_name + '/urdf', glob('urdf/*.urdf')),
     ],
     python_requires='>=3.10',

@@ -30,3 +30,4 @@
     liveliness_lease: 1.0
     output_depth: 5
     max_latency: 0.03
+    record_file: ''

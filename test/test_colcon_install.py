@@ -58,6 +58,8 @@ def test_ament_index_resolves_every_executable(install_base):
     assert (Path(share) / 'config' / 'subject_default.yaml').is_file()
     assert (Path(share) / 'urdf' / 'hand_default.urdf').is_file()
     assert (Path(share) / 'LICENSE').is_file()
+    for f in ('launch/hand.launch.py', 'launch/hand_composed.launch.py', 'config/hand.yaml'):
+        assert (Path(share) / f).is_file(), f
     assert {'imu_driver', 'hand_composed', 'handtrack-demo', 'handtrack-urdf'} <= set(EXES)
 
 

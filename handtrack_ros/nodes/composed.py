@@ -40,7 +40,7 @@ from ..core.pipeline import METHODS, FusionStage, SolverStage
 from ..driver.calibration import CalibrationError, load_calibration
 from ..driver.protocol import FullScale
 from ..driver.stream import DriverStream, Sample
-from ..driver.transport import open_transport
+from ..driver.transport import open_transport, RecordingTransport, TransportError
 from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
@@ -92,6 +92,10 @@ class HandComposedNode(Node):
                                  'to (re)open the port', read_only=True, lo=0.01, hi=60.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.record_file = declare(self, 'record_file', '', 'Write every byte read to this '
+                                   'raw capture (.htcap, as imu_driver writes it; replayable '
+                                   'with port:=replay:PATH and the virtual device)',
+                                   read_only=True)
         self.timing_file = declare(self, 'timing_log', '', 'Write per-frame timings (stamp, '
                                    'bytes read, processing start and end; ns, '
                                    'CLOCK_MONOTONIC) to this .npy file at shutdown (empty: '
@@ -116,6 +120,7 @@ class HandComposedNode(Node):
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
         check_input_file(self, 'calibration_file', cal_file, 'a calibration YAML file')
         check_output_file(self, 'timing_log', self.timing_file, 'a .npy file to write')
+        check_output_file(self, 'record_file', self.record_file, 'a capture file to write')
         try:
             self.model = load_subject(self.subject_file or None)
             cal = load_calibration(cal_file or None)
@@ -123,6 +128,11 @@ class HandComposedNode(Node):
             raise StartupError(f'hand_composed: {exc}') from None
         self.stream = DriverStream(cal, fs)
         self.transport = open_transport(port, baud, 0.05)
+        if self.record_file:
+            try:
+                self.transport = RecordingTransport(self.transport, self.record_file)
+            except (TransportError, ValueError) as exc:     # capture file not writable
+                raise StartupError(f'hand_composed: {exc}') from None
         self.fusion: FusionStage | None = None
         self.solver = SolverStage(self.model, self.method)
         self.out = TrackOutputs(self.model)
@@ -318,8 +328,11 @@ class HandComposedNode(Node):
     def destroy_node(self) -> None:
         if hasattr(self, '_loop'):
             self._loop.stop()
-            self.transport.close()
-        if self.timing_file:
+            if isinstance(self.transport, RecordingTransport):
+                self.transport.finish()         # the port and the capture file
+            else:
+                self.transport.close()
+        if getattr(self, 'timing_file', ''):
             try:
                 np.save(self.timing_file, self._timing[:self._n_timing])
             except OSError as exc:

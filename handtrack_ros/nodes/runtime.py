@@ -61,7 +61,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     An exception escaping a callback that has no guard is counted by the supervisor
     (stage ``executor``) and spinning goes on.
     """
-    bad = params_file_problem(sys.argv if args is None else args)
+    global _ARGV
+    _ARGV = list(sys.argv if args is None else args)
+    bad = params_file_problem(_ARGV)
     if bad:
         print(f'[handtrack_ros] cannot start: {bad}', file=sys.stderr, flush=True)
         return 1
@@ -159,16 +161,74 @@ def params_file_problem(argv: Sequence[str]) -> str | None:
     return None
 
 
+_ARGV: list[str] = []      # the command line of this process's node (set by run_node)
+
+
+def _section_names_node(key: str, node: Node) -> bool:
+    """Does a params-file section key name this node itself (``hand_solver``,
+    ``/**/hand_solver``, ``/hand/hand_solver``), rather than every node through a wildcard
+    (``/**``, ``/hand/*``)?"""
+    last = str(key).rstrip('/').split('/')[-1]
+    return last == node.get_name()
+
+
+def shared_only_keys(node: Node, argv: Sequence[str] | None = None) -> set[str]:
+    """Parameters given to the node only through a wildcard section (``/**:``) of a
+    ``--params-file``: the section every node of one shared file reads, so a key there
+    that this node does not declare belongs to another node, not a typo. Keys under a
+    section naming the node, and ``-p`` on the command line, are the node's own."""
+    import yaml
+    argv = list(_ARGV if argv is None else argv)
+    shared: set[str] = set()
+    own: set[str] = set()
+    for i, a in enumerate(argv[:-1]):
+        if a == '-p' and ':=' in argv[i + 1]:
+            own.add(argv[i + 1].split(':=', 1)[0])
+        if a != '--params-file':
+            continue
+        try:
+            doc = yaml.safe_load(Path(argv[i + 1]).read_text(encoding='utf-8')) or {}
+        except (OSError, yaml.YAMLError):
+            continue                         # rcl has parsed it already or refused it
+        if not isinstance(doc, dict):
+            continue
+        for key, section in doc.items():
+            params = (section or {}).get('ros__parameters') if isinstance(section, dict) \
+                else None
+            if not isinstance(params, dict):
+                continue
+            names = set(_flatten(params))
+            (own if _section_names_node(key, node) else shared).update(names)
+    return shared - own
+
+
+def _flatten(d: dict, prefix: str = ''):
+    """Parameter names of a ros__parameters mapping (nested mappings are dotted names)."""
+    for k, v in d.items():
+        name = f'{prefix}{k}'
+        if isinstance(v, dict):
+            yield from _flatten(v, name + '.')
+        else:
+            yield name
+
+
 def check_parameter_keys(node: Node) -> None:
     """A parameter given to the node (``--params-file``, ``-p``) that it does not declare
     is a typo or a key of another node: rclpy would ignore it silently and the node would
-    run on its default. Refuse to start instead, naming the key and the known ones.
+    run on its default. Refuse to start instead, naming the key and the known ones. Keys
+    that come only from a wildcard section (``/**:``) of a params file shared by every
+    node are another node's and are ignored (debug line), see :func:`shared_only_keys`.
 
     Nodes call it themselves once all their parameters are declared and before they
     open a port or create a file; :func:`run_node` calls it again after construction."""
     given = set(getattr(node, '_parameter_overrides', {}) or {})
     known = set(node._parameters)
-    unknown = sorted(given - known)
+    unknown = given - known
+    other = unknown & shared_only_keys(node)
+    if other:
+        node.get_logger().debug(f'ignoring parameters of other nodes from a shared /** '
+                                f'section: {", ".join(sorted(other))}')
+    unknown = sorted(unknown - other)
     if unknown:
         raise StartupError(
             f'{node.get_name()}: unknown parameter{"s" if len(unknown) > 1 else ""} '

@@ -37,7 +37,8 @@ import numpy as np
 from .alignment import (AlignmentParams, InitialPoseDetector, IpaEvent, apply_heading,
                         detect_batch, heading_offsets)
 from .constraints import JointConstraintTable
-from .fusion import FusionOutput, SegmentFusion, finite3, valid_samples
+from .fusion import FusionOutput, SegmentFusion, finite3
+from .gates import GateLimits
 from .kinematics import (JOINT_CHILD, JOINT_PARENT, LEVEL_ORDER, LEVEL_SLICES, SLOT_SEGMENT,
                          Kinematics, outer4, qmul_c, qmul_hinge_c, quadratic_forms)
 from .m3 import HeadingCorrector, M3Params, mounting_calibration
@@ -181,17 +182,30 @@ class FusionStage:
 
 ``ipa_window``: (t_start, t_end) of a known initial pose in session time, which then
     replaces detection (the event fires at the last sample with t <= t_end).
+
+    Faults (``gate_limits``: the plausibility gates of :mod:`.gates`, see :mod:`.fusion`):
+    a segment whose filter was re-initialised after a long run of rejected samples has no
+    heading any more; its outputs (6D, 9D, M3; ``valid``) stay invalid until the next
+    initial pose re-anchors it (``pending``). The detector is armed for that when the
+    reset happens (if no initial pose is armed or due), and again after an initial pose
+    that did not re-anchor every pending segment. The initial pose then aligns every
+    segment, as one requested by :meth:`request_alignment` does. Counters:
+    ``gate_counts`` (17, 9) per segment and :data:`.gates.GATE_KEYS` reason, ``resets``
+    (17,), ``held`` (17,) samples bridged with a held rate, ``reanchored`` (17,).
     """
 
     def __init__(self, model: HandModel, rate: float, mag_rate: float | None = None,
                  params: AlignmentParams | None = None, vqf_params: dict | None = None,
                  required: np.ndarray | None = None, neutral_check: bool = True,
                  ipa_window: tuple[float, float] | None = None, m3: bool = True,
-                 m3_params: M3Params | None = None) -> None:
+                 m3_params: M3Params | None = None,
+                 gate_limits: GateLimits | None = None) -> None:
         self.model = model
         self.rate = float(rate)
         self.params = params or AlignmentParams()
-        self.fusion = SegmentFusion(rate, mag_rate, vqf_params)
+        self.fusion = SegmentFusion(rate, mag_rate, vqf_params, gate_limits)
+        self.pending = np.zeros(NSEG, dtype=bool)      # re-initialised, not re-anchored
+        self.reanchored = np.zeros(NSEG, dtype=np.int64)
         expected = model.initial_pose_relative() if neutral_check else None
         self.expected = model.initial_pose_relative()
         self.detector = InitialPoseDetector(rate, self.params, required, expected)
@@ -210,6 +224,38 @@ class FusionStage:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
         self.ipa_window = None
         self.detector.arm()
+
+    @property
+    def gate_counts(self) -> np.ndarray:
+        """(17, 9) rejected samples per segment and :data:`.gates.GATE_KEYS` reason."""
+        return self.fusion.counts
+
+    @property
+    def resets(self) -> np.ndarray:
+        """(17,) filter re-initialisations after a long run of rejected samples."""
+        return self.fusion.resets
+
+    @property
+    def held(self) -> np.ndarray:
+        """(17,) samples bridged with the segment's last good rate."""
+        return self.fusion.held
+
+    def _rearm(self) -> None:
+        """A segment awaits re-anchoring: arm the detector unless an initial pose is armed
+        or the known window is still to come."""
+        if self.ipa_window is not None:
+            if not self._win_done:
+                return
+            self.ipa_window = None
+        if not self.detector.armed:
+            self.detector.arm()
+
+    def _reanchor(self, ev: IpaEvent, q6: np.ndarray) -> None:
+        """At an initial pose: the pending segments in it with an orientation there are
+        re-anchored (aligned with the others from now on)."""
+        clear = self.pending & ev.segments & np.isfinite(q6[:, 0])
+        self.reanchored += clear
+        self.pending &= ~clear
 
     @property
     def aligning(self) -> bool:
@@ -250,6 +296,13 @@ class FusionStage:
         """One sample. Returns (q6, q9, q_m3 (17, 4) each, valid (17,), event or None);
         q_m3 is None when M3 is off."""
         q6, q9, valid = self.fusion.update(gyr, acc, mag, present)
+        rej = self.fusion.rejected
+        if rej is not None:     # the detector and M3 see NaN for a rejected sample
+            gyr = np.where(rej[0][:, None], np.nan, gyr)
+            acc = np.where(rej[1][:, None], np.nan, acc)
+            if self.fusion.reset_now.any():
+                self.pending |= self.fusion.reset_now
+                self._rearm()
         k = self._k
         self._k += 1
         ev = None
@@ -267,6 +320,15 @@ class FusionStage:
                     self._win_done = True
         else:
             ev = self.detector.update(k, gyr, acc, valid)
+        if _any(self.pending):
+            if ev is not None:
+                self._reanchor(ev, q6)
+                if _any(self.pending):
+                    self._rearm()
+            p = self.pending
+            q6 = np.where(p[:, None], np.nan, q6)
+            q9 = np.where(p[:, None], np.nan, q9)
+            valid = valid & ~p
         if ev is not None:
             ev.t = t
             self._apply(ev)
@@ -288,59 +350,117 @@ class FusionStage:
 
     # ---------------------------------------------------------------- batch
     def batch(self, imu: ImuStreams) -> FusionBatch:
-        """Whole recording (the first initial pose only)."""
+        """Whole recording: the first initial pose, and those that re-anchor segments
+        re-initialised after a fault (see the class), exactly as :meth:`update` finds
+        them sample by sample."""
         g, a, m, p = imu.gyr, imu.acc, imu.mag, imu.present
         n = len(imu)
-        events: list[IpaEvent] = []
-        valid = valid_samples(g, a, p)
-        ev = None
-        if self.ipa_window is not None:
-            t0, t1 = self.ipa_window
-            idx = np.flatnonzero((imu.t >= t0) & (imu.t <= t1))
-            if len(idx):
-                k = int(idx[-1])
-                if k + 1 >= n or imu.t[k + 1] > t1:
-                    total = np.zeros((NSEG, 3))
-                    cnt = np.zeros(NSEG)
-                    for i in idx:
-                        total += np.where(valid[i][:, None], g[i], 0.0)
-                        cnt += valid[i]
-                    ev = _window_event(k, int(idx[0]), total, cnt, self.params)
-        else:
-            ev = detect_batch(g, a, valid, self.rate, self.params, self.detector.required,
-                              self.detector.expected)
-        # every row is written by the two runs below (NaN where not valid)
+        plan = self.fusion.plan(g, a, m, p)
+        valid = plan.valid
+        if plan.rejected:       # the detector and M3 see NaN for a rejected sample
+            g = np.where(plan.gyr_bad[..., None], np.nan, g)
+            a = np.where(plan.acc_bad[..., None], np.nan, a)
+        resets = plan.resets
+        # every row is written by the runs below (NaN where not valid)
         out = FusionOutput(np.empty((n, NSEG, 4)), np.empty((n, NSEG, 4)),
                            np.zeros((n, NSEG), dtype=bool))
-        if ev is None:
-            self.fusion.batch(g, a, m, p, out=out, valid=valid)
-        else:
-            ev.t = float(imu.t[ev.index])
-            self.fusion.batch(g, a, m, p, stop=ev.index + 1, out=out, valid=valid)
+        events: list[IpaEvent] = []
+        since = np.full(NSEG, -1)       # pending segments: from which sample
+        hidden: list[tuple[int, int, int]] = []     # (segment, first, stop) not anchored
+        window = self.ipa_window is not None and not self._win_done
+        armed = self.detector.armed and self.ipa_window is None
+        arm_at = 0
+        pos = 0
+        ri = 0
+        while True:
+            ev = None
+            if window:
+                ev = self._window_batch(imu.t, g, valid)
+            elif armed:
+                ev = detect_batch(g, a, valid, self.rate, self.params, self.detector.required,
+                                  self.detector.expected, arm_at=arm_at)
+            elif ri < len(resets):      # disarmed: the next reset arms the detector
+                arm_at = resets[ri][0]
+                armed = True
+                self.ipa_window = None
+                continue
+            if ev is None:
+                break
+            k = ev.index
+            ev.t = float(imu.t[k])
+            self.fusion.batch(g, a, m, p, start=pos, stop=k + 1, out=out, plan=plan)
+            pos = k + 1
+            while ri < len(resets) and resets[ri][0] <= k:
+                r, s_ = resets[ri]
+                if since[s_] < 0:
+                    since[s_] = r
+                ri += 1
+            self.pending = since >= 0
+            was = self.pending.copy()
+            self._reanchor(ev, out.quat6d[k])
+            for s_ in np.flatnonzero(was & ~self.pending):
+                hidden.append((s_, since[s_], k))
+                since[s_] = -1
             self._apply(ev)
-            self.fusion.batch(g, a, m, p, start=ev.index + 1, out=out, valid=valid)
             events.append(ev)
-            self.detector.armed = False
-            self._win_done = True
+            if window:
+                window = False
+                self._win_done = True
+            armed = bool(self.pending.any())
+            if armed:
+                self.ipa_window = None
+            arm_at = k + 1
+        self.fusion.batch(g, a, m, p, start=pos, stop=n, out=out, plan=plan)
+        for r, s_ in resets[ri:]:
+            if since[s_] < 0:
+                since[s_] = r
+        self.pending = since >= 0
+        for s_ in np.flatnonzero(self.pending):
+            hidden.append((s_, since[s_], n))
+        for s_, r0, r1 in hidden:
+            out.quat6d[r0:r1, s_] = np.nan
+            out.quat9d[r0:r1, s_] = np.nan
+            out.valid[r0:r1, s_] = False
+        if self.ipa_window is None:     # (an armed detector starts counting afresh)
+            self.detector.arm()
+            self.detector.armed = armed
         self._k = n
         q3 = None
         if self.m3 is not None:
             q3 = out.quat6d.copy()
-            if ev is not None:
+            ends = [ev.index for ev in events[1:]] + [n]
+            for ev, end in zip(events, ends):
                 k = ev.index
                 self._m3_start(ev, out.quat6d[k], a[k])
                 al = self.alignment
-                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d)
+                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d[:end])
                 mounts: list = []
-                corr = self.m3.batch(qa, g, a, out.valid, start=k, mounts=mounts)
-                q3[k:] = rotate_heading_by(chain_headings(corr), out.quat6d[k:])
-                ends = [r for r, _ in mounts[1:]] + [n - k]
-                for (r0, mount), r1 in zip(mounts, ends):
+                corr = self.m3.batch(qa, g[:end], a[:end], out.valid[:end], start=k,
+                                     mounts=mounts)
+                q3[k:end] = rotate_heading_by(chain_headings(corr), out.quat6d[k:end])
+                r_ends = [r for r, _ in mounts[1:]] + [end - k]
+                for (r0, mount), r1 in zip(mounts, r_ends):
                     self.mount = mount
                     self._mount_right = _right_matrices(mount)
                     q3[k + r0:k + r1] = self._mounted(q3[k + r0:k + r1])
         return FusionBatch(out, events, q3)
 
+    def _window_batch(self, t: np.ndarray, g: np.ndarray, valid: np.ndarray
+                      ) -> IpaEvent | None:
+        """The event of the known initial-pose window (as :meth:`update` fires it)."""
+        t0, t1 = self.ipa_window
+        idx = np.flatnonzero((t >= t0) & (t <= t1))
+        if not len(idx):
+            return None
+        k = int(idx[-1])
+        if k + 1 < len(t) and t[k + 1] <= t1:
+            return None
+        total = np.zeros((NSEG, 3))
+        cnt = np.zeros(NSEG)
+        for i in idx:
+            total += np.where(valid[i][:, None], g[i], 0.0)
+            cnt += valid[i]
+        return _window_event(k, int(idx[0]), total, cnt, self.params)
 
 def _window_event(k: int, start: int, total: np.ndarray, cnt: np.ndarray,
                   p: AlignmentParams) -> IpaEvent:
@@ -548,17 +668,13 @@ class SolverStage:
 
     # ---------------------------------------------------------------- batch
     def batch(self, fb: FusionBatch, method: str | None = None) -> TrackResult:
-        """Whole recording."""
+        """Whole recording; each initial pose of ``fb.events`` aligns the samples from it
+        to the next (as :meth:`on_initial_pose` does in streaming)."""
         spec = method_spec(method) if method else self.spec
         out = fb.out
         n = out.quat6d.shape[0]
-        if spec.align:
-            if not fb.events:
-                return _invalid_result(spec.name, n)
-            ev = fb.events[0]
-            q3 = None if fb.quat_m3 is None else fb.quat_m3[ev.index]
-            self.on_initial_pose(ev, out.quat6d[ev.index], out.quat9d[ev.index], q3)
-        q, al = self._inputs(spec, out.quat6d, out.quat9d, fb.quat_m3)
+        if spec.align and not fb.events:
+            return _invalid_result(spec.name, n)
         k = fb.events[0].index if spec.align else 0
         # rows from k on are all written by _solve; only those before it are filled here
         # (first-touch writes: no extra pass over the 65 MB of poses of a 10-min record)
@@ -570,10 +686,19 @@ class SolverStage:
             arr[:k] = np.nan
         valid[:k] = False
         aligned = np.arange(n) >= k
-        # time chunks that stay in the CPU cache: the same vectorised code as streaming
-        for a in range(k, n, self.CHUNK):
-            b = min(n, a + self.CHUNK)
-            self._solve(q[a:b], al, spec, (tips[a:b], valid[a:b], angles[a:b], poses[a:b]))
+        pieces = ([(ev, ev.index, e) for ev, e in
+                   zip(fb.events, [ev.index for ev in fb.events[1:]] + [n])]
+                  if spec.align else [(None, 0, n)])
+        for ev, k0, k1 in pieces:
+            if ev is not None:
+                q3 = None if fb.quat_m3 is None else fb.quat_m3[ev.index]
+                self.on_initial_pose(ev, out.quat6d[ev.index], out.quat9d[ev.index], q3)
+            q, al = self._inputs(spec, out.quat6d, out.quat9d, fb.quat_m3)
+            # time chunks that stay in the CPU cache: the same vectorised code as streaming
+            for a in range(k0, k1, self.CHUNK):
+                b = min(k1, a + self.CHUNK)
+                self._solve(q[a:b], al, spec,
+                            (tips[a:b], valid[a:b], angles[a:b], poses[a:b]))
         return TrackResult(tips, valid, angles, poses, aligned, spec.name)
 
 

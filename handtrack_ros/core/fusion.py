@@ -107,8 +107,8 @@ class SegmentFusion:
     Counters (since construction or :meth:`reset`): ``counts`` (17, 9) rejected samples per
     segment and :data:`.gates.GATE_KEYS` reason, ``held`` (17,) samples propagated with a
     held rate, ``resets`` (17,) re-initialisations; ``reset_now`` (17,): re-initialised at
-    the last :meth:`update`; ``rejected``: (gyr_bad, acc_bad) (17,) of the last update, or
-    None when nothing was rejected.
+    the last :meth:`update`; ``rejected``: (gyr_bad, acc_bad, mag_bad) (17,) of the last
+    update, or None when nothing was rejected.
     """
 
     BLOCK = 1024    # samples per block in batch mode
@@ -137,7 +137,7 @@ class SegmentFusion:
         self.held = np.zeros(NSEG, dtype=np.int64)
         self.resets = np.zeros(NSEG, dtype=np.int64)
         self.reset_now = np.zeros(NSEG, dtype=bool)
-        self.rejected: tuple[np.ndarray, np.ndarray] | None = None
+        self.rejected: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._run = np.zeros(NSEG, dtype=np.int64)       # rejected gyr samples in a row
         self._in_run = False
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
@@ -237,7 +237,8 @@ class SegmentFusion:
                     self._has_last[s] = False
         self._in_run = bool(self._run.any())
         valid = good & ~abad
-        self.rejected = (gbad, abad) if (gbad.any() or abad.any()) else None
+        self.rejected = (gbad, abad, mbad) if (gbad.any() or abad.any() or mbad.any()) \
+            else None
         q6 = np.full((NSEG, 4), np.nan)
         q9 = np.full((NSEG, 4), np.nan)
         rows = self._rows

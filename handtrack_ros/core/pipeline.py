@@ -192,6 +192,11 @@ class FusionStage:
     segment, as one requested by :meth:`request_alignment` does. Counters:
     ``gate_counts`` (17, 9) per segment and :data:`.gates.GATE_KEYS` reason, ``resets``
     (17,), ``held`` (17,) samples bridged with a held rate, ``reanchored`` (17,).
+    The fingertips are given in the frame of the forearm (the WCS), so a forearm sample that
+    is rejected, or a forearm awaiting re-anchoring, invalidates the hand's outputs too
+    (except at an initial-pose sample, which needs the hand): no fingertip is then valid;
+    a rejected forearm magnetometer sample, the hand's 9D output.
+    (A forearm that is not present keeps the solver's fallback, the WCS on the hand.)
     """
 
     def __init__(self, model: HandModel, rate: float, mag_rate: float | None = None,
@@ -346,6 +351,15 @@ class FusionStage:
             else:
                 self.m3.track(gyr, valid)
                 q3 = q6
+        if (rej is not None or self.pending[FOREARM]) and ev is None:
+            if self.pending[FOREARM] or rej[0][FOREARM] or rej[1][FOREARM]:
+                q6[HAND] = np.nan       # no forearm frame: no hand in it (see the class)
+                q9[HAND] = np.nan
+                if q3 is not None:
+                    q3[HAND] = np.nan
+                valid[HAND] = False
+            elif rej[2][FOREARM]:
+                q9[HAND] = np.nan
         return q6, q9, q3, valid, ev
 
     # ---------------------------------------------------------------- batch
@@ -443,6 +457,21 @@ class FusionStage:
                     self.mount = mount
                     self._mount_right = _right_matrices(mount)
                     q3[k + r0:k + r1] = self._mounted(q3[k + r0:k + r1])
+        drop = plan.gyr_bad[:, FOREARM] | plan.acc_bad[:, FOREARM]
+        for s_, r0, r1 in hidden:
+            if s_ == FOREARM:
+                drop[r0:r1] = True
+        if drop.any():          # no forearm frame: no hand in it (see the class)
+            for ev in events:
+                drop[ev.index] = False
+            for q in (out.quat6d, out.quat9d) + ((q3,) if q3 is not None else ()):
+                q[drop, HAND] = np.nan
+            out.valid[drop, HAND] = False
+        drop9 = plan.mag_bad[:, FOREARM] & ~drop
+        if drop9.any():
+            for ev in events:
+                drop9[ev.index] = False
+            out.quat9d[drop9, HAND] = np.nan
         return FusionBatch(out, events, q3)
 
     def _window_batch(self, t: np.ndarray, g: np.ndarray, valid: np.ndarray

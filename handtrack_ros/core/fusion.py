@@ -41,6 +41,7 @@ __all__ = ['FusionOutput', 'GatePlan', 'SegmentFusion', 'valid_samples']
 
 NSEG = len(SEGMENTS)
 _all = np.logical_and.reduce           # ndarray.all() without its Python wrapper
+_any = np.logical_or.reduce
 
 
 def finite3(v: np.ndarray) -> np.ndarray:
@@ -137,6 +138,7 @@ class SegmentFusion:
         self.held = np.zeros(NSEG, dtype=np.int64)
         self.resets = np.zeros(NSEG, dtype=np.int64)
         self.reset_now = np.zeros(NSEG, dtype=bool)
+        self._reset_flag = False
         self.rejected: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
         self._run = np.zeros(NSEG, dtype=np.int64)       # rejected gyr samples in a row
         self._in_run = False
@@ -161,15 +163,21 @@ class SegmentFusion:
         buf[0] = gyr
         buf[1] = acc
         buf[2] = mag
-        ok = np.abs(buf, out=self._abs) < self.limits.fast     # NaN: False
+        a = np.abs(buf, out=self._abs)
+        ok = a < self.limits.fast                               # NaN: False
         ok = ok[..., 0] & ok[..., 1] & ok[..., 2]              # (3, 17)
         if self._in_run or not (_all(ok[0]) and _all(ok[1]) and _all(present)):
             return self._update_checked(present, ok)
-        if self.reset_now.any():
+        if not _all(ok[2]):
+            # NaN rows are "no sample" (a slower magnetometer): zero for VQF; anything
+            # else above the threshold is checked
+            if _any(a[2] >= self.limits.fast[2], axis=None):
+                return self._update_checked(present, ok)
+            buf[2][np.isnan(a[2])] = 0.0
+        if self._reset_flag:
             self.reset_now[:] = False
+            self._reset_flag = False
         self.rejected = None
-        if not _all(ok[2]) and self._mag_checked(ok[2], present).any():
-            return self._update_checked(present, ok)
         np.copyto(self._last, buf[0])
         if not self._has_last[0]:
             self._has_last[:] = True
@@ -182,23 +190,6 @@ class SegmentFusion:
             q6[s] = get6()
             q9[s] = get9()
         return q6, q9, present.copy()
-
-    def _mag_checked(self, ok: np.ndarray, present: np.ndarray) -> np.ndarray:
-        """Magnetometer rows above the fast threshold: NaN rows (no sample) are zeroed;
-        returns the rejected ones (17,) (not yet zeroed, not yet counted)."""
-        idx = np.flatnonzero(~ok)
-        m = self._buf[2]
-        sub = m[idx]
-        nan = np.isnan(sub)
-        if _all(nan[:, 0] | nan[:, 1] | nan[:, 2]):        # the usual case: no sample
-            m[idx] = 0.0
-            return np.zeros(NSEG, dtype=bool)
-        code = self.limits.classify(2, sub, idx)
-        bad = np.zeros(NSEG, dtype=bool)
-        bad[idx[code > 0]] = True
-        bad &= present
-        m[idx[code == 0]] = 0.0
-        return bad
 
     def _update_checked(self, present: np.ndarray, ok: np.ndarray):
         buf = self._buf
@@ -219,6 +210,7 @@ class SegmentFusion:
         good = present & ~gbad
         feed = present.copy()
         self.reset_now[:] = False
+        self._reset_flag = False
         self._run[good] = 0
         self._last[good] = buf[0, good]
         self._has_last |= good
@@ -234,6 +226,7 @@ class SegmentFusion:
                     self._reinit(s)
                     self.resets[s] += 1
                     self.reset_now[s] = True
+                    self._reset_flag = True
                     self._has_last[s] = False
         self._in_run = bool(self._run.any())
         valid = good & ~abad

@@ -10,7 +10,7 @@ import pytest
 
 from handtrack_ros.core.gates import GATE_KEYS, GateDiagnostics, GateLimits
 from handtrack_ros.core.model import DOF_NAMES, FINGERS, SEG_INDEX, SEGMENTS, subject_from_dict
-from handtrack_ros.core.pipeline import FusionStage, HandTracker, run_batch
+from handtrack_ros.core.pipeline import FusionStage, HandTracker, run_batch, SolverStage
 from handtrack_ros.core.session import ImuStreams
 from handtrack_ros.sim import simulate
 from handtrack_ros.sim import virtual_hand
@@ -96,7 +96,6 @@ def _copy(imu):
 def _run(session, model, imu, **kw):
     fs = FusionStage(model, imu.rate, imu.mag_rate, ipa_window=session.initial_pose, **kw)
     fb = fs.batch(imu)
-    from handtrack_ros.core.pipeline import SolverStage
     solver = SolverStage(model)
     return fs, fb, {m: solver.batch(fb, m) for m in METHODS}
 
@@ -286,7 +285,6 @@ def test_batch_equals_streaming_with_faults(session, model):
     kw = dict(ipa_window=session.initial_pose)
     fs = FusionStage(model, imu.rate, imu.mag_rate, **kw)
     fb = fs.batch(imu)
-    from handtrack_ros.core.pipeline import SolverStage
     solver = SolverStage(model)
     batch = {m: solver.batch(fb, m) for m in METHODS}
     tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate, **kw)

@@ -27,6 +27,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from ..core.gates import GateDiagnostics, GateLimits, raw_from_matrices
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
 from ..core.pipeline import METHODS, FusionStage, SolverStage
 from ..driver.calibration import CalibrationError, load_calibration
@@ -99,6 +100,11 @@ class HandComposedNode(Node):
         except (SubjectError, CalibrationError) as exc:
             raise StartupError(f'hand_composed: {exc}') from None
         self.stream = DriverStream(cal, fs)
+        # plausibility gates from the configured ranges, checked on uncalibrated values
+        self.gate_limits = GateLimits.from_full_scale(
+            fs.acc_g, fs.gyr_dps, fs.mag_ut,
+            raw=raw_from_matrices({k: (c.matrix, c.bias) for k, c in cal.sensors.items()}))
+        self._gate_diag = GateDiagnostics()
         self.transport = open_transport(port, baud, 0.05)
         self.fusion: FusionStage | None = None
         self.solver = SolverStage(self.model, self.method)
@@ -176,7 +182,8 @@ class HandComposedNode(Node):
             mag_rate = (1e6 / float(np.median(np.diff(mrows) & 0xFFFFFFFF))
                         if len(mrows) >= 2 else rate)
         self.fusion = FusionStage(self.model, rate, mag_rate, self.ip_params,
-                                  neutral_check=self.neutral_check)
+                                  neutral_check=self.neutral_check,
+                                  gate_limits=self.gate_limits)
         if self._align_requested:
             self.fusion.request_alignment()
         self.get_logger().info(f'hand_composed: tracking at {rate:.2f} Hz (magnetometer '
@@ -241,6 +248,10 @@ class HandComposedNode(Node):
         with self._lock:
             state = ('waiting' if self.fusion is None else
                      'aligning' if self.fusion.aligning else 'tracking')
+            fu = self.fusion
+            gate_values, gate_msg = self._gate_diag(
+                *((fu.gate_counts.copy(), fu.resets.copy(), fu.pending.copy()) if fu else
+                  (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool))))
         values = {'port_state': self._loop.state, 'frame_rate_hz': rate,
                   'frames_total': self.frames, 'lost_frames': st.lost_frames,
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,
@@ -259,6 +270,11 @@ class HandComposedNode(Node):
             level, text = DIAG_WARN, state
         else:
             level, text = DIAG_OK, f'{self.method}: {rate:.0f} Hz'
+        values.update(gate_values)          # plausibility gates (core/gates.py)
+        if gate_msg and level == DIAG_OK:
+            level, text = DIAG_WARN, gate_msg
+        elif gate_msg and level == DIAG_WARN:
+            text = f'{text}; {gate_msg}'
         self.pub_diag.publish(diag_array(self, [
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
 

@@ -25,6 +25,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
 from ..core.alignment import AlignmentParams
+from ..core.gates import GateDiagnostics
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
 from ..core.pipeline import FusionStage
 from ..ros_conv import quat_to_msg_fields
@@ -153,6 +154,7 @@ class SegmentFusionNode(Node):
 
         self.assembler = FrameAssembler(NSEG, self.rate_hint, timeout, recent)
         self.stage: FusionStage | None = None
+        self._gate_diag = GateDiagnostics()     # gates: rejected samples per period
         self._held: list[AssembledFrame] = []
         self._mag_stamps: list[int] = []
         self._align_requested = False
@@ -376,7 +378,12 @@ class SegmentFusionNode(Node):
                   'rate_hz': (st.rate if st else self.rate_hint),
                   'publish_imu_data': self.publish_imu_data}
         hw = 'handtrack_imus'
+        gate_values, gate_msg = self._gate_diag(
+            *((st.gate_counts, st.resets, st.pending) if st else
+              (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool))))
         self.pub_diag.publish(diag_array(self, [
+            diag_status('segment_fusion: gates', hw, DIAG_WARN if gate_msg else DIAG_OK,
+                        gate_msg or 'no rejected samples', gate_values),
             diag_status('segment_fusion: frames', hw, level, msg, values),
             diag_status('segment_fusion: strips', hw,
                         DIAG_WARN if missing_strips else DIAG_OK,

@@ -110,3 +110,31 @@ def test_pipeline_batch_equals_streaming(ipa_window):
     assert not batch['M2'].valid[k_ipa - 1].any() and batch['M2'].valid[k_ipa].all()
     assert batch['B'].valid[0].all()
     assert not batch['M2'].valid[950, 1] and batch['M2'].valid[950, [0, 2, 3, 4]].all()
+
+
+def test_pipeline_batch_equals_streaming_with_faults():
+    """The gates in both paths: spikes, a bridged run, a long run (the segment then waits
+    for an initial pose that never comes), acc and magnetometer faults, a rejected forearm."""
+    imu = synthetic_imu()
+    imu.gyr[500, 4, 0] = 1e6
+    imu.gyr[520:523, 0, 1] = np.inf                  # forearm: bridged, hand invalid too
+    imu.gyr[600:700, 9] = np.nan                     # F3m: re-initialised
+    imu.acc[700, 2, 1] = 1e3
+    imu.mag[800, 12] = np.inf
+    model = load_subject()
+    methods = ('B', 'M1', 'M2', 'M3')
+    batch = run_batch(imu, model, methods)
+    tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate)
+    for k in range(len(imu)):
+        res = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k],
+                        methods=methods)
+        for m in methods:
+            np.testing.assert_array_equal(res[m].valid, batch[m].valid[k])
+            a, c = res[m].fingertips, batch[m].fingertips[k]
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(c))
+            np.testing.assert_allclose(a, c, rtol=0, atol=1e-9)
+    assert tr.fusion.resets[9] == 1 and tr.fusion.pending[9]
+    assert tr.fusion.gate_counts.sum() == 1 + 3 + 100 + 1 + 1 + 1   # + the NaN sample at 1200
+    m2 = batch['M2'].valid
+    assert not m2[600:, 2].any() and m2[599, 2] and m2[700:, [1, 3, 4]].any()
+    assert not m2[520:523].any() and m2[519].all() and m2[523].all()

@@ -132,6 +132,10 @@ class SegmentFusion:
         # go to the filters, with the bound methods looked up once
         self._buf = np.zeros((3, NSEG, 3))
         self._abs = np.zeros((3, NSEG, 3))
+        self._fast = self.limits.fast
+        self._lt = np.zeros((3, NSEG, 3), dtype=bool)
+        self._lt_ga = self._lt[:2]          # gyr and acc below the fast thresholds
+        self._lt_m = self._lt[2]
         self._rows = [(f.update, f.getQuat6D, f.getQuat9D, self._buf[0, s], self._buf[1, s],
                        self._buf[2, s]) for s, f in enumerate(self.filters)]
         self.counts = np.zeros((NSEG, len(GATE_KEYS)), dtype=np.int64)
@@ -144,6 +148,7 @@ class SegmentFusion:
         self._in_run = False
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
         self._has_last = np.zeros(NSEG, dtype=bool)
+        self._last_all = False
 
     def _reinit(self, s: int) -> None:
         """Re-initialise segment s's filter; its gyroscope bias estimate is kept."""
@@ -164,23 +169,23 @@ class SegmentFusion:
         buf[1] = acc
         buf[2] = mag
         a = np.abs(buf, out=self._abs)
-        ok = a < self.limits.fast                               # NaN: False
-        ok = ok[..., 0] & ok[..., 1] & ok[..., 2]              # (3, 17)
-        if self._in_run or not (_all(ok[0]) and _all(ok[1]) and _all(present)):
-            return self._update_checked(present, ok)
-        if not _all(ok[2]):
+        lt = np.less(a, self._fast, out=self._lt)               # NaN: False
+        if self._in_run or not (_all(self._lt_ga, axis=None) and _all(present)):
+            return self._update_checked(present, lt)
+        if not _all(self._lt_m, axis=None):
             # NaN rows are "no sample" (a slower magnetometer): zero for VQF; anything
             # else above the threshold is checked
-            if _any(a[2] >= self.limits.fast[2], axis=None):
-                return self._update_checked(present, ok)
+            if _any(a[2] >= self._fast[2], axis=None):
+                return self._update_checked(present, lt)
             buf[2][np.isnan(a[2])] = 0.0
         if self._reset_flag:
             self.reset_now[:] = False
             self._reset_flag = False
         self.rejected = None
         np.copyto(self._last, buf[0])
-        if not self._has_last[0]:
+        if not self._last_all:
             self._has_last[:] = True
+            self._last_all = True
         rows = self._rows
         q6 = np.empty((NSEG, 4))
         q9 = np.empty((NSEG, 4))
@@ -191,8 +196,9 @@ class SegmentFusion:
             q9[s] = get9()
         return q6, q9, present.copy()
 
-    def _update_checked(self, present: np.ndarray, ok: np.ndarray):
+    def _update_checked(self, present: np.ndarray, lt: np.ndarray):
         buf = self._buf
+        ok = lt[..., 0] & lt[..., 1] & lt[..., 2]                # (3, 17)
         lim = self.limits
         bad = np.zeros((3, NSEG), dtype=bool)
         for k in range(3):
@@ -228,6 +234,7 @@ class SegmentFusion:
                     self.reset_now[s] = True
                     self._reset_flag = True
                     self._has_last[s] = False
+                    self._last_all = False
         self._in_run = bool(self._run.any())
         valid = good & ~abad
         self.rejected = (gbad, abad, mbad) if (gbad.any() or abad.any() or mbad.any()) \
@@ -315,6 +322,7 @@ class SegmentFusion:
             self._has_last[idx] = True
             self._last[idx] = g[last_good[idx], idx]
         self._in_run = bool(self._run.any())
+        self._last_all = bool(self._has_last.all())
         plan.resets.sort()
         return plan
 

@@ -271,10 +271,9 @@ class HandComposedNode(Node):
         else:
             level, text = DIAG_OK, f'{self.method}: {rate:.0f} Hz'
         values.update(gate_values)          # plausibility gates (core/gates.py)
-        if gate_msg and level == DIAG_OK:
-            level, text = DIAG_WARN, gate_msg
-        elif gate_msg and level == DIAG_WARN:
-            text = f'{text}; {gate_msg}'
+        if gate_msg:                        # at least WARN, naming the segments
+            text = gate_msg if level == DIAG_OK else f'{text}; {gate_msg}'
+            level = DIAG_WARN if level == DIAG_OK else level
         self.pub_diag.publish(diag_array(self, [
             diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
 

@@ -344,3 +344,22 @@ def test_gate_limits_and_diagnostics():
     assert values['rejected_total.gyr_range'] == 2 and values['filter_resets_total'] == 1
     values, msg = d(counts, np.eye(17, dtype=int)[SEG_INDEX['F2d']], ~pend & pend)
     assert msg is None and values['rejected_samples_window'] == 0
+
+
+def test_magnetometer_row_with_a_nan_is_no_sample_in_both_paths():
+    """A row with one NaN axis is "no sample" (not a fault) in batch and streaming alike."""
+    from handtrack_ros.core.fusion import SegmentFusion
+    rng = np.random.default_rng(2)
+    n = 200
+    gyr = rng.normal(0, 0.3, (n, 17, 3))
+    acc = np.array([0, 0, 9.81]) + rng.normal(0, 0.2, (n, 17, 3))
+    mag = np.tile([0, 20e-6, -44e-6], (n, 17, 1)) + rng.normal(0, 1e-7, (n, 17, 3))
+    mag[50:60, 4, 1] = np.nan
+    present = np.ones((n, 17), dtype=bool)
+    fb = SegmentFusion(RATE).batch(gyr, acc, mag, present)
+    fs = SegmentFusion(RATE)
+    for k in range(n):
+        q6, q9, v = fs.update(gyr[k], acc[k], mag[k], present[k])
+        np.testing.assert_array_equal(q9, fb.quat9d[k])
+        np.testing.assert_array_equal(q6, fb.quat6d[k])
+    assert not fs.counts.any() and fb.valid.all()

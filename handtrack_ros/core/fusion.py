@@ -177,7 +177,7 @@ class SegmentFusion:
             # else above the threshold is checked
             if _any(a[2] >= self._fast[2], axis=None):
                 return self._update_checked(present, lt)
-            buf[2][np.isnan(a[2])] = 0.0
+            buf[2][_any(np.isnan(a[2]), axis=1)] = 0.0    # whole rows, as in batch
         if self._reset_flag:
             self.reset_now[:] = False
             self._reset_flag = False

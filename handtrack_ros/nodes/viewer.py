@@ -1,0 +1,260 @@
+"""hand_viewer: the clinician's live view of one hand, a local web page (viser).
+
+Run in the hand's namespace (``-r __ns:=/hand``). Subscribes ``fingertips`` and
+``joint_states`` (serialised, best effort, keep-last 1: the callbacks only keep the newest
+bytes, so a slow viewer never holds the chain back and the cost per message is a copy),
+``/diagnostics`` and ``initial_pose_event``. A timer at ``frame_rate`` decodes the newest
+sample and refreshes the page, whatever the input rate. The page's method switch sets the
+``method`` parameter of the solver (``hand_solver`` or ``hand_composed``, whichever is up;
+``solver_node`` names another) through its ``set_parameters`` service; its alignment button
+calls ``start_alignment`` (std_srvs/Trigger). The view reports itself on /diagnostics as
+``hand_viewer: view`` (``view_rate_hz``, ``frames_drawn``, ``messages_total``).
+"""
+from __future__ import annotations
+
+from collections import deque
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+import numpy as np
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+
+from ..core.model import DOF_NAMES, FINGERS, SubjectError, load_subject
+from ..core.pipeline import METHODS
+from ..view.scene import ViewerPage, ViewFrame
+from ..view.status import ChainStatus
+from .rawmsg import parse_pose_array, RawFormatError
+from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
+                      run_node, StartupError)
+
+__all__ = ['HandViewerNode', 'main', 'joint_angles', 'tip_validity']
+
+SOLVERS = ('hand_solver', 'hand_composed')
+
+
+def latest_qos() -> QoSProfile:
+    """Best effort, keep-last 1: matches the chain's reliable publishers, never back-pressures
+    them, and keeps only the newest message."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def tip_validity(vals: np.ndarray) -> np.ndarray:
+    """(5,) bool from a fingertips message's (n, 7) values: a finite position is valid (the
+    flag of the FES interface: NaN position, zero orientation = invalid)."""
+    ok = np.zeros(len(FINGERS), bool)
+    k = min(len(vals), len(FINGERS))
+    ok[:k] = np.isfinite(vals[:k, :3]).all(axis=1) & (np.abs(vals[:k, 3:]).sum(axis=1) > 0.5)
+    return ok
+
+
+def joint_angles(msg: JointState) -> np.ndarray:
+    """(23,) rad in DOF_NAMES order from a joint_states message (NaN for absent names)."""
+    out = np.full(len(DOF_NAMES), np.nan)
+    index = {n: i for i, n in enumerate(DOF_NAMES)}
+    for name, v in zip(msg.name, msg.position):
+        i = index.get(name)
+        if i is not None:
+            out[i] = v
+    return out
+
+
+class HandViewerNode(Node):
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__('hand_viewer', **kwargs)
+        port = declare(self, 'port', 8080, 'Port of the web page (taken: the next free '
+                       'one; 0: any free port)', read_only=True, lo=0, hi=65535)
+        host = declare(self, 'host', '127.0.0.1', 'Address the page is served on '
+                       '(0.0.0.0: every interface)', read_only=True)
+        self.frame_rate = declare(self, 'frame_rate', 30.0, 'View refresh rate, Hz',
+                                  read_only=True, lo=1.0, hi=120.0)
+        subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
+                               'default subject)', read_only=True)
+        self.solver_node = declare(self, 'solver_node', '', "Node whose 'method' the page "
+                                   'switches (empty: hand_solver or hand_composed, whichever '
+                                   'is up)', read_only=True)
+        diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
+                              read_only=True, lo=0.05, hi=60.0)
+        try:
+            model = load_subject(subject_file or None)
+        except SubjectError as exc:
+            raise StartupError(f'hand_viewer: {exc}') from None
+        self.status = ChainStatus()
+        self._tips: bytes | None = None
+        self._joints: bytes | None = None
+        self._angles: np.ndarray | None = None
+        self._angles_stamp: int | None = None
+        self._requests: deque = deque()
+        self.messages = 0
+        self.frames_drawn = 0
+        self._win = (time.monotonic(), 0)
+        self._method_until = 0.0
+        self._method_set: str | None = None
+        q = latest_qos()
+        self.create_subscription(PoseArray, 'fingertips', self._on_tips, q, raw=True)
+        self.create_subscription(JointState, 'joint_states', self._on_joints, q, raw=True)
+        self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 20)
+        self.create_subscription(Header, 'initial_pose_event', self._on_event, latched_qos())
+        self.align_client = self.create_client(Trigger, 'start_alignment')
+        names = (self.solver_node,) if self.solver_node else SOLVERS
+        self.param_clients = {n: self.create_client(SetParameters, f'{n}/set_parameters')
+                              for n in names}
+        self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        try:
+            self.page = ViewerPage(model, tuple(METHODS), host=host, port=port,
+                                   title=f'handtrack_ros {self.get_namespace()}',
+                                   on_method=self._ask_method, on_align=self._ask_align)
+        except OSError as exc:
+            raise StartupError(f'hand_viewer: cannot serve on {host}:{port}: {exc}') from None
+        self.create_timer(1.0 / self.frame_rate, self._on_frame)
+        self.create_timer(diag_period, self._on_own_diag)
+        self.get_logger().info(f'hand_viewer: http://{host}:{self.page.port} '
+                               f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz)')
+
+    # ---------------------------------------------------------------- input (cheap)
+    def _on_tips(self, data: bytes) -> None:
+        self._tips = data
+        self.messages += 1
+
+    def _on_joints(self, data: bytes) -> None:
+        self._joints = data
+        self.messages += 1
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for st in msg.status:
+            if st.name.startswith('hand_viewer'):
+                continue
+            self.status.update(st.name, {kv.key: kv.value for kv in st.values})
+
+    def _on_event(self, msg: Header) -> None:
+        self.status.initial_pose_stamp = msg.stamp.sec + msg.stamp.nanosec * 1e-9
+
+    # ---------------------------------------------------------------- page actions
+    # called from the page's threads: queued, run on the executor's thread
+    def _ask_method(self, method: str) -> str:
+        self._requests.append(('method', method))
+        return f'switching the method to {method} ...'
+
+    def _ask_align(self) -> str:
+        self._requests.append(('align', None))
+        return 'calling start_alignment ...'
+
+    def _run_requests(self) -> None:
+        while self._requests:
+            kind, arg = self._requests.popleft()
+            if kind == 'align':
+                self._call_align()
+            else:
+                self._call_method(arg)
+
+    def _call_align(self) -> None:
+        if not self.align_client.service_is_ready():
+            self.page.set_reply('start_alignment: no such service in '
+                                f'{self.get_namespace()} (segment_fusion or hand_composed)')
+            return
+        fut = self.align_client.call_async(Trigger.Request())
+
+        def done(f) -> None:
+            r = f.result()
+            self.page.set_reply(f'start_alignment: {r.message}' if r is not None and
+                                r.success else 'start_alignment failed')
+        fut.add_done_callback(done)
+
+    def _call_method(self, method: str) -> None:
+        ready = [n for n, c in self.param_clients.items() if c.service_is_ready()]
+        if not ready:
+            self.page.set_reply('method: no ' + ' or '.join(self.param_clients) +
+                                f' in {self.get_namespace()}')
+            return
+        name = ready[0]
+        req = SetParameters.Request()
+        req.parameters = [ParameterMsg(name='method', value=ParameterValue(
+            type=ParameterType.PARAMETER_STRING, string_value=method))]
+        fut = self.param_clients[name].call_async(req)
+
+        def done(f) -> None:
+            r = f.result()
+            res = r.results[0] if r is not None and r.results else None
+            if res is not None and res.successful:
+                self._method_set = method
+                self._method_until = time.monotonic() + 3.0
+                self.page.set_reply(f'{name}: method {method}')
+            else:
+                self.page.set_reply(f'{name}: method {method} refused'
+                                    + (f' ({res.reason})' if res is not None else ''))
+        fut.add_done_callback(done)
+
+    # ---------------------------------------------------------------- refresh
+    def _frame(self) -> ViewFrame:
+        frame = ViewFrame()
+        st = self.status
+        if self._tips is not None:
+            try:
+                stamp, vals = parse_pose_array(self._tips)
+            except RawFormatError:
+                stamp, vals = None, None
+            if vals is not None:
+                frame.valid = tip_validity(vals)
+                frame.stamp = stamp * 1e-9
+                now = self.get_clock().now().nanoseconds * 1e-9
+                frame.age = now - frame.stamp
+        if self._joints is not None:
+            js = deserialize_message(self._joints, JointState)
+            self._joints = None
+            self._angles = joint_angles(js)
+        frame.angles = self._angles
+        if self._angles is None:
+            frame.valid = np.zeros(len(FINGERS), bool)
+        method = st.method
+        if self._method_set is not None and time.monotonic() < self._method_until:
+            method = self._method_set
+        frame.method = method
+        frame.alignment = st.alignment_text()
+        frame.strips = dict(st.strips)
+        frame.rate_hz = st.rate_hz
+        if st.received and time.monotonic() - st.received > 5.0:
+            frame.note = (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
+                          '(strips, rate and alignment may be out of date)')
+        return frame
+
+    def _on_frame(self) -> None:
+        self._run_requests()
+        self.page.show(self._frame())
+        self.frames_drawn += 1
+
+    def _on_own_diag(self) -> None:
+        t0, n0 = self._win
+        now = time.monotonic()
+        rate = (self.frames_drawn - n0) / max(now - t0, 1e-9)
+        self._win = (now, self.frames_drawn)
+        low = rate < 0.8 * self.frame_rate
+        self.pub_diag.publish(diag_array(self, [diag_status(
+            'hand_viewer: view', f'http://localhost:{self.page.port}',
+            DIAG_WARN if low else DIAG_OK,
+            f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
+            {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
+             'messages_total': self.messages,
+             'frame_rate': self.frame_rate})]))
+
+    def destroy_node(self) -> None:
+        page = getattr(self, 'page', None)
+        if page is not None:
+            page.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    return run_node(HandViewerNode, args)
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,292 @@
+"""The page of the clinician's view: the hand model in 3D and a status panel (viser).
+
+The hand is the subject's URDF (:func:`handtrack_ros.tools.urdf.hand_urdf`: capsules over
+the bones, a box for the palm, spheres at the fingertips), parsed once by yourdfpy for its
+geometry. The link poses are computed from the 23 joint angles with the package's own
+forward kinematics (:class:`handtrack_ros.core.kinematics.Kinematics`, Eqs. (23)-(27)),
+which the URDF reproduces exactly (test/test_urdf.py) and which is ~100x faster than
+yourdfpy's scene graph (a 30 Hz view then costs well under a millisecond per frame).
+
+Validity: a finger whose fingertip is flagged invalid (or whose angles are NaN) is drawn
+grey at its last valid pose, and does not move until it is valid again; before it was ever
+valid it stays grey at the neutral pose (all angles 0). The palm and forearm are grey while
+the wrist angles are unknown. Nothing is ever drawn at a guessed pose in the live colour.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import io
+import threading
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ..core.constraints import JointConstraintTable, quat_from_euler_zxy
+from ..core.kinematics import FINGER_LEVELS, JOINT_CHILD, Kinematics
+from ..core.model import DOF_NAMES, FINGER_SEGMENTS, FINGERS, HandModel, JOINTS, SEGMENTS
+from ..core.quaternion import dq_translation_part
+from ..tools.urdf import hand_urdf
+
+__all__ = ['ViewFrame', 'PoseHold', 'LinkPoses', 'HandScene', 'ViewerPage', 'STRIPS',
+           'COLOURS', 'part_of_link']
+
+STRIPS = ('forearm', 'hand') + FINGERS
+# display colours (RGB 0-255): valid fingers blue, palm/forearm skin, fingertips red,
+# anything not valid grey, reference fingertips green
+COLOURS = {'finger': (40, 120, 230), 'palm': (222, 184, 160), 'tip': (230, 40, 30),
+           'invalid': (150, 150, 150), 'reference': (20, 190, 60)}
+PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
+_DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
+_TABLE = JointConstraintTable()
+_DISTAL = JOINT_CHILD[FINGER_LEVELS[2]]
+
+
+def part_of_link(link: str) -> int:
+    """Index in PARTS of a URDF link: 'forearm', 'hand' -> 0, 'f3m', 'f3_tip' -> 3."""
+    if link[:1] == 'f' and link[1:2].isdigit():
+        return int(link[1])
+    return 0
+
+
+@dataclass
+class ViewFrame:
+    """What the page shows at one refresh (all fields optional but ``angles``/``valid``)."""
+    angles: np.ndarray | None = None           # (23,) rad, DOF_NAMES order, NaN unknown
+    valid: np.ndarray = field(default_factory=lambda: np.zeros(len(FINGERS), bool))
+    stamp: float | None = None                 # s, stamp of the newest sample
+    age: float | None = None                   # s, now - stamp
+    method: str | None = None
+    alignment: str = 'unknown'                 # waiting | aligning | tracking | ...
+    strips: dict[str, str] = field(default_factory=dict)    # strip -> present/absent/...
+    rate_hz: float | None = None
+    reference: np.ndarray | None = None        # (5, 3) reference fingertips in the WCS
+    reference_label: str = ''
+    note: str = ''
+
+
+class PoseHold:
+    """The joint angles to draw: per part (wrist, F1..F5), the newest valid ones; an
+    invalid part keeps its last valid angles (frozen), or 0 (neutral) if never valid."""
+
+    def __init__(self) -> None:
+        self.angles = np.zeros(len(DOF_NAMES))
+        self.live = np.zeros(len(PARTS), bool)
+
+    def update(self, angles: np.ndarray | None, valid: np.ndarray) -> np.ndarray:
+        """Take one sample; returns ``live`` (6,) bool: which parts are drawn as valid."""
+        live = np.zeros(len(PARTS), bool)
+        if angles is not None:
+            a = np.asarray(angles, dtype=float)
+            if a.shape == (len(DOF_NAMES),):
+                fin = np.isfinite(a)
+                for k in range(len(PARTS)):
+                    sel = _DOF_PART == k
+                    ok = bool(fin[sel].all()) and (k == 0 or bool(valid[k - 1]))
+                    live[k] = ok
+                    if ok:
+                        self.angles[sel] = a[sel]
+        self.live = live
+        return live
+
+
+class LinkPoses:
+    """Joint angles -> the pose (wxyz, position) in the WCS of every visual URDF link."""
+
+    def __init__(self, model: HandModel) -> None:
+        self.kin = Kinematics(model)
+
+    def __call__(self, angles: np.ndarray) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+        e = np.zeros(len(JOINTS) * 3)
+        e[_TABLE.dof_index] = angles
+        e = e.reshape(len(JOINTS), 3)
+        rel = quat_from_euler_zxy(e[:, 0], e[:, 1], e[:, 2])
+        poses = self.kin.forward(rel)                      # (17, 8)
+        pos = dq_translation_part(poses)
+        out = {}
+        for i, seg in enumerate(SEGMENTS):
+            out[seg.lower()] = (poses[i, :4], pos[i])
+        for f, d in zip(FINGERS, _DISTAL):
+            out[f.lower() + '_tip'] = (poses[d, :4], pos[d])
+        return out
+
+
+def _link_meshes(model: HandModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """The URDF's visuals merged per link: link -> (vertices in the link frame, faces)."""
+    import trimesh
+    import yourdfpy
+    robot = yourdfpy.URDF.load(io.StringIO(hand_urdf(model)), build_scene_graph=True,
+                               load_meshes=True)
+    scene = robot.scene
+    parts: dict[str, list] = {}
+    for name, mesh in scene.geometry.items():
+        link = scene.graph.transforms.parents[name]
+        m = mesh.copy()
+        m.apply_transform(scene.graph.get(frame_to=name, frame_from=link)[0])
+        parts.setdefault(link, []).append(m)
+    out = {}
+    for link, ms in parts.items():
+        merged = trimesh.util.concatenate(ms)
+        out[link] = (np.asarray(merged.vertices, dtype=np.float32),
+                     np.asarray(merged.faces, dtype=np.uint32))
+    return out
+
+
+class HandScene:
+    """The hand's meshes in a viser scene, moved and coloured per :class:`PoseHold`."""
+
+    def __init__(self, server, model: HandModel, root: str = '/hand') -> None:
+        self.server = server
+        self.poses = LinkPoses(model)
+        self.hold = PoseHold()
+        self.handles = {}
+        self._colour: dict[str, tuple] = {}
+        for link, (v, f) in _link_meshes(model).items():
+            self.handles[link] = server.scene.add_mesh_simple(
+                f'{root}/{link}', v, f, color=COLOURS['invalid'], cast_shadow=False,
+                receive_shadow=False)
+            self._colour[link] = COLOURS['invalid']
+        self.reference = [server.scene.add_icosphere(
+            f'{root}/reference/{f.lower()}', radius=0.006, color=COLOURS['reference'],
+            visible=False) for f in FINGERS]
+        self._drawn: np.ndarray | None = None
+        self._live = np.zeros(len(PARTS), bool)
+
+    @staticmethod
+    def colour(link: str, live: bool) -> tuple:
+        if not live:
+            return COLOURS['invalid']
+        if link.endswith('_tip'):
+            return COLOURS['tip']
+        return COLOURS['palm'] if part_of_link(link) == 0 else COLOURS['finger']
+
+    def show(self, angles: np.ndarray | None, valid: np.ndarray,
+             reference: np.ndarray | None = None) -> np.ndarray:
+        """Draw one sample; returns which parts are live (wrist, F1..F5)."""
+        live = self.hold.update(angles, np.asarray(valid, dtype=bool))
+        drawn = self.hold.angles
+        if self._drawn is None or not np.array_equal(drawn, self._drawn):
+            for link, (wxyz, pos) in self.poses(drawn).items():
+                h = self.handles.get(link)
+                if h is not None:
+                    h.wxyz = wxyz
+                    h.position = pos
+            self._drawn = drawn.copy()
+        for link, h in self.handles.items():
+            c = self.colour(link, bool(live[part_of_link(link)]))
+            if c != self._colour[link]:
+                h.color = c
+                self._colour[link] = c
+        for i, h in enumerate(self.reference):
+            p = None if reference is None else np.asarray(reference[i], dtype=float)
+            ok = p is not None and bool(np.isfinite(p).all())
+            if ok:
+                h.position = p
+            if h.visible != ok:
+                h.visible = ok
+        self._live = live
+        return live
+
+
+def _fmt_age(age: float | None) -> str:
+    if age is None or not np.isfinite(age):
+        return 'no sample yet'
+    if abs(age) < 1.0:
+        return f'{age * 1e3:.0f} ms'
+    return f'{age:.1f} s'
+
+
+def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
+    """The status panel's text for one frame."""
+    fingers = ' '.join(f'{f} {"ok" if live[1 + i] else "**invalid**"}'
+                       for i, f in enumerate(FINGERS))
+    rate = '?' if frame.rate_hz is None else f'{frame.rate_hz:.0f} Hz'
+    strips = ' '.join(f'{s} {frame.strips.get(s, "unknown")}' for s in STRIPS)
+    lines = [f'**Newest sample:** {_fmt_age(frame.age)} old',
+             f'**Method:** {frame.method or "?"}',
+             f'**Alignment:** {frame.alignment}',
+             f'**Fingers:** {fingers}',
+             f'**Wrist:** {"ok" if live[0] else "**unknown**"}',
+             f'**Sample rate:** {rate}',
+             f'**Strips:** {strips}']
+    if frame.reference_label:
+        lines.append(f'**Reference (green):** {frame.reference_label}')
+    if frame.note:
+        lines.append(frame.note)
+    return '  \n'.join(lines)
+
+
+class ViewerPage:
+    """One viser server: the hand scene plus the status panel, the method switch and the
+    alignment button. ``on_method(name)`` and ``on_align()`` are called from viser's
+    threads; they return a short text shown under the controls."""
+
+    def __init__(self, model: HandModel, methods: Sequence[str], host: str = '127.0.0.1',
+                 port: int = 8080, title: str = 'handtrack_ros',
+                 on_method: Callable[[str], str] | None = None,
+                 on_align: Callable[[], str] | None = None) -> None:
+        import viser
+        self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        self.server.gui.configure_theme(control_layout='fixed', control_width='medium',
+                                        show_logo=False, show_share_button=False)
+        self._frame_camera(model)
+        self.scene = HandScene(self.server, model)
+        self._lock = threading.Lock()
+        gui = self.server.gui
+        self.status = gui.add_markdown('**Newest sample:** no sample yet')
+        self.method = gui.add_dropdown('Method', tuple(methods),
+                                       initial_value=tuple(methods)[0])
+        self.align = gui.add_button('Start alignment', disabled=on_align is None)
+        self.reply = gui.add_markdown(' ')
+        self._on_method = on_method
+        self._on_align = on_align
+        self._method_shown: str | None = None
+        self._method_user = False
+        self.method.on_update(self._method_changed)
+        self.align.on_click(self._align_clicked)
+        self._text = ''
+
+    def _frame_camera(self, model: HandModel) -> None:
+        """A fixed first view: from above the back of the hand, on the radial side and a
+        little proximal, dorsal up, so that each finger and its flexion can be seen."""
+        s = model.sign
+        dorsal = np.array([s, 0.0, 0.0])
+        centre = np.array([-0.015 * s, 0.11 * s, 0.0])
+        cam = self.server.initial_camera
+        cam.up = tuple(dorsal)
+        cam.look_at = tuple(centre)
+        cam.position = tuple(centre + np.array([0.20 * s, -0.03 * s, -0.14 * s]))
+
+    @property
+    def port(self) -> int:
+        return int(self.server.get_port())
+
+    def _method_changed(self, _event) -> None:
+        value = self.method.value
+        if value == self._method_shown or self._on_method is None:
+            return
+        self._method_user = True
+        self.reply.content = self._on_method(value)
+
+    def _align_clicked(self, _event) -> None:
+        if self._on_align is not None:
+            self.reply.content = self._on_align()
+
+    def set_reply(self, text: str) -> None:
+        self.reply.content = text
+
+    def show(self, frame: ViewFrame) -> np.ndarray:
+        """Refresh the page with one frame (call at the view's frame rate)."""
+        with self._lock, self.server.atomic():
+            live = self.scene.show(frame.angles, frame.valid, frame.reference)
+            text = status_markdown(frame, live)
+            if text != self._text:
+                self.status.content = text
+                self._text = text
+            if frame.method and frame.method != self._method_shown:
+                self._method_shown = frame.method
+                if frame.method in self.method.options:
+                    self.method.value = frame.method
+        return live
+
+    def stop(self) -> None:
+        self.server.stop()

@@ -36,7 +36,7 @@ from driver_helpers import kill, spawn, wait_for  # noqa: E402
 from handtrack_ros.core.model import DOF_NAMES, FINGERS  # noqa: E402
 from handtrack_ros.nodes.runtime import output_qos  # noqa: E402
 from viewer_browser import (blue, changed, dilate, ensure_chromium, erode, free_port,  # noqa
-                            grey, red, skin, stable_shot)
+                            green, grey, red, skin, stable_shot)
 
 DOMAIN = 110
 NS = '/vtest'
@@ -148,6 +148,16 @@ def chromium() -> str:
     return ensure_chromium()
 
 
+@pytest.fixture(scope='module')
+def browser(chromium):
+    """Debian's chromium, headless, driven by playwright (its own browser download is not
+    used)."""
+    with playwright_api.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium, args=['--no-sandbox'])
+        yield b
+        b.close()
+
+
 def _body(page) -> str:
     """The page's text ('' while its main thread is busy, e.g. rendering in software)."""
     try:
@@ -156,7 +166,7 @@ def _body(page) -> str:
         return ''
 
 
-def test_viewer_page_in_chromium(tmp_path, chromium):
+def test_viewer_page_in_chromium(tmp_path, browser):
     port = free_port()
     chain = FakeChain()
     viewer = None
@@ -165,65 +175,72 @@ def test_viewer_page_in_chromium(tmp_path, chromium):
         viewer = spawn('handtrack_ros.nodes.viewer',
                        ['--ros-args', '-r', f'__ns:={NS}', '-p', f'port:={port}'],
                        DOMAIN, tmp_path / 'viewer.log')
-        with playwright_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=chromium, args=['--no-sandbox'])
-            page = browser.new_page(viewport={'width': 1000, 'height': 700})
-            page.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
-            page.on('pageerror', lambda e: errors.append(str(e)))
-            url = f'http://127.0.0.1:{port}'
-            assert wait_for(lambda: viewer.poll() is None and _up(url), 40.0), \
-                (tmp_path / 'viewer.log').read_text()
-            page.goto(url + '/?fixedDpr=1')     # no adaptive resolution: stable pictures
-            # live data and diagnostics shown
-            assert wait_for(lambda: 'ms old' in _body(page) and 'F4 absent' in _body(page)
-                            and '100 Hz' in _body(page), 30.0), _body(page)
-            text = ' '.join(_body(page).split())
-            assert 'Method: M2' in text and 'Alignment: tracking, aligned' in text, text
-            assert 'Fingers: F1 ok F2 ok F3 ok F4 ok F5 ok' in text, text
-            toast = page.locator('.mantine-Notification-root button')
-            if toast.count():                   # 'software WebGL' notice of headless chromium
-                toast.first.click()
-            panel_x = int(page.get_by_text('Newest sample').first.bounding_box()['x']) - 16
-            crop = (700, panel_x)
+        page = browser.new_page(viewport={'width': 1000, 'height': 700})
+        page.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
+        page.on('pageerror', lambda e: errors.append(str(e)))
+        url = f'http://127.0.0.1:{port}'
+        assert wait_for(lambda: viewer.poll() is None and _up(url), 40.0), \
+            (tmp_path / 'viewer.log').read_text()
+        page.goto(url + '/?fixedDpr=1')     # no adaptive resolution: stable pictures
+        # live data and diagnostics shown
+        assert wait_for(lambda: 'ms old' in _body(page) and 'F4 absent' in _body(page)
+                        and '100 Hz' in _body(page), 30.0), _body(page)
+        text = ' '.join(_body(page).split())
+        assert 'Method: M2' in text and 'Alignment: tracking, aligned' in text, text
+        assert 'Fingers: F1 ok F2 ok F3 ok F4 ok F5 ok' in text, text
+        _close_notice(page)
+        panel_x = int(page.get_by_text('Newest sample').first.bounding_box()['x']) - 16
+        crop = (700, panel_x)
 
-            a = stable_shot(page, tmp_path / 'open.png', crop)
-            chain.set(FIST, np.ones(5, bool))
-            b = stable_shot(page, tmp_path / 'fist.png', crop)
-            d = changed(a, b)
-            fingers = dilate(blue(a) | red(a) | blue(b) | red(b), 3)
-            palm = erode(skin(a) & skin(b), 3)
-            assert d.sum() > 1500, f'fist changed only {d.sum()} pixels'
-            assert blue(a).sum() > 1500 and palm.sum() > 1500
-            assert (d & ~fingers).sum() <= 0.01 * d.sum(), \
-                f'{(d & ~fingers).sum()} of {d.sum()} changed pixels are not on a finger'
-            assert (d & palm).sum() == 0
+        a = stable_shot(page, tmp_path / 'open.png', crop)
+        chain.set(FIST, np.ones(5, bool))
+        b = stable_shot(page, tmp_path / 'fist.png', crop)
+        d = changed(a, b)
+        fingers = dilate(blue(a) | red(a) | blue(b) | red(b), 3)
+        palm = erode(skin(a) & skin(b), 3)
+        assert d.sum() > 1500, f'fist changed only {d.sum()} pixels'
+        assert blue(a).sum() > 1500 and palm.sum() > 1500
+        assert (d & ~fingers).sum() <= 0.01 * d.sum(), \
+            f'{(d & ~fingers).sum()} of {d.sum()} changed pixels are not on a finger'
+        assert (d & palm).sum() == 0
 
-            # F2 invalid; its angles say "open", which must not be drawn
-            bad = FIST.copy()
-            bad[[i for i, n in enumerate(DOF_NAMES) if n.startswith('f2_')]] = 0.0
-            chain.set(bad, np.array([True, False, True, True, True]))
-            assert wait_for(lambda: 'F2 invalid' in _body(page), 10.0), _body(page)
-            c = stable_shot(page, tmp_path / 'f2_invalid.png', crop)
-            d2 = changed(b, c)
-            assert grey(c).sum() > grey(b).sum() + 300, (grey(b).sum(), grey(c).sum())
-            assert blue(c).sum() < blue(b).sum() - 300
-            # recoloured in place: every change lies on a finger of the fist picture
-            assert (d2 & ~dilate(blue(b) | red(b), 3)).sum() <= 0.01 * max(d2.sum(), 1)
-            assert (d2 & palm).sum() == 0
+        # F2 invalid; its angles say "open", which must not be drawn
+        bad = FIST.copy()
+        bad[[i for i, n in enumerate(DOF_NAMES) if n.startswith('f2_')]] = 0.0
+        chain.set(bad, np.array([True, False, True, True, True]))
+        assert wait_for(lambda: 'F2 invalid' in _body(page), 10.0), _body(page)
+        c = stable_shot(page, tmp_path / 'f2_invalid.png', crop)
+        d2 = changed(b, c)
+        assert grey(c).sum() > grey(b).sum() + 300, (grey(b).sum(), grey(c).sum())
+        assert blue(c).sum() < blue(b).sum() - 300
+        # recoloured in place: every change lies on a finger of the fist picture
+        assert (d2 & ~dilate(blue(b) | red(b), 3)).sum() <= 0.01 * max(d2.sum(), 1)
+        assert (d2 & palm).sum() == 0
 
-            # alignment button -> the service
-            page.get_by_role('button', name='Start alignment').click()
-            assert wait_for(lambda: chain.align_calls == 1, 10.0)
-            assert wait_for(lambda: ALIGN_REPLY in _body(page), 10.0), _body(page)
-            # method switch -> the solver's parameter
-            _choose(page, 'M1')
-            assert wait_for(lambda: chain.methods == ['M1'], 10.0), chain.methods
-            assert wait_for(lambda: 'hand_solver: method M1' in _body(page), 10.0)
-            browser.close()
+        # alignment button -> the service
+        page.get_by_role('button', name='Start alignment').click()
+        assert wait_for(lambda: chain.align_calls == 1, 10.0)
+        assert wait_for(lambda: ALIGN_REPLY in _body(page), 10.0), _body(page)
+        # method switch -> the solver's parameter
+        _choose(page, 'M1')
+        assert wait_for(lambda: chain.methods == ['M1'], 10.0), chain.methods
+        assert wait_for(lambda: 'hand_solver: method M1' in _body(page), 10.0)
+        page.close()
     finally:
         kill(viewer)
         chain.close()
     assert errors == [], errors
+
+
+def _close_notice(page) -> None:
+    """Close the 'software WebGL' notice of headless chromium if it is shown (it sits over
+    the view's corner)."""
+    notice = page.locator('.mantine-Notification-root button')
+    try:
+        if notice.count():
+            notice.first.click(timeout=3000)
+    except playwright_api.TimeoutError:
+        pass
 
 
 def _up(url: str) -> bool:
@@ -243,3 +260,48 @@ def _choose(page, value: str) -> None:
         return
     page.get_by_label('Method').click()
     page.get_by_role('option', name=value).click()
+
+
+def test_bag_replay_in_chromium(tmp_path, browser):
+    """handtrack-view on a session bag with truth: the truth is drawn (green) beside the
+    estimate, Play moves the hand, and the page has no console error."""
+    from handtrack_ros.io.bag import write_session
+    from handtrack_ros.tools.synthetic import synthetic_session
+    bag = write_session(synthetic_session(6.0, 100.0, rest=3.2, seed=5, mag_every=2),
+                        tmp_path / 'session_bag')
+    port = free_port()
+    errors: list[str] = []
+    proc = spawn('handtrack_ros.tools.view',
+                 [str(bag), '--port', str(port), '--paused', '--once'], None,
+                 tmp_path / 'view.log')
+    try:
+        url = f'http://127.0.0.1:{port}'
+        assert wait_for(lambda: proc.poll() is None and _up(url), 60.0), \
+            (tmp_path / 'view.log').read_text()
+        page = browser.new_page(viewport={'width': 1000, 'height': 700})
+        page.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
+        page.on('pageerror', lambda e: errors.append(str(e)))
+        page.goto(url + '/?fixedDpr=1')
+        assert wait_for(lambda: 'Reference (green): truth' in _body(page), 30.0), \
+            _body(page)
+        assert 'paused' in _body(page)
+        _close_notice(page)
+        panel_x = int(page.get_by_text('Reference (green)').first.bounding_box()['x']) - 16
+        crop = (700, panel_x)
+        still = stable_shot(page, tmp_path / 'replay_start.png', crop)
+        # the start is the neutral rest before the initial pose: not aligned, grey
+        assert 'not aligned yet' in _body(page)
+        assert green(still).sum() > 100, 'no reference fingertips drawn'
+        page.get_by_role('button', name='Play').click()
+        assert wait_for(lambda: 'playing at 1x' in _body(page), 10.0), _body(page)
+        assert wait_for(lambda: 'aligned (initial pose found)' in _body(page), 20.0)
+        # --once: the replay stops (paused) at the last sample
+        assert wait_for(lambda: 'paused' in _body(page), 20.0), _body(page)
+        assert 'aligned (initial pose found)' in _body(page)
+        moved = stable_shot(page, tmp_path / 'replay.png', crop)
+        assert blue(moved).sum() > 1500, 'the aligned hand is not drawn in colour'
+        assert changed(still, moved).sum() > 1000
+        page.close()
+    finally:
+        kill(proc)
+    assert errors == [], errors

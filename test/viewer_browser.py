@@ -88,6 +88,12 @@ def red(img: np.ndarray) -> np.ndarray:
     return (r > g + 80) & (r > b + 80)
 
 
+def green(img: np.ndarray) -> np.ndarray:
+    """Pixels of the reference fingertips (green, translucent)."""
+    r, g, b = _i(img)
+    return (g > r + 40) & (g > b + 20)
+
+
 def grey(img: np.ndarray) -> np.ndarray:
     """Pixels of invalid parts (grey, shaded; not the near-white background)."""
     r, g, b = _i(img)

@@ -35,6 +35,7 @@ STRIPS = ('forearm', 'hand') + FINGERS
 # anything not valid grey, reference fingertips green
 COLOURS = {'finger': (40, 120, 230), 'palm': (222, 184, 160), 'tip': (230, 40, 30),
            'invalid': (150, 150, 150), 'reference': (20, 190, 60)}
+REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
 PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
 _DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
 _TABLE = JointConstraintTable()
@@ -146,10 +147,15 @@ class HandScene:
                 receive_shadow=False)
             self._colour[link] = COLOURS['invalid']
         self.reference = [server.scene.add_icosphere(
-            f'{root}/reference/{f.lower()}', radius=0.006, color=COLOURS['reference'],
-            visible=False) for f in FINGERS]
+            f'{root}/reference/{f.lower()}', radius=REFERENCE_RADIUS,
+            color=COLOURS['reference'], opacity=0.6, visible=False) for f in FINGERS]
         self._drawn: np.ndarray | None = None
         self._live = np.zeros(len(PARTS), bool)
+
+    def forget(self) -> None:
+        """Drop the held pose (a replay jumped back in time: the last valid pose seen is
+        then not the last one before the new play position)."""
+        self.hold = PoseHold()
 
     @staticmethod
     def colour(link: str, live: bool) -> tuple:
@@ -201,7 +207,11 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
                        for i, f in enumerate(FINGERS))
     rate = '?' if frame.rate_hz is None else f'{frame.rate_hz:.0f} Hz'
     strips = ' '.join(f'{s} {frame.strips.get(s, "unknown")}' for s in STRIPS)
-    lines = [f'**Newest sample:** {_fmt_age(frame.age)} old',
+    if frame.age is None and frame.stamp is not None:     # replay: no wall-clock age
+        head = f'**Sample:** t = {frame.stamp:.2f} s'
+    else:
+        head = f'**Newest sample:** {_fmt_age(frame.age)} old'
+    lines = [head,
              f'**Method:** {frame.method or "?"}',
              f'**Alignment:** {frame.alignment}',
              f'**Fingers:** {fingers}',
@@ -226,8 +236,9 @@ class ViewerPage:
                  on_align: Callable[[], str] | None = None) -> None:
         import viser
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
-        self.server.gui.configure_theme(control_layout='fixed', control_width='medium',
-                                        show_logo=False, show_share_button=False)
+        self.server.gui.configure_theme(control_width='medium', show_logo=False,
+                                        show_share_button=False)
+        self.server.gui.main_panel.dock_right()      # the panel beside the view, not over it
         self._frame_camera(model)
         self.scene = HandScene(self.server, model)
         self._lock = threading.Lock()

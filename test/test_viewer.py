@@ -1,0 +1,149 @@
+"""The view without a browser: what it draws (pose hold, link poses), what it reads from
+/diagnostics, and the bag player's playback, method switch and reference."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from handtrack_ros.core.model import DOF_NAMES, FINGERS, SEG_INDEX, subject_from_dict
+from handtrack_ros.core.pipeline import run_batch
+from handtrack_ros.tools.synthetic import synthetic_session
+from handtrack_ros.tools.view import main, SessionPlayer, strip_states
+from handtrack_ros.view.scene import LinkPoses, PoseHold, status_markdown, ViewFrame
+from handtrack_ros.view.status import ChainStatus
+from viewer_browser import free_port
+
+F2 = np.array([n.startswith('f2_') for n in DOF_NAMES])
+
+
+def test_pose_hold_freezes_invalid_fingers():
+    hold = PoseHold()
+    a = np.linspace(0.1, 0.5, len(DOF_NAMES))
+    live = hold.update(a, np.ones(5, bool))
+    assert live.all() and np.array_equal(hold.angles, a)
+    b = a + 0.2                                    # every angle moves, F2 flagged invalid
+    live = hold.update(b, np.array([1, 0, 1, 1, 1], bool))
+    assert list(live) == [True, True, False, True, True, True]
+    np.testing.assert_array_equal(hold.angles[F2], a[F2])       # F2 frozen
+    np.testing.assert_array_equal(hold.angles[~F2], b[~F2])     # the rest follows
+    c = b.copy()
+    c[0] = np.nan                                  # wrist unknown: palm frozen
+    live = hold.update(c, np.ones(5, bool))
+    assert not live[0] and live[1:].all()
+    assert hold.angles[0] == b[0] and hold.angles[1] == c[1]
+    fresh = PoseHold()                             # never valid: neutral, not live
+    live = fresh.update(b, np.zeros(5, bool))
+    assert not live[1:].any() and not fresh.angles[2:].any()
+    assert not fresh.update(None, np.ones(5, bool)).any()
+
+
+@pytest.fixture(scope='module')
+def session():
+    return synthetic_session(7.0, 100.0, rest=3.5, seed=3, mag_every=2)
+
+
+@pytest.fixture(scope='module')
+def results(session):
+    return run_batch(session.imu, subject_from_dict(session.subject),
+                     methods=('B', 'M1', 'M2'))
+
+
+def test_drawn_fingertips_are_the_published_ones(session, results):
+    """The page's fingertip links, placed from joint_states alone, lie where the solver's
+    fingertips topic puts them (the URDF visuals and the FES interface agree)."""
+    poses = LinkPoses(subject_from_dict(session.subject))
+    r = results['M2']
+    frames = np.nonzero(r.valid.all(axis=1))[0]
+    assert len(frames) > 100
+    worst = 0.0
+    for k in frames[::37]:
+        links = poses(r.joint_angles[k])
+        tips = np.array([links[f.lower() + '_tip'][1] for f in FINGERS])
+        worst = max(worst, float(np.abs(tips - r.fingertips[k]).max()))
+    assert worst < 1e-6, worst
+
+
+def test_chain_status_from_diagnostics():
+    st = ChainStatus()
+    assert st.alignment_text().startswith('unknown')
+    st.update('segment_fusion: strips', {'missing_strips_now': 'F3 F5'}, now=0.0)
+    assert st.strips['F3'] == 'absent' and st.strips['F1'] == 'present'
+    st.update('imu_driver: sensor strips', {'F3': 'partial', 'F5': 'absent'}, now=1.0)
+    assert st.strips['F3'] == 'partial' and st.strips['hand'] == 'unknown'
+    # the driver's strips win over segment_fusion's while the driver reports
+    st.update('segment_fusion: strips', {'missing_strips_now': 'none'}, now=1.5)
+    assert st.strips['F3'] == 'partial'
+    st.update('segment_fusion: strips', {'missing_strips_now': 'none'}, now=9.0)
+    assert st.strips['F3'] == 'present'                # the driver went quiet
+    st.update('hand_solver: tracking', {'solver_rate_hz': '99.000', 'method': 'M3',
+                                        'aligned': 'false'}, now=9.0)
+    st.update('imu_driver: serial link', {'frame_rate_hz': '100.20'}, now=9.1)
+    st.update('hand_solver: tracking', {'solver_rate_hz': '50.000'}, now=9.2)
+    assert st.rate_hz == pytest.approx(100.2) and st.method == 'M3'
+    st.update('segment_fusion: state', {'state': 'aligning'}, now=9.3)
+    assert st.alignment_text() == ('aligning: hold the hand still in the neutral pose, '
+                                   'not aligned')
+    st2 = ChainStatus()
+    st2.update('hand_composed: pipeline', {'frame_rate_hz': '1000.0', 'method': 'M1',
+                                           'state': 'tracking', 'aligned': 'true',
+                                           'missing_strips_now': 'F1'}, now=0.0)
+    assert (st2.rate_hz, st2.method, st2.strips['F1'], st2.strips['F2']) == \
+        (1000.0, 'M1', 'absent', 'present')
+    assert st2.alignment_text() == 'tracking, aligned'
+
+
+def test_status_text_names_invalid_fingers():
+    live = np.array([True, True, False, True, True, True])
+    text = status_markdown(ViewFrame(age=0.0123, method='M1', rate_hz=99.6,
+                                     strips={'F2': 'absent'}), live)
+    assert 'F2 **invalid**' in text and 'F1 ok' in text and '12 ms old' in text
+    assert 'F2 absent' in text and '100 Hz' in text and 'M1' in text
+
+
+def test_strip_states():
+    p = np.ones(17, bool)
+    p[SEG_INDEX['F2m']] = False
+    p[[SEG_INDEX[s] for s in ('F4p', 'F4m', 'F4d')]] = False
+    p[SEG_INDEX['forearm']] = False
+    assert strip_states(p) == {'forearm': 'absent', 'hand': 'present', 'F1': 'present',
+                               'F2': 'partial', 'F3': 'present', 'F4': 'absent',
+                               'F5': 'present'}
+
+
+def test_session_player(session, results):
+    model = subject_from_dict(session.subject)
+    player = SessionPlayer(session, model, methods=('B', 'M1', 'M2'), port=free_port(),
+                           playing=False, loop=False)
+    try:
+        t = player.t
+        f = player.frame()
+        assert f.method == 'M2' and f.reference_label == 'truth'
+        np.testing.assert_array_equal(f.angles, results['M2'].joint_angles[0])
+        np.testing.assert_array_equal(f.reference, session.truth.fingertips[0])
+        player.advance(1.0)                               # paused: no move
+        assert player.index() == 0
+        player._toggle(None)
+        player.speed = 2.0
+        player.advance(1.0)                               # 1 s of wall time at 2x
+        k = player.index()
+        assert t[k] <= t[0] + 2.0 < t[k] + 1.5 / player.rate
+        assert player._set_method('B') == 'method B'
+        f = player.frame()
+        np.testing.assert_array_equal(f.angles, results['B'].joint_angles[k])
+        np.testing.assert_array_equal(f.valid, results['B'].valid[k])
+        assert 'not computed' in player._set_method('M3') and player.method == 'B'
+        player.advance(100.0)                             # past the end, no loop: stops
+        assert player.index() == len(t) - 1 and not player.playing
+        player.tick(0.0)                                  # one page refresh
+        assert player.frames_drawn == 1
+        assert player.slider.value == pytest.approx(t[-1])
+    finally:
+        player.close()
+
+
+def test_view_command_errors(tmp_path, capsys):
+    assert main([str(tmp_path / 'nothing')]) == 2
+    (tmp_path / 'junk').write_bytes(b'12345678')
+    assert main([str(tmp_path / 'junk'), '--port', str(free_port())]) == 1
+    err = capsys.readouterr().err
+    assert 'handtrack-view:' in err and 'Traceback' not in err

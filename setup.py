@@ -6,6 +6,9 @@ from setuptools import find_packages, setup
 package_name = 'handtrack_ros'
 
 ROS = ['ros-jazzy-rclpy[fastrtps]==7.1.6', 'ros-jazzy-common-interfaces==5.3.6']
+# the clinician's view (hand_viewer, handtrack-view): viser serves its own web client
+# (offline); the view relies on its client's URL options and panel layout: one version
+VIEW = ['viser==1.1.1', 'yourdfpy>=0.0.60']
 
 setup(
     name=package_name,
@@ -31,8 +34,10 @@ setup(
     extras_require={
         'ros': ROS,
         'plots': ['matplotlib>=3.7'],
+        'view': VIEW,
+        # playwright drives Debian's chromium (/usr/bin/chromium) in the browser tests
         'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0',
-                 'yourdfpy>=0.0.60'],
+                 'pillow>=9', 'playwright>=1.49'] + VIEW,
     },
     zip_safe=True,
     maintainer='handtrack_ros developers',
@@ -49,6 +54,7 @@ setup(
             'virtual_device = handtrack_ros.nodes.virtual_device:main',
             'bag_play = handtrack_ros.nodes.bag_play:main',
             'bag_record = handtrack_ros.nodes.bag_record:main',
+            'hand_viewer = handtrack_ros.nodes.viewer:main',
             # tools
             'handtrack-demo = handtrack_ros.tools.demo:main',
             'handtrack-evaluate = handtrack_ros.tools.evaluate:main',
@@ -58,6 +64,8 @@ setup(
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
             'handtrack-urdf = handtrack_ros.tools.urdf:main',
+            'handtrack-view = handtrack_ros.tools.view:main',
+            'handtrack-bench-view = handtrack_ros.tools.bench_view:main',
         ],
     },
 )

@@ -12,6 +12,11 @@ prints the fingertip errors against the simulated truth:
 * B, M1 and M2 from the offline batch pipeline (``core.pipeline.run_batch``) on the raw IMU
   topics as recorded from the live driver (so quantised through the frame format exactly
   as the live chain saw them), which also shows how close live and offline agree.
+
+``--view`` adds the clinician's view: ``hand_viewer`` runs with the chain (open
+http://localhost:8080, ``--view-port``) and shows the hand live; after the table the same
+page replays the session with the simulated truth beside the estimate until Ctrl-C
+(:mod:`handtrack_ros.tools.view`). Without it the demo is not interactive.
 """
 from __future__ import annotations
 
@@ -70,6 +75,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_DEMO_DOMAIN',
                                                                      '39')))
     ap.add_argument('--workdir', default=None, help='keep logs here')
+    ap.add_argument('--view', action='store_true',
+                    help='show the hand in a web page (live, then the replay until Ctrl-C)')
+    ap.add_argument('--view-port', type=int, default=8080, help='port of that page')
     opt = ap.parse_args(argv)
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='handtrack_demo_'))
     work.mkdir(parents=True, exist_ok=True)
@@ -99,6 +107,11 @@ def main(argv: list[str] | None = None) -> int:
                               'subject_file': str(subject_file)})
             chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
                              {'method': opt.method, 'subject_file': str(subject_file)})
+            if opt.view:
+                chain.start_node('hand_viewer', 'handtrack_ros.nodes.viewer',
+                                 {'port': opt.view_port, 'subject_file': str(subject_file)})
+                print(f'handtrack-demo: live view at http://localhost:{opt.view_port} '
+                      '(hand_viewer)', flush=True)
             ok = rec.wait_graph({'forearm/imu/data_raw': (1, 2), 'f5d/imu/mag': (1, 2),
                                  'segment_orientations': (1, 1), 'fingertips': (1, 1)}, 40.0)
             if not ok:
@@ -154,7 +167,23 @@ def main(argv: list[str] | None = None) -> int:
             print(f'\nlive {opt.method} vs offline {opt.method}: max difference {d.max():.4f} mm '
                   f'over {int(both.sum())} fingertip samples')
     print(f'handtrack-demo: done in {time.monotonic() - t_start:.0f} s')
+    if opt.view:
+        _replay(session, model, opt.view_port)
     return 0
+
+
+def _replay(session, model, port: int) -> None:
+    """The demo session in the view, with its truth, until Ctrl-C."""
+    from .view import SessionPlayer
+    player = SessionPlayer(session, model, port=port, title='handtrack_ros demo session')
+    print(f'handtrack-demo: the session replayed with its truth at '
+          f'http://localhost:{player.port} (Ctrl-C to stop)', flush=True)
+    try:
+        player.run()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        player.close()
 
 
 if __name__ == '__main__':

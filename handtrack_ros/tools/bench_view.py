@@ -1,0 +1,231 @@
+"""handtrack-bench-view: what the clinician's view costs, and whether it slows the chain.
+
+For each mode and rate (default: the separate chain at 100 Hz and hand_composed at 1 kHz)
+the live chain of :mod:`handtrack_ros.tools.bench_live` runs ``--repeat`` times without
+and with ``hand_viewer`` (its own process, in the chain's namespace, ``frame_rate`` 30 Hz)
+with a page open in Debian's chromium (headless, driven by playwright; ``--no-browser``:
+no page open). Reported per run: the chain's fingertip latency p50 / p99 (serial frame
+written -> fingertips received, bench_live's measurement), and for runs with the viewer
+its view update rate (frames drawn per second) and CPU in % of one core, both over the
+part of the run where fingertips arrive (from the viewer's own ``hand_viewer: view``
+diagnostics and /proc/<pid>/stat). A summary gives min / median / max over the repeats.
+Not a test: it prints a table.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+from .bench_live import run_one
+from .live_chain import proc_cpu_seconds
+
+__all__ = ['main']
+
+NS = '/hand'
+
+
+class ViewProbe:
+    """hand_viewer as its own process plus a /diagnostics listener that records, at each of
+    the viewer's reports, (time, frames drawn, messages received, viewer CPU seconds)."""
+
+    def __init__(self, domain: int, port: int, log: Path, frame_rate: float) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+        root = str(Path(__file__).resolve().parents[2])
+        env['PYTHONPATH'] = root + os.pathsep + env.get('PYTHONPATH', '')
+        self.fh = open(log, 'wb')
+        self.proc = subprocess.Popen(
+            [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
+             f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
+             '-p', 'diagnostics_period:=0.5'],
+            env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
+        self.url = f'http://127.0.0.1:{port}'
+        self.samples: list[tuple[float, int, int, float]] = []
+        self.ctx = rclpy.context.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node('bench_view_probe', context=self.ctx)
+        self.node.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 20)
+        self.ex = rclpy.executors.SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while self.ctx.ok():
+            try:
+                self.ex.spin_once(timeout_sec=0.1)
+            except Exception:          # shut down under our feet by close()
+                if self.ctx.ok():
+                    raise
+
+    def _on_diag(self, msg) -> None:
+        for st in msg.status:
+            if st.name == 'hand_viewer: view':
+                v = {kv.key: kv.value for kv in st.values}
+                try:
+                    cpu = proc_cpu_seconds(self.proc.pid)
+                except OSError:
+                    return
+                self.samples.append((time.monotonic(), int(v['frames_drawn']),
+                                     int(v['messages_total']), cpu))
+
+    def wait_up(self, timeout: float = 60.0) -> bool:
+        import urllib.request
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and self.proc.poll() is None:
+            try:
+                with urllib.request.urlopen(self.url, timeout=1.0) as r:
+                    if r.status == 200:
+                        return True
+            except OSError:
+                time.sleep(0.3)
+        return False
+
+    def active(self) -> dict | None:
+        """Rate and CPU over the reports between which fingertips kept arriving."""
+        s = np.array(self.samples, dtype=float)
+        if len(s) < 3:
+            return None
+        grew = np.nonzero(np.diff(s[:, 2]) > 0)[0]
+        if len(grew) < 2:
+            return None
+        a, b = grew[0] + 1, grew[-1]          # reports inside the busy window
+        if b <= a:
+            return None
+        dt = s[b, 0] - s[a, 0]
+        return {'view_hz': (s[b, 1] - s[a, 1]) / dt, 'cpu': 100.0 * (s[b, 3] - s[a, 3]) / dt,
+                'msg_hz': (s[b, 2] - s[a, 2]) / dt, 'window': dt}
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, 2)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, 9)
+        self.fh.close()
+        self.ctx.try_shutdown()
+        self.thread.join(5.0)
+
+
+class Browser:
+    """A headless Debian chromium with the page open (playwright)."""
+
+    def __init__(self, url: str) -> None:
+        from playwright.sync_api import sync_playwright
+        self._pw = sync_playwright().start()
+        self.browser = self._pw.chromium.launch(executable_path='/usr/bin/chromium',
+                                                args=['--no-sandbox'])
+        self.page = self.browser.new_page(viewport={'width': 1000, 'height': 700})
+        self.page.goto(url + '/?fixedDpr=1')
+
+    def close(self) -> None:
+        self.browser.close()
+        self._pw.stop()
+
+
+def _free_port() -> int:
+    import socket
+    with socket.socket() as s:
+        s.bind(('127.0.0.1', 0))
+        return int(s.getsockname()[1])
+
+
+def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
+        browser: bool, frame_rate: float) -> dict:
+    probe = page = None
+    try:
+        if viewer:
+            probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
+                              frame_rate)
+            if not probe.wait_up():
+                return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
+            if browser:
+                page = Browser(probe.url)
+        row = run_one(mode, rate, duration, domain, work)
+        if probe is not None:
+            row['view'] = probe.active()
+        return row
+    finally:
+        if page is not None:
+            page.close()
+        if probe is not None:
+            probe.close()
+
+
+def _fmt(r: dict, viewer: bool) -> str:
+    head = f"{r['mode']:9s} {r['rate']:6.0f} {'with' if viewer else 'without':8s}"
+    if 'error' in r:
+        return f'{head} {r["error"]}'
+    out = (f"{head} {r['delivered']:6d}/{r['sent']:<6d} {r['p50']:7.2f} {r['p99']:7.2f}")
+    v = r.get('view')
+    if viewer:
+        out += ('   (no view figures)' if v is None else
+                f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  ({v['msg_hz']:.0f} msg/s "
+                f"in, {v['window']:.0f} s)")
+    return out
+
+
+def _mmm(xs: list[float]) -> str:
+    if not xs:
+        return '-'
+    return f'{min(xs):.2f} / {float(np.median(xs)):.2f} / {max(xs):.2f}'
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog='handtrack-bench-view', description=__doc__.split('\n')[0])
+    ap.add_argument('--cases', nargs='+', default=['separate:100', 'composed:1000'],
+                    help='MODE:RATE pairs (default separate:100 composed:1000)')
+    ap.add_argument('--repeat', type=int, default=3)
+    ap.add_argument('--duration', type=float, default=10.0, help='s of session per run')
+    ap.add_argument('--frame-rate', type=float, default=30.0, help="the viewer's frame rate")
+    ap.add_argument('--no-browser', action='store_true', help='no page open in chromium')
+    ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
+                                                                     '37')))
+    ap.add_argument('--workdir', default=None)
+    opt = ap.parse_args(argv)
+    work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_view_'))
+    work.mkdir(parents=True, exist_ok=True)
+    browser = not opt.no_browser
+    print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, viewer '
+          f'at {opt.frame_rate:g} Hz, page {"open in chromium" if browser else "not open"}, '
+          f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}')
+    print(f"{'mode':9s} {'rate':>6s} {'viewer':8s} {'frames':>13s} {'p50 ms':>7s} "
+          f"{'p99 ms':>7s}   view rate, viewer CPU (% of one core)")
+    summary: dict[tuple, dict[str, list[float]]] = {}
+    for case in opt.cases:
+        mode, rate = case.split(':')
+        rate_f = float(rate)
+        for _ in range(opt.repeat):
+            for viewer in (False, True):      # interleaved: drifting load hits both alike
+                r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
+                        opt.frame_rate)
+                print(_fmt(r, viewer), flush=True)
+                if 'error' in r:
+                    continue
+                s = summary.setdefault((mode, rate_f, viewer), {'p99': [], 'hz': [],
+                                                                'cpu': []})
+                s['p99'].append(r['p99'])
+                if r.get('view'):
+                    s['hz'].append(r['view']['view_hz'])
+                    s['cpu'].append(r['view']['cpu'])
+    print('\nmin / median / max over the repeats')
+    print(f"{'mode':9s} {'rate':>6s} {'viewer':8s} {'p99 ms':>22s} {'view Hz':>22s} "
+          f"{'viewer CPU %':>22s}")
+    for (mode, rate_f, viewer), s in summary.items():
+        print(f"{mode:9s} {rate_f:6.0f} {'with' if viewer else 'without':8s} "
+              f"{_mmm(s['p99']):>22s} {_mmm(s['hz']):>22s} {_mmm(s['cpu']):>22s}")
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from handtrack_ros.core.model import DOF_NAMES, FINGERS, SEG_INDEX, subject_from_dict
+from handtrack_ros.core.model import DOF_NAMES, FINGERS, load_subject, SEG_INDEX, \
+    subject_from_dict
 from handtrack_ros.core.pipeline import run_batch
 from handtrack_ros.tools.synthetic import synthetic_session
 from handtrack_ros.tools.view import main, SessionPlayer, strip_states
@@ -147,3 +148,28 @@ def test_view_command_errors(tmp_path, capsys):
     assert main([str(tmp_path / 'junk'), '--port', str(free_port())]) == 1
     err = capsys.readouterr().err
     assert 'handtrack-view:' in err and 'Traceback' not in err
+
+
+def test_page_moves_only_live_fingers_beyond_the_deadband():
+    from handtrack_ros.view.scene import ANGLE_DEADBAND, COLOURS, ViewerPage
+    page = ViewerPage(load_subject(), ('M2',), port=free_port())
+    try:
+        sc = page.scene
+        a = np.zeros(len(DOF_NAMES))
+        page.show(ViewFrame(angles=a, valid=np.ones(5, bool), method='M2'))
+        tip = np.array(sc.handles['f2_tip'].position)
+        assert tuple(sc.handles['f2d'].color) == COLOURS['finger']
+        b = a + 0.5 * ANGLE_DEADBAND                 # below the deadband: not re-sent
+        page.show(ViewFrame(angles=b, valid=np.ones(5, bool)))
+        np.testing.assert_array_equal(sc.handles['f2_tip'].position, tip)
+        c = a.copy()
+        c[F2] = 0.8                                  # F2 flexes, but is flagged invalid
+        page.show(ViewFrame(angles=c, valid=np.array([1, 0, 1, 1, 1], bool)))
+        np.testing.assert_array_equal(sc.handles['f2_tip'].position, tip)
+        assert tuple(sc.handles['f2d'].color) == COLOURS['invalid']
+        assert tuple(sc.handles['f3d'].color) == COLOURS['finger']
+        page.show(ViewFrame(angles=c, valid=np.ones(5, bool)))      # valid again: moves
+        assert np.linalg.norm(np.array(sc.handles['f2_tip'].position) - tip) > 0.01
+        assert tuple(sc.handles['f2d'].color) == COLOURS['finger']
+    finally:
+        page.stop()

@@ -17,7 +17,6 @@ Screenshots are kept in the test's tmp dir.
 from __future__ import annotations
 
 import threading
-import time
 
 import numpy as np
 import pytest

@@ -214,6 +214,9 @@ class HandViewerNode(Node):
         frame.angles = self._angles
         if self._angles is None:
             frame.valid = np.zeros(len(FINGERS), bool)
+            if self._tips is not None:
+                frame.note = ('**No joint_states**: the hand cannot be drawn (hand_composed '
+                              'with publish_joint_states false?)')
         method = st.method
         if self._method_set is not None and time.monotonic() < self._method_until:
             method = self._method_set
@@ -222,7 +225,7 @@ class HandViewerNode(Node):
         frame.strips = dict(st.strips)
         frame.rate_hz = st.rate_hz
         if st.received and time.monotonic() - st.received > 5.0:
-            frame.note = (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
+            frame.note += (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
                           '(strips, rate and alignment may be out of date)')
         return frame
 

@@ -1,15 +1,17 @@
 """handtrack-bench-view: what the clinician's view costs, and whether it slows the chain.
 
 For each mode and rate (default: the separate chain at 100 Hz and hand_composed at 1 kHz)
-the live chain of :mod:`handtrack_ros.tools.bench_live` runs ``--repeat`` times without
-and with ``hand_viewer`` (its own process, in the chain's namespace, ``frame_rate`` 30 Hz)
-with a page open in Debian's chromium (headless, driven by playwright; ``--no-browser``:
-no page open). Reported per run: the chain's fingertip latency p50 / p99 (serial frame
-written -> fingertips received, bench_live's measurement), and for runs with the viewer
-its view update rate (frames drawn per second) and CPU in % of one core, both over the
-part of the run where fingertips arrive (from the viewer's own ``hand_viewer: view``
+the live chain of :mod:`handtrack_ros.tools.bench_live` runs ``--repeat`` times in each of
+three variants, interleaved: ``none`` (no viewer), ``viewer`` (``hand_viewer`` in its own
+process in the chain's namespace at ``frame_rate`` 30 Hz, no page open) and ``page`` (the
+same with its page open in Debian's chromium, headless, driven by playwright). Reported
+per run: the chain's fingertip latency p50 / p99 (serial frame written -> fingertips
+received, bench_live's measurement), and with the viewer its view update rate (frames
+drawn per second) and the CPU of the viewer process and of chromium in % of one core, over
+the part of the run where fingertips arrive (the viewer's own ``hand_viewer: view``
 diagnostics and /proc/<pid>/stat). A summary gives min / median / max over the repeats.
-Not a test: it prints a table.
+Headless chromium renders WebGL in software (SwiftShader): its CPU here is what a clinic
+PC with a GPU spends on its GPU. Not a test: it prints a table.
 """
 from __future__ import annotations
 
@@ -34,7 +36,8 @@ NS = '/hand'
 
 class ViewProbe:
     """hand_viewer as its own process plus a /diagnostics listener that records, at each of
-    the viewer's reports, (time, frames drawn, messages received, viewer CPU seconds)."""
+    the viewer's reports, (time, frames drawn, messages received, viewer CPU seconds,
+    chromium CPU seconds)."""
 
     def __init__(self, domain: int, port: int, log: Path, frame_rate: float) -> None:
         import rclpy
@@ -49,7 +52,7 @@ class ViewProbe:
              '-p', 'diagnostics_period:=0.5'],
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
-        self.samples: list[tuple[float, int, int, float]] = []
+        self.samples: list[tuple[float, int, int, float, float]] = []
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('bench_view_probe', context=self.ctx)
@@ -76,7 +79,8 @@ class ViewProbe:
                 except OSError:
                     return
                 self.samples.append((time.monotonic(), int(v['frames_drawn']),
-                                     int(v['messages_total']), cpu))
+                                     int(v['messages_total']), cpu,
+                                     browser_cpu_seconds({self.proc.pid})))
 
     def wait_up(self, timeout: float = 60.0) -> bool:
         import urllib.request
@@ -103,6 +107,7 @@ class ViewProbe:
             return None
         dt = s[b, 0] - s[a, 0]
         return {'view_hz': (s[b, 1] - s[a, 1]) / dt, 'cpu': 100.0 * (s[b, 3] - s[a, 3]) / dt,
+                'browser_cpu': 100.0 * (s[b, 4] - s[a, 4]) / dt,
                 'msg_hz': (s[b, 2] - s[a, 2]) / dt, 'window': dt}
 
     def close(self) -> None:
@@ -115,6 +120,43 @@ class ViewProbe:
         self.fh.close()
         self.ctx.try_shutdown()
         self.thread.join(5.0)
+
+
+def _descendants(root: int) -> list[int]:
+    """Pids of every process below ``root`` (from /proc/<pid>/stat)."""
+    children: dict[int, list[int]] = {}
+    for d in os.listdir('/proc'):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f'/proc/{d}/stat', encoding='ascii', errors='replace') as fh:
+                ppid = int(fh.read().rsplit(')', 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        children.setdefault(ppid, []).append(int(d))
+    out, todo = [], [root]
+    while todo:
+        for c in children.get(todo.pop(), []):
+            out.append(c)
+            todo.append(c)
+    return out
+
+
+def browser_cpu_seconds(exclude: set[int]) -> float:
+    """CPU seconds of this process's chromium descendants (the page's renderer, GPU
+    process in software, ...)."""
+    total = 0.0
+    for pid in _descendants(os.getpid()):
+        if pid in exclude:
+            continue
+        try:
+            with open(f'/proc/{pid}/comm', encoding='ascii', errors='replace') as fh:
+                if 'chrom' not in fh.read():
+                    continue
+            total += proc_cpu_seconds(pid)
+        except OSError:
+            continue
+    return total
 
 
 class Browser:
@@ -140,6 +182,11 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+VARIANTS = {'none': (False, False), 'viewer': (True, False), 'page': (True, True)}
+VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
+                'page': 'viewer + page in chromium'}
+
+
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
         browser: bool, frame_rate: float) -> dict:
     probe = page = None
@@ -162,16 +209,16 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
             probe.close()
 
 
-def _fmt(r: dict, viewer: bool) -> str:
-    head = f"{r['mode']:9s} {r['rate']:6.0f} {'with' if viewer else 'without':8s}"
+def _fmt(r: dict, variant: str) -> str:
+    head = f"{r['mode']:9s} {r['rate']:6.0f} {variant:7s}"
     if 'error' in r:
         return f'{head} {r["error"]}'
     out = (f"{head} {r['delivered']:6d}/{r['sent']:<6d} {r['p50']:7.2f} {r['p99']:7.2f}")
     v = r.get('view')
-    if viewer:
+    if variant != 'none':
         out += ('   (no view figures)' if v is None else
-                f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  ({v['msg_hz']:.0f} msg/s "
-                f"in, {v['window']:.0f} s)")
+                f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  {v['browser_cpu']:6.1f} %"
+                f"  ({v['msg_hz']:.0f} msg/s in, {v['window']:.0f} s)")
     return out
 
 
@@ -188,42 +235,46 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--repeat', type=int, default=3)
     ap.add_argument('--duration', type=float, default=10.0, help='s of session per run')
     ap.add_argument('--frame-rate', type=float, default=30.0, help="the viewer's frame rate")
-    ap.add_argument('--no-browser', action='store_true', help='no page open in chromium')
+    ap.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS),
+                    help='none: no viewer; viewer: hand_viewer, no page open; page: hand_viewer '
+                    'and its page open in chromium (default: all three)')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
                                                                      '37')))
     ap.add_argument('--workdir', default=None)
     opt = ap.parse_args(argv)
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_view_'))
     work.mkdir(parents=True, exist_ok=True)
-    browser = not opt.no_browser
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, viewer '
-          f'at {opt.frame_rate:g} Hz, page {"open in chromium" if browser else "not open"}, '
-          f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}')
-    print(f"{'mode':9s} {'rate':>6s} {'viewer':8s} {'frames':>13s} {'p50 ms':>7s} "
-          f"{'p99 ms':>7s}   view rate, viewer CPU (% of one core)")
+          f'at {opt.frame_rate:g} Hz, {os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, '
+          f'logs in {work}; variants: ' + '; '.join(f'{v}: {VARIANT_TEXT[v]}'
+                                                    for v in opt.variants))
+    print(f"{'mode':9s} {'rate':>6s} {'variant':7s} {'frames':>13s} {'p50 ms':>7s} "
+          f"{'p99 ms':>7s}   view rate, viewer CPU, chromium CPU (% of one core)")
     summary: dict[tuple, dict[str, list[float]]] = {}
     for case in opt.cases:
         mode, rate = case.split(':')
         rate_f = float(rate)
         for _ in range(opt.repeat):
-            for viewer in (False, True):      # interleaved: drifting load hits both alike
+            for variant in opt.variants:      # interleaved: drifting load hits all alike
+                viewer, browser = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
                         opt.frame_rate)
-                print(_fmt(r, viewer), flush=True)
+                print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue
-                s = summary.setdefault((mode, rate_f, viewer), {'p99': [], 'hz': [],
-                                                                'cpu': []})
+                s = summary.setdefault((mode, rate_f, variant),
+                                       {'p99': [], 'hz': [], 'cpu': [], 'bcpu': []})
                 s['p99'].append(r['p99'])
                 if r.get('view'):
                     s['hz'].append(r['view']['view_hz'])
                     s['cpu'].append(r['view']['cpu'])
+                    s['bcpu'].append(r['view']['browser_cpu'])
     print('\nmin / median / max over the repeats')
-    print(f"{'mode':9s} {'rate':>6s} {'viewer':8s} {'p99 ms':>22s} {'view Hz':>22s} "
-          f"{'viewer CPU %':>22s}")
-    for (mode, rate_f, viewer), s in summary.items():
-        print(f"{mode:9s} {rate_f:6.0f} {'with' if viewer else 'without':8s} "
-              f"{_mmm(s['p99']):>22s} {_mmm(s['hz']):>22s} {_mmm(s['cpu']):>22s}")
+    print(f"{'mode':9s} {'rate':>6s} {'variant':7s} {'p99 ms':>22s} {'view Hz':>20s} "
+          f"{'viewer CPU %':>20s} {'chromium CPU %':>22s}")
+    for (mode, rate_f, variant), s in summary.items():
+        print(f"{mode:9s} {rate_f:6.0f} {variant:7s} {_mmm(s['p99']):>22s} "
+              f"{_mmm(s['hz']):>20s} {_mmm(s['cpu']):>20s} {_mmm(s['bcpu']):>22s}")
     return 0
 
 

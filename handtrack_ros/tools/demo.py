@@ -174,7 +174,10 @@ def main(argv: list[str] | None = None) -> int:
 
 def _replay(session, model, port: int) -> None:
     """The demo session in the view, with its truth, until Ctrl-C."""
+    import signal
     from .view import SessionPlayer
+    # rclpy (the recorder of the run) took SIGINT over: Ctrl-C must end the replay again
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     player = SessionPlayer(session, model, port=port, title='handtrack_ros demo session')
     print(f'handtrack-demo: the session replayed with its truth at '
           f'http://localhost:{player.port} (Ctrl-C to stop)', flush=True)

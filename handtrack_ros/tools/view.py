@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 from pathlib import Path
+import signal
 import sys
 import threading
 import time
@@ -287,6 +288,7 @@ def main(argv: list[str] | None = None) -> int:
           f'reference: {player.reference.label if player.reference else "none"}; '
           f'open http://{"localhost" if opt.host == "127.0.0.1" else opt.host}:{player.port}'
           ' (Ctrl-C to stop)', flush=True)
+    signal.signal(signal.SIGTERM, lambda *_: player.stop())
     try:
         player.run(opt.duration)
     except KeyboardInterrupt:

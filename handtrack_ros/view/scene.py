@@ -23,7 +23,7 @@ import numpy as np
 
 from ..core.constraints import JointConstraintTable, quat_from_euler_zxy
 from ..core.kinematics import FINGER_LEVELS, JOINT_CHILD, Kinematics
-from ..core.model import DOF_NAMES, FINGER_SEGMENTS, FINGERS, HandModel, JOINTS, SEGMENTS
+from ..core.model import DOF_NAMES, FINGERS, HandModel, JOINTS, SEGMENTS
 from ..core.quaternion import dq_translation_part
 from ..tools.urdf import hand_urdf
 
@@ -35,6 +35,9 @@ STRIPS = ('forearm', 'hand') + FINGERS
 # anything not valid grey, reference fingertips green
 COLOURS = {'finger': (40, 120, 230), 'palm': (222, 184, 160), 'tip': (230, 40, 30),
            'invalid': (150, 150, 150), 'reference': (20, 190, 60)}
+# rad: a pose closer than this to the one on the page is not sent again (a still hand
+# costs the browser nothing); 0.1 deg moves a fingertip by < 0.4 mm
+ANGLE_DEADBAND = np.deg2rad(0.1)
 REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
 PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
 _DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
@@ -170,7 +173,7 @@ class HandScene:
         """Draw one sample; returns which parts are live (wrist, F1..F5)."""
         live = self.hold.update(angles, np.asarray(valid, dtype=bool))
         drawn = self.hold.angles
-        if self._drawn is None or not np.array_equal(drawn, self._drawn):
+        if self._drawn is None or np.abs(drawn - self._drawn).max() > ANGLE_DEADBAND:
             for link, (wxyz, pos) in self.poses(drawn).items():
                 h = self.handles.get(link)
                 if h is not None:

@@ -1,14 +1,17 @@
 """hand_viewer: the clinician's live view of one hand, a local web page (viser).
 
-Run in the hand's namespace (``-r __ns:=/hand``). Subscribes ``fingertips`` and
-``joint_states`` (serialised, best effort, keep-last 1: the callbacks only keep the newest
-bytes, so a slow viewer never holds the chain back and the cost per message is a copy),
-``/diagnostics`` and ``initial_pose_event``. A timer at ``frame_rate`` decodes the newest
-sample and refreshes the page, whatever the input rate. The page's method switch sets the
+Run in the hand's namespace (``-r __ns:=/hand``). Reads ``fingertips`` and ``joint_states``
+(serialised, best effort, keep-last 1) without callbacks: their subscriptions belong to a
+second node of this process that is never spun, and a timer at ``frame_rate`` takes the
+newest message of each from its reader, decodes it and refreshes the page: no Python
+work per message (DDS still delivers each one to the reader), and no back-pressure on the
+chain (a best effort reader is not waited for). Also subscribes ``/diagnostics`` and
+``initial_pose_event``. The page's method switch sets the
 ``method`` parameter of the solver (``hand_solver`` or ``hand_composed``, whichever is up;
 ``solver_node`` names another) through its ``set_parameters`` service; its alignment button
 calls ``start_alignment`` (std_srvs/Trigger). The view reports itself on /diagnostics as
-``hand_viewer: view`` (``view_rate_hz``, ``frames_drawn``, ``messages_total``).
+``hand_viewer: view`` (``view_rate_hz``, ``frames_drawn``, ``messages_total``: new
+fingertips / joint_states messages found at the refreshes).
 """
 from __future__ import annotations
 
@@ -20,6 +23,7 @@ from geometry_msgs.msg import PoseArray
 import numpy as np
 from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
+import rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
@@ -100,8 +104,13 @@ class HandViewerNode(Node):
         self._method_until = 0.0
         self._method_set: str | None = None
         q = latest_qos()
-        self.create_subscription(PoseArray, 'fingertips', self._on_tips, q, raw=True)
-        self.create_subscription(JointState, 'joint_states', self._on_joints, q, raw=True)
+        # not spun: the timer takes the newest message itself (no callback per message)
+        self.reader = rclpy.create_node('hand_viewer_reader', namespace=self.get_namespace(),
+                                        context=self.context)
+        self.sub_tips = self.reader.create_subscription(PoseArray, 'fingertips', _unused, q,
+                                                        raw=True)
+        self.sub_joints = self.reader.create_subscription(JointState, 'joint_states',
+                                                          _unused, q, raw=True)
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 20)
         self.create_subscription(Header, 'initial_pose_event', self._on_event, latched_qos())
         self.align_client = self.create_client(Trigger, 'start_alignment')
@@ -120,14 +129,28 @@ class HandViewerNode(Node):
         self.get_logger().info(f'hand_viewer: http://{host}:{self.page.port} '
                                f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz)')
 
-    # ---------------------------------------------------------------- input (cheap)
-    def _on_tips(self, data: bytes) -> None:
-        self._tips = data
-        self.messages += 1
+    # ---------------------------------------------------------------- input
+    @staticmethod
+    def _newest(sub) -> bytes | None:
+        """The newest serialised message waiting in ``sub``'s reader (keep-last 1), or
+        None."""
+        data = None
+        with sub.handle:
+            while True:
+                got = sub.handle.take_message(sub.msg_type, sub.raw)
+                if got is None:
+                    return data
+                data = got[0]
 
-    def _on_joints(self, data: bytes) -> None:
-        self._joints = data
-        self.messages += 1
+    def _take(self) -> None:
+        tips = self._newest(self.sub_tips)
+        if tips is not None:
+            self._tips = tips
+            self.messages += 1
+        joints = self._newest(self.sub_joints)
+        if joints is not None:
+            self._joints = joints
+            self.messages += 1
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
         for st in msg.status:
@@ -230,6 +253,7 @@ class HandViewerNode(Node):
         return frame
 
     def _on_frame(self) -> None:
+        self._take()
         self._run_requests()
         self.page.show(self._frame())
         self.frames_drawn += 1
@@ -252,7 +276,15 @@ class HandViewerNode(Node):
         page = getattr(self, 'page', None)
         if page is not None:
             page.stop()
+        reader = getattr(self, 'reader', None)
+        if reader is not None:
+            reader.destroy_node()
         super().destroy_node()
+
+
+def _unused(_msg) -> None:
+    """Callback of the reader node's subscriptions, which are never spun."""
+
 
 
 def main(args=None) -> int:

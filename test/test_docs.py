@@ -365,6 +365,8 @@ def command_problems(doc: Path) -> list[Problem]:
         invs, loose_flags, loose_params = parse_invocations(text, console)
         if not is_command:
             loose_flags, loose_params = [], []
+        if re.search(r'ros2 run (?!handtrack_ros\b)[\w-]+ ', text):
+            loose_params = []       # another package's node (robot_state_publisher, ...)
         for inv in invs:
             if inv.module.startswith('?'):
                 out.append(Problem(doc.name, n, f'{inv.module[1:]}: not an executable of '

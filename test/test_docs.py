@@ -38,7 +38,8 @@ NODES_DIR = ROOT / 'handtrack_ros' / 'nodes'
 
 # options of programs that are not this package's (quoted in the install instructions)
 EXTERNAL_FLAGS = {'--ros-args', '--params-file', '--packages-select', '--help',
-                  '--symlink-install'}
+                  '--symlink-install', '--system-site-packages', '--from-paths',
+                  '--ignore-src'}  # options of python -m venv, rosdep, colcon
 BUILTIN_PARAMETERS = {'use_sim_time'}
 SHELL = {'bash', 'sh', 'shell', 'console'}
 

@@ -20,8 +20,15 @@ sensor, counted per reason in ``counts``), then
   ignores a zero specific force);
 * a rejected magnetometer sample: not used (a zero magnetometer sample is "none" for VQF,
   as are the NaN rows of a slower magnetometer); only the 9D output of that sample is NaN;
+* a missing sample of a tracked segment (one fed a good sample since the start or its last
+  re-initialisation): not present in a sample (``present`` False: a strip unplugged, a
+  message lost), or a whole sample that never came (:meth:`SegmentFusion.missing`, from a
+  gap in the time stamps): counted (``missed``) in the same run as rejected gyroscope
+  samples, so the first ``hold`` of a run are bridged with the held rate (gyroscope only,
+  no specific force, no magnetometer) and the next one re-initialises the filter. A segment
+  not tracked (absent from the start, or since its re-initialisation) is left alone;
 * the output rows (6D and 9D) of a sample with a rejected gyr or acc, or of a segment not
-  present, are NaN and ``valid`` is False (a segment not present leaves its filter alone).
+  present, are NaN and ``valid`` is False.
 
 Batch (:meth:`SegmentFusion.batch`, gates planned by :meth:`SegmentFusion.plan`) and
 streaming (:meth:`SegmentFusion.update`) drive the same C++ filters with the same samples
@@ -29,6 +36,7 @@ in the same order, so they give identical numbers.
 """
 from __future__ import annotations
 
+from bisect import bisect_left
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -56,6 +64,23 @@ def valid_samples(gyr: np.ndarray, acc: np.ndarray, present: np.ndarray) -> np.n
     return present & finite3(gyr) & finite3(acc)
 
 
+def _row(op: tuple) -> int:
+    return op[0]
+
+
+def _cut(runs, cuts) -> list:
+    """Runs (a, b) of fed samples split at the samples ``cuts`` (ops before them)."""
+    out = []
+    for a, b in runs:
+        a = int(a)
+        for c in cuts:
+            if a < c < b:
+                out.append((a, c))
+                a = c
+        out.append((a, int(b)))
+    return out
+
+
 def _mag_for_vqf(mag: np.ndarray) -> np.ndarray:
     out = np.array(mag, dtype=float)
     ok = finite3(out)
@@ -80,7 +105,13 @@ class GatePlan:
     filter is updated (valid, or a held gyroscope rate); ``gyr_bad``/``acc_bad``/
     ``mag_bad`` (n, 17) rejected (present segments); ``inputs``: per segment with a
     rejected sample, its (gyr, acc) columns (n, 3) as fed (held rates, zero specific
-    force); ``resets``: (sample, segment) where a filter is re-initialised, in order."""
+    force; absent rows bridged with a held rate); ``resets``: (sample, segment) where a
+    filter is re-initialised, in order (also before a sample, after the missing samples of
+    a gap); ``ops``: per segment, what is done to its filter before a sample ``i``, in
+    order: ``(i, None)`` re-initialise, ``(i, (rate (3,), c))`` c steps with the held rate
+    (the missing samples of a gap before sample i; a re-initialisation at a rejected or
+    absent sample i is also given as ``(i, None)``, that sample is not fed);
+    ``absent`` (n, 17): missing samples of tracked segments (None: none)."""
     start: int
     stop: int
     valid: np.ndarray
@@ -90,6 +121,8 @@ class GatePlan:
     mag_bad: np.ndarray
     inputs: dict = field(default_factory=dict)
     resets: list = field(default_factory=list)
+    ops: dict = field(default_factory=dict)
+    absent: np.ndarray | None = None
 
     @property
     def rejected(self) -> bool:
@@ -107,9 +140,11 @@ class SegmentFusion:
 
     Counters (since construction or :meth:`reset`): ``counts`` (17, 9) rejected samples per
     segment and :data:`.gates.GATE_KEYS` reason, ``held`` (17,) samples propagated with a
-    held rate, ``resets`` (17,) re-initialisations; ``reset_now`` (17,): re-initialised at
-    the last :meth:`update`; ``rejected``: (gyr_bad, acc_bad, mag_bad) (17,) of the last
-    update, or None when nothing was rejected.
+    held rate (rejected or missing), ``missed`` (17,) missing samples of tracked segments
+    (absent, or in a gap), ``resets`` (17,) re-initialisations; ``reset_now`` (17,):
+    re-initialised at the last :meth:`update`; ``rejected``: (gyr_bad, acc_bad, mag_bad)
+    (17,) of the last update, or None when nothing was rejected; ``absent_now`` (17,): the
+    missing samples of tracked segments in the last update, or None.
     """
 
     BLOCK = 1024    # samples per block in batch mode
@@ -141,9 +176,12 @@ class SegmentFusion:
         self.counts = np.zeros((NSEG, len(GATE_KEYS)), dtype=np.int64)
         self.held = np.zeros(NSEG, dtype=np.int64)
         self.resets = np.zeros(NSEG, dtype=np.int64)
+        self.missed = np.zeros(NSEG, dtype=np.int64)
+        self._zero3 = np.zeros(3)
         self.reset_now = np.zeros(NSEG, dtype=bool)
         self._reset_flag = False
         self.rejected: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.absent_now: np.ndarray | None = None
         self._run = np.zeros(NSEG, dtype=np.int64)       # rejected gyr samples in a row
         self._in_run = False
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
@@ -182,6 +220,7 @@ class SegmentFusion:
             self.reset_now[:] = False
             self._reset_flag = False
         self.rejected = None
+        self.absent_now = None
         np.copyto(self._last, buf[0])
         if not self._last_all:
             self._has_last[:] = True
@@ -217,24 +256,27 @@ class SegmentFusion:
         feed = present.copy()
         self.reset_now[:] = False
         self._reset_flag = False
+        absent = ~present & self._has_last          # missing samples of tracked segments
+        self.absent_now = absent if _any(absent) else None
         self._run[good] = 0
         self._last[good] = buf[0, good]
         self._has_last |= good
-        for s in np.flatnonzero(gbad):
+        for s in np.flatnonzero(gbad | absent):
             self._run[s] += 1
             r = self._run[s]
+            if absent[s]:
+                self.missed[s] += 1
             if r <= self.hold and self._has_last[s] and self.limits.bridge == 'hold':
                 buf[0, s] = self._last[s]
+                if absent[s]:                       # gyroscope only
+                    buf[1, s] = 0.0
+                    buf[2, s] = 0.0
+                    feed[s] = True
                 self.held[s] += 1
             else:
                 feed[s] = False
                 if r == self.hold + 1:
-                    self._reinit(s)
-                    self.resets[s] += 1
-                    self.reset_now[s] = True
-                    self._reset_flag = True
-                    self._has_last[s] = False
-                    self._last_all = False
+                    self._reset(s)
         self._in_run = bool(self._run.any())
         valid = good & ~abad
         self.rejected = (gbad, abad, mbad) if (gbad.any() or abad.any() or mbad.any()) \
@@ -251,6 +293,59 @@ class SegmentFusion:
                     q9[s] = get9()
         return q6, q9, valid
 
+    @property
+    def was_reset(self) -> bool:
+        """A filter was re-initialised at the last :meth:`update` (``reset_now``)."""
+        return self._reset_flag
+
+    def _reset(self, s: int) -> None:
+        self._reinit(s)
+        self.resets[s] += 1
+        self.reset_now[s] = True
+        self._reset_flag = True
+        self._has_last[s] = False
+        self._last_all = False
+
+    def missing(self, k: int) -> np.ndarray:
+        """k whole samples that never came (a gap in the time stamps), before the next
+        :meth:`update`: missing samples of every tracked segment (see the module). Only the
+        first ``hold + 1`` can change anything. Returns the segments re-initialised (17,)."""
+        reset = np.zeros(NSEG, dtype=bool)
+        bridge = self.limits.bridge == 'hold'
+        zero = self._zero3
+        for _ in range(min(int(k), self.hold + 1)):
+            tracked = np.flatnonzero(self._has_last)
+            if not len(tracked):
+                break
+            for s in tracked:
+                self.missed[s] += 1
+                self._run[s] += 1
+                if self._run[s] <= self.hold:
+                    if bridge:
+                        self.filters[s].update(self._last[s], zero, zero)
+                        self.held[s] += 1
+                else:
+                    self._reset(s)
+                    reset[s] = True
+        self._in_run = bool(self._run.any())
+        return reset
+
+    def _apply_ops(self, s: int, ol: list, q: int, before: int) -> int:
+        """Apply segment s's ops ``ol[q:]`` of the samples before ``before``; returns the
+        index of the next op."""
+        f = self.filters[s]
+        zero = self._zero3
+        while q < len(ol) and ol[q][0] < before:
+            op = ol[q][1]
+            if op is None:
+                self._reinit(s)
+            else:
+                rate, c = op
+                for _ in range(c):
+                    f.update(rate, zero, zero)
+            q += 1
+        return q
+
     def set_bias(self, segment: int, bias: np.ndarray, sigma: float) -> None:
         """Set a segment's gyroscope bias estimate (rad/s) and its uncertainty (rad/s)."""
         self.filters[segment].setBiasEstimate(np.ascontiguousarray(bias, dtype=float),
@@ -261,13 +356,18 @@ class SegmentFusion:
 
     # ---------------------------------------------------------------- batch
     def plan(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, present: np.ndarray,
-             start: int = 0, stop: int | None = None) -> GatePlan:
+             start: int = 0, stop: int | None = None,
+             gaps: np.ndarray | None = None) -> GatePlan:
         """The gates for samples ``start .. stop-1`` (N, 17, 3), as :meth:`update` would
-        decide them sample by sample; advances the counters and run state as it does."""
+        decide them sample by sample; advances the counters and run state as it does.
+        ``gaps`` (N,): whole samples missing before each sample (as :meth:`missing`)."""
         stop = gyr.shape[0] if stop is None else stop
         g, a, m = gyr[start:stop], acc[start:stop], mag[start:stop]
         p = np.asarray(present[start:stop], dtype=bool)
         n = g.shape[0]
+        gap = None
+        if gaps is not None and np.any(gaps[start:stop] > 0):
+            gap = np.asarray(gaps[start:stop], dtype=np.int64)
         lim = self.limits
         bad = np.zeros((3, n, NSEG), dtype=bool)
         for k, v in enumerate((g, a, m)):
@@ -286,35 +386,12 @@ class SegmentFusion:
         valid = good & ~abad
         feed = p.copy()
         plan = GatePlan(start, stop, valid, feed, gbad, abad, mbad)
-        hold = self.limits.bridge == 'hold'
-        for s in np.flatnonzero((gbad | abad).any(0)):
-            gc = np.array(g[:, s], dtype=float)
-            ac = np.array(a[:, s], dtype=float)
-            ac[abad[:, s]] = 0.0
-            good_idx = np.flatnonzero(good[:, s])
-            run, has, last = int(self._run[s]), bool(self._has_last[s]), self._last[s].copy()
-            prev = -1
-            for i in np.flatnonzero(gbad[:, s]):
-                j = np.searchsorted(good_idx, i) - 1
-                if j >= 0 and good_idx[j] > prev:           # a good sample since the last
-                    run, has, last = 0, True, g[good_idx[j], s].astype(float)
-                run += 1
-                if run <= self.hold and has and hold:
-                    gc[i] = last
-                    self.held[s] += 1
-                else:
-                    feed[i, s] = False
-                    if run == self.hold + 1:
-                        plan.resets.append((start + int(i), int(s)))
-                        self.resets[s] += 1
-                        has = False
-                prev = i
-            if len(good_idx) and good_idx[-1] > prev:
-                run, has, last = 0, True, g[good_idx[-1], s].astype(float)
-            self._run[s], self._has_last[s], self._last[s] = run, has, last
-            plan.inputs[int(s)] = (gc, ac)
-        # segments without a rejected gyr sample: the run ends at their last good sample
-        rest = ~gbad.any(0) & good.any(0)
+        slow = (gbad | abad | ~p).any(0) if gap is None else np.ones(NSEG, dtype=bool)
+        gap_rows = np.flatnonzero(gap) if gap is not None else np.zeros(0, dtype=np.int64)
+        for s in np.flatnonzero(slow):
+            self._plan_segment(plan, s, g, a, good, gap, gap_rows)
+        # the other segments: the run ends at their last good sample
+        rest = ~slow & good.any(0)
         if rest.any():
             last_good = n - 1 - np.argmax(good[::-1], axis=0)
             idx = np.flatnonzero(rest)
@@ -325,6 +402,105 @@ class SegmentFusion:
         self._last_all = bool(self._has_last.all())
         plan.resets.sort()
         return plan
+
+    def _plan_segment(self, plan: GatePlan, s: int, g: np.ndarray, a: np.ndarray,
+                      good: np.ndarray, gap: np.ndarray | None, gap_rows: np.ndarray) -> None:
+        """:meth:`plan` for one segment with rejected, absent or missing samples: the
+        events (rejected gyr or absent samples, gaps) in order, as :meth:`update` and
+        :meth:`missing` meet them (rows between two events are good)."""
+        start, feed, gbad, abad = plan.start, plan.feed, plan.gyr_bad, plan.acc_bad
+        n = g.shape[0]
+        hold = self.limits.bridge == 'hold'
+        gs, ab = gbad[:, s], abad[:, s]
+        gd = good[:, s]
+        good_idx = np.flatnonzero(gd)
+        ev = np.flatnonzero(~gd)                 # rejected gyr or absent
+        if len(gap_rows):
+            ev = np.union1d(ev, gap_rows)
+        gc = ac = None
+        if gs.any() or ab.any():
+            gc = np.array(g[:, s], dtype=float)
+            ac = np.array(a[:, s], dtype=float)
+            ac[ab] = 0.0
+        ops: list = []
+        run, has, last = int(self._run[s]), bool(self._has_last[s]), self._last[s].copy()
+        prev = -1
+        e = 0
+        while e < len(ev):
+            i = int(ev[e])
+            e += 1
+            if i - 1 > prev:                    # good samples since the last event
+                run, has, last = 0, True, g[i - 1, s].astype(float)
+            prev = i
+            if not has and not gs[i]:
+                # untracked: nothing counts until the next good or rejected-gyr sample
+                j = np.searchsorted(good_idx, i)
+                nxt = good_idx[j] if j < len(good_idx) else n
+                if gd[i]:
+                    run, has, last = 0, True, g[i, s].astype(float)
+                    continue
+                nb = np.flatnonzero(gs[i:nxt])
+                stop_at = i + int(nb[0]) if len(nb) else nxt
+                # skip the events before stop_at (absent samples, gaps: they do not count)
+                e = int(np.searchsorted(ev, stop_at))
+                prev = stop_at - 1
+                continue
+            if gap is not None and gap[i] > 0 and has:     # missing samples before i
+                c = 0
+                for _ in range(min(int(gap[i]), self.hold + 1)):
+                    self.missed[s] += 1
+                    run += 1
+                    if run <= self.hold:
+                        if hold:
+                            c += 1
+                            self.held[s] += 1
+                    else:
+                        if c:
+                            ops.append((start + i, (last.copy(), c)))
+                            c = 0
+                        ops.append((start + i, None))
+                        plan.resets.append((start + i, int(s)))
+                        self.resets[s] += 1
+                        has = False
+                        break
+                if c:
+                    ops.append((start + i, (last.copy(), c)))
+            if gd[i]:
+                run, has, last = 0, True, g[i, s].astype(float)
+                continue
+            absent = not gs[i]
+            if absent and not has:
+                continue
+            run += 1
+            if absent:
+                self.missed[s] += 1
+                if plan.absent is None:
+                    plan.absent = np.zeros((n, NSEG), dtype=bool)
+                plan.absent[i, s] = True
+            if run <= self.hold and has and hold:
+                if gc is None:
+                    gc = np.array(g[:, s], dtype=float)
+                    ac = np.array(a[:, s], dtype=float)
+                    ac[ab] = 0.0
+                gc[i] = last
+                if absent:
+                    ac[i] = 0.0
+                    feed[i, s] = True
+                self.held[s] += 1
+            else:
+                feed[i, s] = False
+                if run == self.hold + 1:
+                    ops.append((start + i, None))
+                    plan.resets.append((start + i, int(s)))
+                    self.resets[s] += 1
+                    has = False
+        if n - 1 > prev and n > 0:
+            run, has, last = 0, True, g[n - 1, s].astype(float)
+        self._run[s], self._has_last[s], self._last[s] = run, has, last
+        if gc is not None:
+            plan.inputs[int(s)] = (gc, ac)
+        if ops:
+            plan.ops[int(s)] = ops
 
     def batch(self, gyr: np.ndarray, acc: np.ndarray, mag: np.ndarray, present: np.ndarray,
               stop: int | None = None, start: int = 0,
@@ -349,9 +525,11 @@ class SegmentFusion:
         valid = plan.valid[start - o:stop - o]
         feed = plan.feed[start - o:stop - o]
         out.valid[start:stop] = valid
-        resets = {s: [i for i, s_ in plan.resets if s_ == s and start <= i < stop]
-                  for s in {s_ for _, s_ in plan.resets}}
-        ptr = dict.fromkeys(resets, 0)
+        # what is done to a filter before a sample (re-initialisations, held-rate steps of
+        # a gap), from sample ``start`` on
+        ops = {s: ol for s, ol in plan.ops.items()}
+        ptr = {s: bisect_left(ol, start, key=_row) for s, ol in ops.items()}
+        pres = np.asarray(present, dtype=bool)
         # Blocks of BLOCK samples, all segments per block: inputs and outputs of a block
         # stay in the cache (the filters keep their state, so this equals one whole run);
         # each segment's output goes to a contiguous (17, block, 4) buffer first, which
@@ -366,22 +544,28 @@ class SegmentFusion:
             if mb.any():
                 m[mb] = 0.0
             vb = feed[a0 - start:b0 - start]
+            held = vb & ~pres[blk]              # absent samples bridged: gyroscope only
+            if held.any():
+                m[held] = 0.0
             for s in range(NSEG):
                 v = vb[:, s]
-                if v.all():
+                ol = ops.get(s)
+                cuts = ()
+                if ol is not None:
+                    q = ptr[s]
+                    cuts = [r - a0 for r, _ in ol[q:bisect_left(ol, b0, lo=q, key=_row)]]
+                if v.all() and not cuts:
                     runs = ((0, nb),)
-                else:       # contiguous runs of fed samples, in order
+                else:       # contiguous runs of fed samples, in order, cut where ops are
                     buf[:, s, :nb] = np.nan
                     edges = np.flatnonzero(np.diff(np.concatenate([[0], v.astype(np.int8),
                                                                    [0]])))
-                    runs = zip(edges[::2], edges[1::2])
+                    runs = _cut(zip(edges[::2], edges[1::2]), cuts)
                 f = self.filters[s]
                 cols = plan.inputs.get(s)
-                rs = resets.get(s)
                 for a, b in runs:
-                    while rs is not None and ptr[s] < len(rs) and rs[ptr[s]] < a0 + a:
-                        self._reinit(s)
-                        ptr[s] += 1
+                    if ol is not None:
+                        ptr[s] = self._apply_ops(s, ol, ptr[s], a0 + a + 1)
                     if cols is None:
                         gs = np.ascontiguousarray(gyr[a0 + a:a0 + b, s], dtype=float)
                         as_ = np.ascontiguousarray(acc[a0 + a:a0 + b, s], dtype=float)
@@ -391,9 +575,8 @@ class SegmentFusion:
                     r = f.updateBatch(gs, as_, np.ascontiguousarray(m[a:b, s]))
                     buf[0, s, a:b] = r['quat6D']
                     buf[1, s, a:b] = r['quat9D']
-                while rs is not None and ptr[s] < len(rs) and rs[ptr[s]] < b0:
-                    self._reinit(s)
-                    ptr[s] += 1
+                if ol is not None:
+                    ptr[s] = self._apply_ops(s, ol, ptr[s], b0)
             q6 = buf[0, :, :nb].transpose(1, 0, 2)
             q9 = buf[1, :, :nb].transpose(1, 0, 2)
             out.quat6d[blk] = q6

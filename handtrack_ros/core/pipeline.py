@@ -196,7 +196,16 @@ class FusionStage:
     is rejected, or a forearm awaiting re-anchoring, invalidates the hand's outputs too
     (except at an initial-pose sample, which needs the hand): no fingertip is then valid;
     a rejected forearm magnetometer sample, the hand's 9D output.
-    (A forearm that is not present keeps the solver's fallback, the WCS on the hand.)
+    (A forearm that is not present from the start, or since its re-initialisation, keeps
+    the solver's fallback, the WCS on the hand; a missing sample of a tracked forearm
+    invalidates the hand as a rejected one does.)
+
+    Missing data: a tracked segment's samples that are not present, and whole samples that
+    never came (a step of the time stamps t of more than 1.5 sample periods: k =
+    round(dt * rate) - 1 samples missing for every segment, applied to the fusion before
+    the sample; the detector and M3 see the real samples only), count in the same runs as
+    rejected gyroscope samples (:mod:`.fusion`): a short gap is bridged, a longer one
+    re-initialises the segment, pending as above. ``missed`` (17,) counts them.
     """
 
     def __init__(self, model: HandModel, rate: float, mag_rate: float | None = None,
@@ -224,6 +233,7 @@ class FusionStage:
         self.alignment: Alignment | None = None
         self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
         self._mount_right = _right_matrices(self.mount)
+        self._t_prev: float | None = None             # time of the last sample
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
@@ -244,6 +254,40 @@ class FusionStage:
     def held(self) -> np.ndarray:
         """(17,) samples bridged with the segment's last good rate."""
         return self.fusion.held
+
+    @property
+    def missed(self) -> np.ndarray:
+        """(17,) missing samples of tracked segments (not present, or in a gap of the
+        time stamps; see :mod:`.fusion`)."""
+        return self.fusion.missed
+
+    def _gap(self, t: float) -> int:
+        """Whole samples missing before a sample at time t (a step of more than 1.5
+        sample periods after the last one)."""
+        tp = self._t_prev
+        self._t_prev = t
+        if tp is None:
+            return 0
+        dt = t - tp
+        if dt > 1.5 / self.rate:
+            return int(np.rint(dt * self.rate)) - 1
+        return 0
+
+    def _gaps(self, t: np.ndarray) -> np.ndarray | None:
+        """:meth:`_gap` of every sample (N,) (None: no gap)."""
+        t = np.asarray(t, dtype=float)
+        if not len(t):
+            return None
+        prev = np.concatenate([[np.nan if self._t_prev is None else self._t_prev], t[:-1]])
+        self._t_prev = float(t[-1])
+        dt = t - prev
+        with np.errstate(invalid='ignore'):
+            big = dt > 1.5 / self.rate
+        if not big.any():
+            return None
+        gaps = np.zeros(len(t), dtype=np.int64)
+        gaps[big] = np.rint(dt[big] * self.rate).astype(np.int64) - 1
+        return gaps
 
     def _rearm(self) -> None:
         """A segment awaits re-anchoring: arm the detector unless an initial pose is armed
@@ -300,14 +344,20 @@ class FusionStage:
                present: np.ndarray):
         """One sample. Returns (q6, q9, q_m3 (17, 4) each, valid (17,), event or None);
         q_m3 is None when M3 is off."""
+        gap = self._gap(t)
+        if gap > 0:             # whole samples missing: the fusion sees them as absent
+            lost = self.fusion.missing(gap)
+            if lost.any():
+                self.pending |= lost
+                self._rearm()
         q6, q9, valid = self.fusion.update(gyr, acc, mag, present)
         rej = self.fusion.rejected
         if rej is not None:     # the detector and M3 see NaN for a rejected sample
             gyr = np.where(rej[0][:, None], np.nan, gyr)
             acc = np.where(rej[1][:, None], np.nan, acc)
-            if self.fusion.reset_now.any():
-                self.pending |= self.fusion.reset_now
-                self._rearm()
+        if self.fusion.was_reset:
+            self.pending |= self.fusion.reset_now
+            self._rearm()
         k = self._k
         self._k += 1
         ev = None
@@ -351,14 +401,17 @@ class FusionStage:
             else:
                 self.m3.track(gyr, valid)
                 q3 = q6
-        if (rej is not None or self.pending[FOREARM]) and ev is None:
-            if self.pending[FOREARM] or rej[0][FOREARM] or rej[1][FOREARM]:
+        miss = self.fusion.absent_now
+        fa_miss = miss is not None and miss[FOREARM]
+        if (rej is not None or self.pending[FOREARM] or fa_miss) and ev is None:
+            if (self.pending[FOREARM] or fa_miss
+                    or rej[0][FOREARM] or rej[1][FOREARM]):
                 q6[HAND] = np.nan       # no forearm frame: no hand in it (see the class)
                 q9[HAND] = np.nan
                 if q3 is not None:
                     q3[HAND] = np.nan
                 valid[HAND] = False
-            elif rej[2][FOREARM]:
+            elif rej is not None and rej[2][FOREARM]:
                 q9[HAND] = np.nan
         return q6, q9, q3, valid, ev
 
@@ -369,7 +422,7 @@ class FusionStage:
         them sample by sample."""
         g, a, m, p = imu.gyr, imu.acc, imu.mag, imu.present
         n = len(imu)
-        plan = self.fusion.plan(g, a, m, p)
+        plan = self.fusion.plan(g, a, m, p, gaps=self._gaps(imu.t))
         valid = plan.valid
         if plan.rejected:       # the detector and M3 see NaN for a rejected sample
             g = np.where(plan.gyr_bad[..., None], np.nan, g)
@@ -458,6 +511,8 @@ class FusionStage:
                     self._mount_right = _right_matrices(mount)
                     q3[k + r0:k + r1] = self._mounted(q3[k + r0:k + r1])
         drop = plan.gyr_bad[:, FOREARM] | plan.acc_bad[:, FOREARM]
+        if plan.absent is not None:     # a tracked forearm's missing sample (bridged)
+            drop |= plan.absent[:, FOREARM]
         for s_, r0, r1 in hidden:
             if s_ == FOREARM:
                 drop[r0:r1] = True
@@ -490,6 +545,7 @@ class FusionStage:
             total += np.where(valid[i][:, None], g[i], 0.0)
             cnt += valid[i]
         return _window_event(k, int(idx[0]), total, cnt, self.params)
+
 
 def _window_event(k: int, start: int, total: np.ndarray, cnt: np.ndarray,
                   p: AlignmentParams) -> IpaEvent:

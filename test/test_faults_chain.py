@@ -4,14 +4,17 @@
 session that starts with a 6 s still initial pose.
 
 One run of the chain carries every fault, each far enough from the next (>= 0.5 s of clean
-data) to be judged on its own: gaps of all segments of 1, 3, 5, 30 frames and 1 s; the F2
-strip out for 1 s and back; frames whose messages are interleaved with the next frame's;
-every message of a window sent twice, some again 3 frames later. The tests then check
+data) to be judged on its own: gaps of all segments of 1, 3, 5 frames; frames whose
+messages are interleaved with the next frame's; every message of a window sent twice, some
+again 3 frames later; then the long faults, which re-initialise the segments they concern
+(more than hold_time, 50 ms, of missing samples): the F2 strip out for 1 s and back, gaps
+of 30 frames and 1 s. The session has its initial pose at the start only, so a segment
+re-initialised stays invalid to the end (nothing re-anchors it). The tests then check
 which fingertip frames came out and which were invalid, that every fingertip is valid again
-within 2 frames after its data returns, that the fingertips equal the offline batch
-pipeline run on the data that was sent (the same frames, the strip absent), that they stay
-within 2 cm of the fault-free run where the fusion can bridge the fault, and the drop
-counters in /diagnostics.
+within 2 frames after the data of a short fault returns and invalid from the return of a
+long one on, that the fingertips equal the offline batch pipeline run on the data that was
+sent (the same frames and time stamps, the strip absent), that every fingertip flagged
+valid stays within 2 cm of the fault-free run, and the drop counters in /diagnostics.
 """
 from __future__ import annotations
 
@@ -34,11 +37,13 @@ DURATION = 21.0
 NSEG = len(SEGMENTS)
 REST = 6.0                                  # s of still initial pose (3 s needed, margin
 #                                             for a frame cut under load, which restarts it)
-GAPS = [(800, 1), (900, 3), (1000, 5), (1100, 30), (1250, 100)]   # (first frame, frames)
+GAPS = [(800, 1), (900, 3), (1000, 5), (1650, 30), (1800, 100)]   # (first frame, frames)
+SHORT = 3                                   # GAPS[:SHORT] are bridged (<= hold, 5 frames)
 STRIP = ('F2', 1450, 1550)                  # strip, first frame out, first frame back
 STRIP_SEGS = tuple(SEGMENTS.index(f'F2{x}') for x in 'pmd')
-REORDER = (1650, 1750)                      # frame k's second half after frame k+1's first
-DUPS = (1850, 1950)                         # every message twice; k % 10 == 0 also at k+3
+REORDER = (1100, 1200)                      # frame k's second half after frame k+1's first
+DUPS = (1250, 1350)                         # every message twice; k % 10 == 0 also at k+3
+LONG_BACK = GAPS[SHORT][0] + GAPS[SHORT][1]  # from here on every segment is re-initialised
 TRACKING_FROM = 700                         # well after the initial pose
 # the fusion's frame_timeout, periods (its default); this process being held up under load
 # in the middle of a frame for longer than half of it may cut that frame (see Run.stalled)
@@ -158,16 +163,19 @@ class Run:
     def cut(self) -> set:
         """Frames in which the fusion lacked a segment that was sent (outside the strip's
         absence): none on an idle machine; under load a frame cut by a stall of this
-        process or a message lost on the way (each counted, see the diagnostics test)."""
+        process or a message lost on the way (each counted, see the diagnostics test).
+        Judged from the segments' orientations, so only where they are valid: not for the
+        strip from its unplugging on, nor for any segment after the 30-frame gap."""
         out = set()
-        strip = set(range(STRIP[1], STRIP[2]))
         for k in set(range(len(self.session.imu))) - _gap_frames():
+            if k >= LONG_BACK:
+                continue
             p = self.seg_present.get(k)
             if p is None:
                 out.add(k)
                 continue
             want = np.ones(NSEG, bool)
-            if k in strip:
+            if k >= STRIP[1]:
                 want[list(STRIP_SEGS)] = False
             if (want & ~p).any():
                 out.add(k)
@@ -257,14 +265,14 @@ def chain_run(tmp_path_factory) -> Run:
 
 def _sent_streams(session) -> tuple[ImuStreams, np.ndarray]:
     """The data the chain was given, as the batch pipeline takes it: the frames sent (gaps
-    left out), the strip absent while unplugged; and their frame numbers."""
+    left out, their time stamps jump), the strip absent while unplugged; and their frame
+    numbers."""
     imu = session.imu
     k = np.array([i for i in range(len(imu)) if i not in _gap_frames()])
     pres = imu.present[k].copy()
     out = (k >= STRIP[1]) & (k < STRIP[2])
     pres[np.ix_(out, STRIP_SEGS)] = False
-    return ImuStreams(np.arange(len(k)) / RATE, imu.gyr[k], imu.acc[k], imu.mag[k],
-                      pres), k
+    return ImuStreams(k / RATE, imu.gyr[k], imu.acc[k], imu.mag[k], pres), k
 
 
 @pytest.fixture(scope='module')
@@ -277,9 +285,17 @@ def batch_refs(chain_run):
 
 
 def _returns() -> list[tuple[int, tuple[int, ...]]]:
-    """(first frame the data is back, fingers concerned) of every fault."""
-    f2 = (FINGERS.index(STRIP[0]),)
-    return [(a + g, tuple(range(5))) for a, g in GAPS] + [(STRIP[2], f2)]
+    """(first frame the data is back, fingers concerned) of every short fault."""
+    return [(a + g, tuple(range(5))) for a, g in GAPS[:SHORT]]
+
+
+def _long_invalid() -> set:
+    """(frame, finger) invalid from the return of a long fault on (never re-anchored): F2
+    from its unplugging, every finger from the 30-frame gap."""
+    n = int(round(DURATION * RATE))
+    f2 = FINGERS.index(STRIP[0])
+    return ({(k, f2) for k in range(STRIP[1], n)}
+            | {(k, f) for k in range(LONG_BACK, n) for f in range(5)})
 
 
 def test_every_frame_sent_comes_out_once_and_gap_frames_do_not(chain_run):
@@ -292,7 +308,8 @@ def test_every_frame_sent_comes_out_once_and_gap_frames_do_not(chain_run):
     assert len(missing) <= 0.05 * len(sent), (missing[:20], chain_run.logs)
 
 
-def test_invalid_fingertips_are_the_unplugged_strip_and_all_return_within_2_frames(chain_run):
+def test_invalid_fingertips_are_the_long_faults_and_short_ones_return_within_2_frames(
+        chain_run):
     tips = chain_run.tips
     f2 = FINGERS.index(STRIP[0])
     back_slack = set()
@@ -301,19 +318,23 @@ def test_invalid_fingertips_are_the_unplugged_strip_and_all_return_within_2_fram
     bad = sorted((k, f) for k, (_, v) in tips.items() if k >= TRACKING_FROM
                  for f in range(5) if not v[f])
     back_slack |= {(k, f) for k in chain_run.disturbed() for f in range(5)}
-    unplugged = {(k, f2) for k in range(STRIP[1], STRIP[2])}
-    # every frame without the strip has F2 invalid, and nothing else is invalid except
-    # (at most) the 2 frames after data returns
-    assert unplugged <= set(bad)
+    unplugged = {x for x in _long_invalid() if x[0] in tips}
+    # every frame from the strip's unplugging on has F2 invalid (also after it is back:
+    # re-initialised, never re-anchored), every frame from the 30-frame gap on has every
+    # finger invalid, and nothing else is invalid except (at most) the 2 frames after the
+    # data of a short fault returns
+    assert unplugged <= set(bad), sorted(unplugged - set(bad))[:20]
     extra = [x for x in bad if x not in unplugged and x not in back_slack]
     assert not extra, (extra[:20], chain_run.stalled)
-    # from the third frame after each return on, every fingertip is valid for 0.5 s
+    # from the third frame after each short fault's return on, every fingertip is valid
+    # for 0.5 s
     for k0, fingers in _returns():
         for k in range(k0 + 2, k0 + 50):
             assert k in tips and (tips[k][1].all() or k in chain_run.disturbed()), (k0, k)
-    # and the other fingers stayed valid while the strip was out
+    # and the other fingers stayed valid while the strip was out and after it, up to the
+    # 30-frame gap
     others = [f for f in range(5) if f != f2]
-    for k in range(STRIP[1], STRIP[2]):
+    for k in range(STRIP[1], GAPS[SHORT][0]):
         assert k in chain_run.disturbed() or tips[k][1][others].all(), k
 
 
@@ -340,7 +361,7 @@ def test_fingertips_equal_the_batch_pipeline_on_the_data_sent(chain_run, batch_r
     assert len(diff) <= 2 * (len(GAPS) * 5 + 1), diff[:20]
     both = lval & rval
     err = np.linalg.norm(live - ref, axis=-1)[both]
-    assert both.sum() > 0.9 * both.size
+    assert both.sum() > 0.9 * rval.sum()
     assert err.max() < 0.02, f'live vs batch of the same data: max {err.max() * 100:.2f} cm'
     if not chain_run.cut():
         # the data went through unchanged (the e2e test's bound for a fault-free chain);
@@ -363,22 +384,25 @@ def _valid_error_vs_clean(chain_run, batch_refs, frames) -> np.ndarray:
 
 def test_valid_fingertips_within_2cm_of_the_fault_free_run_for_short_faults(chain_run,
                                                                              batch_refs):
-    """Up to the 30-frame gap: short gaps, and (after the long faults) reordering and
-    duplicates are not judged here (the long gap's error stays, see the next test)."""
-    frames = range(TRACKING_FROM, GAPS[3][0])
+    """Up to the strip's unplugging: short gaps, reordering and duplicates."""
+    frames = range(TRACKING_FROM, STRIP[1])
     err = _valid_error_vs_clean(chain_run, batch_refs, frames)
     assert len(err) > 0.9 * 5 * len(frames)
     assert err.max() < 0.02, f'max {err.max() * 100:.2f} cm'
 
 
-@pytest.mark.xfail(strict=True, reason='FusionStage does not know a segment missed samples: '
-                   'after a gap of 30 frames or more (or a strip out for 1 s) the '
-                   'fingertips are ~3-4 cm off the fault-free run and still flagged valid')
 def test_valid_fingertips_within_2cm_of_the_fault_free_run_after_long_faults(chain_run,
                                                                              batch_refs):
-    frames = range(GAPS[3][0], len(chain_run.session.imu))
+    """From the strip's unplugging on: the strip out for 1 s, the gaps of 30 frames and 1 s
+    re-initialise the segments they concern, invalid from then on (nothing re-anchors them
+    in this session); the fingertips still flagged valid (the other fingers, up to the
+    30-frame gap) stay close."""
+    frames = range(STRIP[1], len(chain_run.session.imu))
     err = _valid_error_vs_clean(chain_run, batch_refs, frames)
+    assert len(err) > 0.8 * 4 * (GAPS[SHORT][0] - STRIP[1])
     assert err.max() < 0.02, f'max {err.max() * 100:.2f} cm'
+    tips = chain_run.tips
+    assert not any(tips[k][1][f] for k, f in _long_invalid() if k in tips)
 
 
 def test_reordered_and_duplicated_messages_lose_no_frame(chain_run):

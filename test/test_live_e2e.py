@@ -162,11 +162,14 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     assert not valid[unplugged, f2].any(), idx[unplugged & valid[:, f2]]
     # the other fingers go on
     assert valid[unplugged & tracking][:, others].all()
-    # plugging back resumes the finger at once
+    # plugged back after more than hold_time (50 ms): the strip's filters were
+    # re-initialised, so the finger stays invalid until the next initial pose re-anchors
+    # it (this session has its initial pose at the start only); the others go on
     back = ~unplugged & tracking & (idx > end * RATE)
     assert back.sum() > 100
-    assert valid[back, f2].all()
-    assert valid[tracking & ~unplugged].all()
+    assert not valid[back, f2].any()
+    assert valid[tracking & (idx < start * RATE)].all()
+    assert valid[tracking][:, others].all()
     # the diagnostics said so while it was out, and not before or after
     t_send = dict(zip(log['index'].tolist(), log['send_mono_ns'].tolist()))
     t0, t1 = t_send[int(start * RATE)], t_send[int(end * RATE) - 1]
@@ -176,6 +179,10 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     assert during and all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
                           for d in during)
     assert after and all(d[4]['missing_strips_now'] == 'none' for d in after)
+    gates = [d for d in data.diagnostics if d[1] == 'segment_fusion: gates'
+             and d[0] > t1 + 6e8]
+    assert gates and all(d[4]['awaiting_initial_pose'] == 'F2p F2m F2d'
+                         and d[4]['filter_resets_total'] == '3' for d in gates)
     solver = [d for d in data.diagnostics if d[1] == 'hand_solver: tracking'
               and t0 + 3e8 < d[0] < t1]
     assert solver and all('F2' in d[3] for d in solver)

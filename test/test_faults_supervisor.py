@@ -18,6 +18,7 @@ import time
 import numpy as np
 import pytest
 
+from handtrack_ros.core.model import SEGMENTS
 from handtrack_ros.tools.live_chain import ChainRecorder, LiveChain, save_session_npz
 from handtrack_ros.tools.synthetic import synthetic_session
 
@@ -118,12 +119,16 @@ def statuses(rec: ChainRecorder, name: str):
 
 
 def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order: np.ndarray,
-                    context: str = '', spare: int = 0, after_frames: int = 100):
+                    context: str = '', spare: int = 0, after_frames: int = 100,
+                    reinit: bool = False):
     """Frames ``fault`` (stamps) are not published valid, frames before were valid, and
     every fingertip is valid again within 2 frames after the last faulty one and for the
     next second. ``spare``: frames of that second (and of the 50 before the fault) that
     may be absent or invalid for a reason other than the fault (the three-process chain
-    under CPU contention: an incomplete frame, counted by segment_fusion)."""
+    under CPU contention: an incomplete frame, counted by segment_fusion). ``reinit``: the
+    fusion never saw the faulty frames and they are more than hold_time (50 ms): every
+    segment was re-initialised, so no fingertip is valid in the next second instead (until
+    the next initial pose, which does not come in it)."""
     assert len(fault) == FAULT_N, fault
     for s in fault:
         hit = st == s
@@ -143,6 +148,13 @@ def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order:
 
     before = bad(order[kf[0] - 50:kf[0]])
     assert len(before) <= spare, f'not tracking before the fault: {before} {context}'
+    if reinit:
+        after = [int(s) for s in order[kf[-1] + 1:kf[-1] + 1 + after_frames]]
+        assert len(after) == after_frames
+        out = [s for s in after if s in lut]
+        assert len(out) >= after_frames - spare, (len(out), context)
+        assert not any(lut[s].any() for s in out), 'a fingertip valid after the gap'
+        return
     # within 2 frames after the last faulty one
     assert not bad(order[kf[-1] + 2:kf[-1] + 3]), f'not valid 2 frames after the fault'
     # and for the next second (well before the session's second lap, which starts with a
@@ -216,8 +228,10 @@ def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
 
 def test_separate_chain_raising_fusion_stage(tmp_path, domain):
     """10 frames raise in segment_fusion's FusionStage: they are not published, the node
-    goes on, the fingertips are valid again within 2 frames, /diagnostics counts 10; a
-    device that stops shows as "no ... for N s" in all three nodes."""
+    goes on, /diagnostics counts 10; the filters never saw them, a gap of 200 ms (more
+    than hold_time): every segment is re-initialised, no fingertip is valid after it (until
+    the next initial pose) and the gates' diagnostics say so; a device that stops shows as
+    "no ... for N s" in all three nodes."""
     session = synthetic_session(12.0, SEP_RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
     npz = save_session_npz(session.imu, tmp_path / 'session.npz')
     link = tmp_path / 'ttyHAND'
@@ -258,7 +272,11 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
     st, _, _, valid = rec.data.tip_arrays()
     frames = statuses(rec, 'segment_fusion: frames')
     assert_recovers(st, valid, fault, order, str(frames[-1][4]) if frames else '',
-                    spare=3, after_frames=int(SEP_RATE))
+                    spare=3, after_frames=int(SEP_RATE), reinit=True)
+    # (before the device stops: its silence is a gap of its own after it resumes)
+    gates = [d for d in statuses(rec, 'segment_fusion: gates') if d[0] < t_stop]
+    assert gates and int(gates[-1][4]['filter_resets_total']) >= len(SEGMENTS), gates[-1]
+    assert gates[-1][4]['awaiting_initial_pose'] == ' '.join(SEGMENTS), gates[-1]
     assert_error_reported(rec, 'segment_fusion', 'frame')
     # logged once with its traceback, then counted
     assert log.count('Traceback') == 1, log[-3000:]
@@ -441,18 +459,22 @@ def test_no_data_levels(sup):
 
 
 def test_a_short_drop_keeps_valid_fingertips_within_2_cm():
-    """A dropped frame is a gap for the filters: after 1 or 10 dropped frames during
-    motion, every fingertip flagged valid stays within 2 cm of the fault-free run (longer
-    runs of failing frames do not: see handtrack_ros.tools.drop_study)."""
+    """A dropped frame is a gap for the filters: after 1 or 5 dropped frames during
+    motion (up to hold_time), every fingertip is valid and stays within 2 cm of the
+    fault-free run; after 10 or 50 the segments are re-initialised and no fingertip is
+    valid any more (this session has no later initial pose): never valid and wrong."""
     from handtrack_ros.core.model import load_subject
     from handtrack_ros.tools.drop_study import drop_error, stream_with_drops
     model = load_subject()
     imu = synthetic_session(11.0, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY).imu
     ref = stream_with_drops(imu, model, set(), 'M2', RATE, RATE / MAG_EVERY)
     assert ref[1][800:].all()
-    for n, bound in ((1, 0.005), (10, 0.02)):
+    for n, bound in ((1, 0.005), (5, 0.02)):
         mx, med, vf = drop_error(imu, model, 800, n, 'M2', RATE, RATE / MAG_EVERY, ref)
         assert vf == 1.0 and 0 < mx < bound, (n, mx)
+    for n in (10, 50):
+        mx, med, vf = drop_error(imu, model, 800, n, 'M2', RATE, RATE / MAG_EVERY, ref)
+        assert vf == 0.0 and np.isnan(mx), (n, mx, vf)
 
 
 def test_an_unguarded_callback_is_counted_and_the_node_goes_on(tmp_path, domain):

@@ -152,9 +152,11 @@ def test_raw_messages_equal_the_object_route():
     out = TrackOutputs(model)
     tmpl = pose_array_template('enu', 17)
     checked = hidden = 0
-    for k in range(0, len(imu), 37):
-        q6, q9, q3, _, ev = tr.fusion.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k],
-                                             imu.present[k])
+    for i, k in enumerate(range(0, len(imu), 37)):
+        # every 37th sample, given to the fusion as consecutive ones (a gap in its time
+        # stamps would re-initialise every segment)
+        q6, q9, q3, _, ev = tr.fusion.update(i / imu.rate, imu.gyr[k], imu.acc[k],
+                                             imu.mag[k], imu.present[k])
         if ev is not None:
             tr.solver.on_initial_pose(ev, q6, q9, q3)
         q6 = q6.copy()

@@ -31,3 +31,5 @@
     output_depth: 5
     max_latency: 0.03
     record_file: ''
+    # put in front of every frame id published (e.g. left/ for a second hand) (read-only)
+    frame_prefix: ''

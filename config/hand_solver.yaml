@@ -22,3 +22,5 @@
     output_depth: 5
     # diagnostics WARN when a sample is older than this at publication, s
     max_latency: 0.03
+    # put in front of every frame id published (e.g. left/ for a second hand) (read-only)
+    frame_prefix: ''

@@ -46,3 +46,5 @@
     # if set, write every byte read to this raw capture (.htcap) for replay with
     # port:=replay:PATH (read-only)
     record_file: ''
+    # put in front of every frame id published (e.g. left/ for a second hand) (read-only)
+    frame_prefix: ''

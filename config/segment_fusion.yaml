@@ -28,3 +28,5 @@
     expected_window: 3.0
     # /diagnostics interval, s (read-only)
     diagnostics_period: 1.0
+    # put in front of every frame id published (e.g. left/ for a second hand) (read-only)
+    frame_prefix: ''

@@ -35,18 +35,22 @@ def generate_launch_description():
         DeclareLaunchArgument('params_file', default_value=PathJoinSubstitution(
             [FindPackageShare('handtrack_ros'), 'config', 'hand.yaml']),
             description='parameter file of the chain'),
+        DeclareLaunchArgument('frame_prefix', default_value='',
+                              description='put in front of every frame id (e.g. left/)'),
         DeclareLaunchArgument('record', default_value='',
                               description='raw capture (.htcap) of every byte read; empty: off'),
     ]
     nodes = [
         Node(package='handtrack_ros', executable='imu_driver', name='imu_driver',
              namespace=ns, output='screen',
-             parameters=[params, {'port': _text('port'),
-                                  'record_file': _text('record')}]),
+             parameters=[params, {'port': _text('port'), 'record_file': _text('record'),
+                                  'frame_prefix': _text('frame_prefix')}]),
         Node(package='handtrack_ros', executable='segment_fusion', name='segment_fusion',
-             namespace=ns, output='screen', parameters=[params]),
+             namespace=ns, output='screen',
+             parameters=[params, {'frame_prefix': _text('frame_prefix')}]),
         Node(package='handtrack_ros', executable='hand_solver', name='hand_solver',
              namespace=ns, output='screen',
-             parameters=[params, {'method': _text('method')}]),
+             parameters=[params, {'method': _text('method'),
+                                  'frame_prefix': _text('frame_prefix')}]),
     ]
     return LaunchDescription(args + nodes)

@@ -30,6 +30,8 @@ def generate_launch_description():
         DeclareLaunchArgument('params_file', default_value=PathJoinSubstitution(
             [FindPackageShare('handtrack_ros'), 'config', 'hand.yaml']),
             description='parameter file'),
+        DeclareLaunchArgument('frame_prefix', default_value='',
+                              description='put in front of every frame id (e.g. left/)'),
         DeclareLaunchArgument('record', default_value='',
                               description='raw capture (.htcap) of every byte read; empty: off'),
     ]
@@ -38,5 +40,6 @@ def generate_launch_description():
                 parameters=[LaunchConfiguration('params_file'),
                             {'port': _text('port'),
                              'method': _text('method'),
-                             'record_file': _text('record')}])
+                             'record_file': _text('record'),
+                             'frame_prefix': _text('frame_prefix')}])
     return LaunchDescription(args + [node])

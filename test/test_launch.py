@@ -122,7 +122,7 @@ def test_there_are_launch_files():
 def test_launch_file_names_what_exists(path, monkeypatch):
     declared, nodes = _nodes(path, monkeypatch)
     assert nodes, 'no node started'
-    assert {'namespace', 'port', 'method', 'params_file', 'record'} <= set(declared)
+    assert {'namespace', 'port', 'method', 'params_file', 'record', 'frame_prefix'} <= set(declared)
     scripts = _console_scripts()
     import fnmatch
     installed = _installed_globs()

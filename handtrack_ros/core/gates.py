@@ -181,7 +181,8 @@ class GateDiagnostics:
     """Key/values of the gates for a /diagnostics status, and the segments with rejected
     samples since the previous call (the last diagnostics period).
 
-    ``__call__(counts (17, 9), resets (17,), pending (17,))`` -> (values, message or None);
+    ``__call__(counts (17, 9), resets (17,), pending (17,), missed (17,) = None)`` ->
+    (values, message or None) (``missed``: samples of tracked segments that never came);
     message names the segments (and reasons) that rejected samples in this period, or
     that await re-anchoring by the next initial pose.
     """
@@ -190,8 +191,8 @@ class GateDiagnostics:
         self._prev = np.zeros((NSEG, len(GATE_KEYS)), dtype=np.int64)
         self._prev_resets = np.zeros(NSEG, dtype=np.int64)
 
-    def __call__(self, counts: np.ndarray, resets: np.ndarray, pending: np.ndarray
-                 ) -> tuple[dict[str, Any], str | None]:
+    def __call__(self, counts: np.ndarray, resets: np.ndarray, pending: np.ndarray,
+                 missed: np.ndarray | None = None) -> tuple[dict[str, Any], str | None]:
         counts = np.asarray(counts, dtype=np.int64)
         resets = np.asarray(resets, dtype=np.int64)
         new = counts - self._prev
@@ -201,6 +202,8 @@ class GateDiagnostics:
         values: dict[str, Any] = {'rejected_samples_total': int(counts.sum()),
                                   'rejected_samples_window': int(new.sum()),
                                   'filter_resets_total': int(resets.sum())}
+        if missed is not None:
+            values['missed_samples_total'] = int(np.asarray(missed).sum())
         for k, key in enumerate(GATE_KEYS):
             values[f'rejected_total.{key}'] = int(counts[:, k].sum())
         for s in np.flatnonzero(counts.any(1) | (resets > 0)):

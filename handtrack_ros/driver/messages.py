@@ -30,8 +30,9 @@ def mag_topic(seg: str) -> str:
     return f'{segment_key(seg)}/imu/mag'
 
 
-def frame_id(seg: str) -> str:
-    return f'{segment_key(seg)}_imu'
+def frame_id(seg: str, prefix: str = '') -> str:
+    """The IMU frame of a segment, e.g. 'f2p_imu' (with ``prefix`` 'left/': 'left/f2p_imu')."""
+    return f'{prefix}{segment_key(seg)}_imu'
 
 
 def diag_covariance(variance: float) -> np.ndarray:
@@ -45,7 +46,7 @@ class MessageBuilder:
     so reusing the objects is safe and keeps the hot path cheap)."""
 
     def __init__(self, gyr_variance: float = 0.0, acc_variance: float = 0.0,
-                 mag_variance: float = 0.0) -> None:
+                 mag_variance: float = 0.0, frame_prefix: str = '') -> None:
         from sensor_msgs.msg import Imu, MagneticField
         self.imu = []
         self.mag = []
@@ -53,12 +54,12 @@ class MessageBuilder:
         orient_cov[0] = -1.0
         for seg in SEGMENTS:
             m = Imu()
-            m.header.frame_id = frame_id(seg)
+            m.header.frame_id = frame_id(seg, frame_prefix)
             m.orientation.w = 1.0        # unused (covariance[0] = -1), but a valid value
             m.orientation_covariance = orient_cov
             self.imu.append(m)
             f = MagneticField()
-            f.header.frame_id = frame_id(seg)
+            f.header.frame_id = frame_id(seg, frame_prefix)
             self.mag.append(f)
         self.set_covariances(gyr_variance, acc_variance, mag_variance)
 

@@ -42,7 +42,7 @@ INFO = f'{PACKAGE}/msg/SessionInfo'
 OPTICAL = f'{PACKAGE}/msg/OpticalReference'
 CUSTOM_TYPES = (SUBJECT, LAYOUT, INITIAL_POSE, ANNOTATION, ANNOTATIONS, INFO, OPTICAL)
 
-WORLD_FRAME = 'world'   # global ENU frame (REP 103/105)
+WORLD_FRAME = 'enu'     # global ENU frame (REP 103), as the live topics name it
 WCS_FRAME = 'wcs'       # wrist coordinate system: origin at the wrist centre
 
 

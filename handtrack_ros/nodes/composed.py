@@ -46,6 +46,7 @@ from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
+                      declare_frame_prefix,
                       diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       method_change, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
@@ -59,6 +60,7 @@ NSEG = len(SEGMENTS)
 class HandComposedNode(Node):
 
     def __init__(self, **kwargs) -> None:
+        kwargs.setdefault('namespace', 'hand')     # as every node; -r __ns:=... moves it
         super().__init__('hand_composed', **kwargs)
         port = declare(self, 'port', '/dev/ttyUSB0', 'Serial device of the base unit (or '
                        'replay:PATH)', read_only=True)
@@ -114,6 +116,7 @@ class HandComposedNode(Node):
                                      what='data from the device', port=True)
         # everything is declared: check names, values and files before any port or file
         # is touched
+        self.frame_prefix = declare_frame_prefix(self)
         check_parameter_keys(self)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
@@ -141,7 +144,7 @@ class HandComposedNode(Node):
                 raise StartupError(f'hand_composed: {exc}') from None
         self.fusion: FusionStage | None = None
         self.solver = SolverStage(self.model, self.method)
-        self.out = TrackOutputs(self.model)
+        self.out = TrackOutputs(self.model, self.frame_prefix)
         self._held: list[Sample] = []
         self._align_requested = False
         self._lock = threading.Lock()
@@ -257,7 +260,7 @@ class HandComposedNode(Node):
             self.events += 1
             h = Header()
             h.stamp = stamp
-            h.frame_id = 'enu'
+            h.frame_id = f'{self.frame_prefix}enu'
             self.pub_event.publish(h)
         r = self.solver.update(q6, q9, q3=q3)
         self.pub_tips.publish(self.out.fingertips_raw(s.stamp_ns, r))
@@ -297,8 +300,10 @@ class HandComposedNode(Node):
             lat = self.latency.window()
             fu = self.fusion
             gate_values, gate_msg = self._gate_diag(
-                *((fu.gate_counts.copy(), fu.resets.copy(), fu.pending.copy()) if fu else
-                  (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool))))
+                *((fu.gate_counts.copy(), fu.resets.copy(), fu.pending.copy(),
+                   fu.missed.copy()) if fu else
+                  (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool),
+                   np.zeros(NSEG))))
         values = {'port_state': self._loop.state, 'frame_rate_hz': rate,
                   'frames_total': self.frames, 'lost_frames': st.lost_frames,
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,

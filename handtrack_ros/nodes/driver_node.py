@@ -38,7 +38,8 @@ from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
 from handtrack_ros.nodes.portloop import PortLoop
 from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
-                                         check_override, check_parameter_keys, run_node,
+                                         check_override, check_parameter_keys,
+                                         declare_frame_prefix, run_node,
                                          StartupError)
 from handtrack_ros.nodes.supervisor import Supervisor
 from handtrack_ros.driver.transport import open_transport, RecordingTransport, TransportError
@@ -110,6 +111,7 @@ class ImuDriverNode(Node):
             self.declare_parameter(name, default, d)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._p = p
+        self.frame_prefix = declare_frame_prefix(self)
         self.supervisor = Supervisor(self, p['diagnostics_period'],
                                      progress=lambda: self._stream.stats.frames,
                                      what='data from the device', port=True)
@@ -131,7 +133,7 @@ class ImuDriverNode(Node):
         self._stream = DriverStream(cal, fs, ts)
         self._builder = MessageBuilder(p['angular_velocity_variance'],
                                        p['linear_acceleration_variance'],
-                                       p['magnetic_field_variance'])
+                                       p['magnetic_field_variance'], self.frame_prefix)
         self._lock = threading.Lock()
         qos = QoSProfile(depth=p['qos_depth'], history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE)

@@ -36,7 +36,8 @@ from ..core.pipeline import FusionStage
 from ..ros_conv import quat_to_msg_fields
 from .assembly import AssembledFrame, FrameAssembler
 from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
-from .runtime import (check_input_file, check_parameter_keys, DIAG_OK, DIAG_WARN,
+from .runtime import (check_input_file, check_parameter_keys, declare_frame_prefix,
+                      DIAG_OK, DIAG_WARN,
                       StartupError, declare, diag_array, diag_status, latched_qos,
                       output_qos, run_node, sensor_qos)
 from .supervisor import Supervisor
@@ -125,6 +126,7 @@ def declare_initial_pose(node: Node) -> tuple[AlignmentParams, bool]:
 class SegmentFusionNode(Node):
 
     def __init__(self, **kwargs) -> None:
+        kwargs.setdefault('namespace', 'hand')     # as every node; -r __ns:=... moves it
         super().__init__('segment_fusion', **kwargs)
         self.rate_hint = declare(self, 'rate', 100.0, 'Sample rate hint in Hz (VQF sample '
                                  'time when rate_from_stamps is false; frame timeout before '
@@ -155,6 +157,8 @@ class SegmentFusionNode(Node):
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
         self.supervisor = sup = Supervisor(self, diag_period, what='IMU messages')
+        self.frame_prefix = declare_frame_prefix(self)
+        self.world = f'{self.frame_prefix}enu'
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
 
@@ -182,7 +186,7 @@ class SegmentFusionNode(Node):
         self.pub_event = self.create_publisher(Header, 'initial_pose_event', latched_qos())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.pub_imu: list = []
-        self._raw_poses = pose_array_template('enu', NSEG)
+        self._raw_poses = pose_array_template(self.world, NSEG)
         self.bad_messages = 0
         if self.publish_imu_data:
             self._make_imu_publishers()
@@ -219,13 +223,6 @@ class SegmentFusionNode(Node):
     # ---------------------------------------------------------------- helpers
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
-
-    @staticmethod
-    def _pose_array() -> PoseArray:
-        msg = PoseArray()
-        msg.header.frame_id = 'enu'
-        msg.poses = [Pose() for _ in range(NSEG)]
-        return msg
 
     def _make_imu_publishers(self) -> None:
         if not self.pub_imu:
@@ -339,7 +336,7 @@ class SegmentFusionNode(Node):
             self.last_event_stamp = f.stamp
             h = Header()
             h.stamp = stamp
-            h.frame_id = 'enu'
+            h.frame_id = self.world
             self.pub_event.publish(h)
             self.get_logger().info(f'initial pose complete at t={f.t:.3f} s '
                                    f'({int(ev.segments.sum())} segments with a bias)')
@@ -356,7 +353,7 @@ class SegmentFusionNode(Node):
                 continue
             m = Imu()
             m.header.stamp = stamp
-            m.header.frame_id = SEGMENTS[s].lower() + '_imu'
+            m.header.frame_id = f'{self.frame_prefix}{SEGMENTS[s].lower()}_imu'
             if math.isfinite(q9[s, 0]):
                 quat_to_msg_fields(q9[s], m.orientation)
             else:
@@ -415,8 +412,9 @@ class SegmentFusionNode(Node):
                   'publish_imu_data': self.publish_imu_data}
         hw = 'handtrack_imus'
         gate_values, gate_msg = self._gate_diag(
-            *((st.gate_counts, st.resets, st.pending) if st else
-              (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool))))
+            *((st.gate_counts, st.resets, st.pending, st.missed) if st else
+              (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool),
+               np.zeros(NSEG))))
         self.pub_diag.publish(diag_array(self, [
             diag_status('segment_fusion: gates', hw, DIAG_WARN if gate_msg else DIAG_OK,
                         gate_msg or 'no rejected samples', gate_values),

@@ -12,6 +12,7 @@ from __future__ import annotations
 import gc
 import math
 import os
+import re
 from pathlib import Path
 import sys
 from typing import Any, Callable, Sequence
@@ -29,7 +30,7 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', 'latched_qos',
            'diag_status', 'diag_array', 'StartupError', 'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
            'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
-           'check_output_file']
+           'check_output_file', 'declare_frame_prefix']
 
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
@@ -413,3 +414,20 @@ def _fmt(v: Any) -> str:
     if isinstance(v, bool):
         return 'true' if v else 'false'
     return str(v)
+
+
+_FRAME_PREFIX = re.compile(r'^(?:[A-Za-z0-9_]+/)*[A-Za-z0-9_]*$')
+
+
+def declare_frame_prefix(node: Node) -> str:
+    """The ``frame_prefix`` parameter (e.g. ``left/``), put in front of every frame id the
+    node publishes, so that two hands run side by side (REP 105 frames in one tf tree);
+    checked like every start-up parameter (one line naming the rule)."""
+    prefix = declare(node, 'frame_prefix', '', 'Prefix of every frame id published (e.g. '
+                     'left/ for a second hand; the same for every node of one hand)',
+                     read_only=True)
+    if not _FRAME_PREFIX.match(prefix):
+        raise StartupError(f'{node.get_name()}: parameter \'frame_prefix\' = {prefix!r}: '
+                           'expected letters, digits, _ and / (not leading, not doubled), '
+                           'e.g. left/')
+    return prefix

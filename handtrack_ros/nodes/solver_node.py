@@ -34,7 +34,8 @@ from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
 from .contract import declare_output_contract, LatencyMonitor
-from .runtime import (check_input_file, check_parameter_keys, declare, diag_array, DIAG_OK,
+from .runtime import (check_input_file, check_parameter_keys, declare,
+                      declare_frame_prefix, diag_array, DIAG_OK,
                       diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
                       run_node, StartupError)
 from .supervisor import Supervisor
@@ -100,12 +101,12 @@ _BONE_RGBA = np.array([0.2, 0.6, 1.0, 1.0])
 _TIP_RGBA = np.array([1.0, 0.3, 0.2, 1.0])
 
 
-def _marker_array_template(ns: str) -> MarkerArray:
+def _marker_array_template(ns: str, frame: str = 'wcs') -> MarkerArray:
     out = MarkerArray()
     for mid, kind, scale in ((0, Marker.LINE_LIST, (0.004, 0.0, 0.0)),
                              (1, Marker.SPHERE_LIST, (0.01, 0.01, 0.01))):
         m = Marker()
-        m.header.frame_id = 'wcs'
+        m.header.frame_id = frame
         m.ns = ns
         m.id = mid
         m.type = kind
@@ -133,17 +134,18 @@ class TrackOutputs:
     """Conversion of a TrackResult into the output messages (reused message objects);
     shared by the solver node and the composed node."""
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, frame_prefix: str = '') -> None:
         from ..core.kinematics import Kinematics
         self.kin = Kinematics(model)
+        self.frame = f'{frame_prefix}wcs'          # the WCS, frame of every output
         self.tips = PoseArray()
-        self.tips.header.frame_id = 'wcs'
+        self.tips.header.frame_id = self.frame
         self.tips.poses = [Pose() for _ in FINGERS]
         self.joints = JointState()
         self.joints.name = list(DOF_NAMES)
         self.marker_ns = 'hand'
         # the same messages serialised directly (publish(bytes)): see .rawmsg
-        self._raw_tips = pose_array_template('wcs', len(FINGERS))
+        self._raw_tips = pose_array_template(self.frame, len(FINGERS))
         js = JointState()
         js.name = list(DOF_NAMES)
         self._raw_joints = RawTemplate(js, len(DOF_NAMES), _set_joint_positions)
@@ -208,7 +210,7 @@ class TrackOutputs:
         'wcs', per-point colours; a part that is not valid has alpha 0 (same point
         count always)."""
         pts, ok, tips, tip_ok = self.skeleton(r)
-        out = _marker_array_template(self.marker_ns)
+        out = _marker_array_template(self.marker_ns, self.frame)
         bones, tip = out.markers
         bones.header.stamp = stamp
         tip.header.stamp = stamp
@@ -221,7 +223,7 @@ class TrackOutputs:
     def markers_raw(self, stamp_ns: int, r: TrackResult) -> bytes:
         """The serialised :meth:`markers` message (from a fixed template)."""
         if self._raw_markers is None:
-            ma = _marker_array_template(self.marker_ns)
+            ma = _marker_array_template(self.marker_ns, self.frame)
             b, t = ma.markers
             self._raw_markers = RawLayout(ma, [b.header.stamp, t.header.stamp], [
                 (lambda m, v: _set_points(m.markers[0], v), 3 * len(_BONES) * 2, np.float64),
@@ -237,6 +239,7 @@ class TrackOutputs:
 class HandSolverNode(Node):
 
     def __init__(self, **kwargs) -> None:
+        kwargs.setdefault('namespace', 'hand')     # as every node; -r __ns:=... moves it
         super().__init__('hand_solver', **kwargs)
         self.method = declare(self, 'method', 'M2', 'Tracking method; can be changed while '
                               'running', choices=tuple(METHODS)).upper()
@@ -255,6 +258,7 @@ class HandSolverNode(Node):
         self.contract = declare_output_contract(self)
         self.latency = LatencyMonitor()
         self.supervisor = sup = Supervisor(self, diag_period, what='orientation messages')
+        self.frame_prefix = declare_frame_prefix(self)
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
         try:
@@ -264,7 +268,7 @@ class HandSolverNode(Node):
         # per frame: an exception drops this frame only (bound method replaced by its guard)
         self._solve = sup.guard(self._solve, 'frame')
         self.solver = SolverStage(self.model, self.method)
-        self.out = TrackOutputs(self.model)
+        self.out = TrackOutputs(self.model, self.frame_prefix)
 
         self._half: dict[int, list] = {}      # stamp -> [q6, q9, q3] waiting to be complete
         self._ring: OrderedDict[int, tuple] = OrderedDict()   # stamp -> (q6, q9, q3)

@@ -5,7 +5,7 @@
 # scale: per-axis gain (> 0), misalignment: 3x3 axis non-orthogonality (mag: soft iron),
 # alignment: unit quaternion [w, x, y, z] from the sensor axes to the IMU frame.
 # Every IMU, sensor and field is required; unknown keys are errors.
-# See README.md, "Driver and frame format".
+# See docs/driver.md.
 calibration:
   format_version: 1
   imus:

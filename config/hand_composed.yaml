@@ -1,5 +1,5 @@
 # Parameters of hand_composed (python -m handtrack_ros.nodes.composed --ros-args
-# --params-file config/hand_composed.yaml -r __ns:=/hand). See README.md, "Nodes and parameters".
+# --params-file config/hand_composed.yaml -r __ns:=/hand). See docs/nodes.md.
 /**/hand_composed:
   ros__parameters:
     port: /dev/ttyUSB0

@@ -1,5 +1,5 @@
 # Parameters of hand_solver (python -m handtrack_ros.nodes.solver_node --ros-args
-# --params-file config/hand_solver.yaml -r __ns:=/hand). See README.md, "Nodes and parameters".
+# --params-file config/hand_solver.yaml -r __ns:=/hand). See docs/nodes.md.
 /**/hand_solver:
   ros__parameters:
     # B | M1 | M2 | M3 (every key of handtrack_ros.core.pipeline.METHODS); changeable while running

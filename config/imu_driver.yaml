@@ -2,14 +2,14 @@
 #   python -m handtrack_ros.nodes.driver_node --ros-args --params-file config/imu_driver.yaml
 # The key is the node name in any namespace ('/**/imu_driver'): a bare 'imu_driver' key
 # would only match a node in the root namespace, not the default /hand. A node renamed
-# with -r __node:=NAME needs the key /**/NAME. See README.md, "Nodes and parameters".
+# with -r __node:=NAME needs the key /**/NAME. See docs/nodes.md.
 /**/imu_driver:
   ros__parameters:
     # serial device of the base unit, or replay:PATH to replay a raw capture (read-only)
     port: '/dev/ttyUSB0'
     # serial baud rate (17 IMUs at 100 Hz with magnetometer need about 330 kbit/s) (read-only)
     baud: 921600
-    # calibration YAML (README.md, 'Driver and frame format'); '' = the package's identity
+    # calibration YAML (docs/driver.md); '' = the package's identity
     # calibration (read-only)
     calibration_file: ''
     # accelerometer full-scale range configured in the base unit, +-g (read-only)

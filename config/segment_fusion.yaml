@@ -1,6 +1,6 @@
 # Parameters of segment_fusion (python -m handtrack_ros.nodes.fusion_node --ros-args
 # --params-file config/segment_fusion.yaml -r __ns:=/hand). Keyed by the node name; a
-# remapped name (-r __node:=...) needs its own key; /**/ matches any namespace. See README.md, "Nodes and parameters".
+# remapped name (-r __node:=...) needs its own key; /**/ matches any namespace. See docs/nodes.md.
 /**/segment_fusion:
   ros__parameters:
     # sample rate hint, Hz (VQF sample time when rate_from_stamps is false) (read-only)

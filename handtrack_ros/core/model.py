@@ -20,7 +20,7 @@ negative of the left-hand one (the ISB right-hand frame is the left-hand one mir
 which is how the right hand is built here.
 
 Values that the paper leaves open and their sources are listed in ``PALM_DEFAULTS`` and in
-the README ("Hand model").
+docs/hand_model.md.
 """
 from __future__ import annotations
 

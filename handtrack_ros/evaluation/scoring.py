@@ -1,6 +1,6 @@
 """Scoring of one session: Setting 1 (Eqs. (28)-(31)) and Setting 2 (Eq. (32)).
 
-Rules (also in README.md, "Evaluation"):
+Rules (also in docs/evaluation.md):
 
 * scored samples are those strictly after the end of the initial pose: ``session.initial_pose``
   when the session knows it, else the sample at which the aligned methods' initial pose was

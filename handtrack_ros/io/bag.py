@@ -5,7 +5,7 @@ A bag written by :func:`write_session` holds the raw IMU streams on the driver's
 session metadata as handtrack_ros messages on ``session/*``, with every message definition
 embedded. :func:`read_session` turns such a bag back into the same Session, and also reads a
 bag recorded from the live driver with only the raw topics (then the subject must be given).
-Topics, types and error behaviour: README.md, "Sessions as rosbag2".
+Topics, types and error behaviour: docs/bags.md.
 
 Time: every stamp is ``start_time_ns + round(t * 1e9)`` (int ns). Reading gives
 ``t = (stamp - start_time_ns) / 1e9``, so ``t`` round-trips exactly when it is a multiple of
@@ -74,7 +74,8 @@ _STREAM_RE = re.compile(
     r'|(?P<group>session|truth)/(?P<name>[a-z_]+))$')
 _SEG_BY_LOWER = {s.lower(): s for s in SEGMENTS}
 _INFINITE = QosTime(sec=9223372036, nsec=854775807)
-# Written once at the session start; transient local so that `ros2 bag play` latches them.
+# Written once at the session start; recorded as transient local, so that a player that
+# offers them again (bag_play does for the standard types) latches them for late subscribers.
 LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
                   QosDurability.TRANSIENT_LOCAL, _INFINITE, _INFINITE,
                   QosLiveliness.AUTOMATIC, _INFINITE, False)

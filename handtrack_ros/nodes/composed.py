@@ -8,7 +8,7 @@ frame. A reader thread takes bytes from the port, decodes them with the driver's
 :class:`~handtrack_ros.core.pipeline.SolverStage` directly per frame; only the outputs are
 published: ``fingertips`` and ``joint_states`` every frame, ``markers`` at ``marker_rate``,
 ``initial_pose_event`` and ``/diagnostics``. Topics, frames and flags are those of
-segment_fusion + hand_solver (README.md, "Interface for an FES controller"); the raw and
+segment_fusion + hand_solver (docs/interface.md); the raw and
 orientation topics are not published.
 
 Supervision (:mod:`.supervisor`): each sample is tracked through a guard (stage

@@ -58,7 +58,7 @@ PARAMETERS = {
              'raw capture', True, None),
     'baud': (921600, 'serial baud rate (17 IMUs at 100 Hz with magnetometer need about '
              '330 kbit/s)', True, IntegerRange(from_value=9600, to_value=12000000, step=0)),
-    'calibration_file': ('', "calibration YAML (README.md, 'Driver and frame format'); '' = "
+    'calibration_file': ('', "calibration YAML (docs/driver.md); '' = "
                          "the package's identity calibration", True, None),
     'acc_range_g': (16.0, 'accelerometer full-scale range configured in the base unit, +-g',
                     True, _frange(1.0, 64.0)),

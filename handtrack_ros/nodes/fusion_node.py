@@ -5,7 +5,7 @@ Subscribes ``<seg>/imu/data_raw`` (sensor_msgs/Imu) and ``<seg>/imu/mag``
 (:mod:`.assembly`), runs :class:`handtrack_ros.core.pipeline.FusionStage` per frame and
 publishes ``segment_orientations`` (9D) and ``segment_orientations_6d`` (6D) as
 geometry_msgs/PoseArray in SEGMENTS order, plus ``initial_pose_event`` when the initial
-pose completes. The contract is in README.md, "Interface for an FES controller".
+pose completes. The contract is in docs/interface.md.
 
 Supervision (:mod:`.supervisor`): every subscription and timer callback runs through a
 guard, and so does each frame (``_process``, stage ``frame``): an exception drops that

@@ -3,7 +3,7 @@
 Subscribes ``segment_orientations`` and ``segment_orientations_6d`` (paired by stamp) and
 ``initial_pose_event``; runs :class:`handtrack_ros.core.pipeline.SolverStage` per frame
 with the method of the ``method`` parameter (switchable while running). The contract is in
-README.md, "Interface for an FES controller".
+docs/interface.md.
 
 Supervision (:mod:`.supervisor`): every subscription and timer callback runs through a
 guard, and so does each frame (``_solve``, stage ``frame``): an exception drops that frame

@@ -1,7 +1,7 @@
 """Virtual hand: a simulator of a hand wearing the 17-IMU sensor system (no ROS imports).
 
 Main entry points: :func:`simulate`, :func:`simulate_suite`, :func:`list_protocols`,
-:func:`save_npz` / :func:`load_npz`. See README.md, "Simulator".
+:func:`save_npz` / :func:`load_npz`. See docs/simulator.md.
 """
 from .field import FieldModel, clinic_field, earth_field, lab_field
 from .npz import load_npz, save_npz

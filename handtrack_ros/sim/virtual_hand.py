@@ -143,7 +143,7 @@ def _resolve_model(model: HandModel | None, side: str | None) -> HandModel:
 
 
 # default: the nominal initial pose exactly (as the paper's methods assume); 1.5 is a
-# realistic "flat on the table" figure (see initial_pose_deviation and README, "M3")
+# realistic "flat on the table" figure (see initial_pose_deviation and docs/methods.md, "M3")
 POSE_SD_DEG = 0.0
 
 

@@ -7,7 +7,7 @@ SESSION is a rosbag2 session (read by ``handtrack_ros.io.bag.read_session``) or 
 session file. Every input is evaluated on its own: a bad input gets one line on stderr and
 the others are still reported. The exit code is 0 when at least one input was evaluated,
 1 when none was (or a requested output could not be written), 2 for a usage error.
-See README.md, "Evaluation", for the scoring rules and the output format.
+See docs/evaluation.md, for the scoring rules and the output format.
 """
 from __future__ import annotations
 

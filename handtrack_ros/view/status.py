@@ -1,7 +1,7 @@
 """The chain's state as the view shows it, from /diagnostics statuses (ROS-free).
 
 Statuses are taken as (name, {key: value}) pairs; the names are those of the nodes'
-diagnostics (README "Nodes and parameters"), matched by their suffix so that a renamed node
+diagnostics (docs/nodes.md), matched by their suffix so that a renamed node
 (``-r __node:=...``) is still understood.
 """
 from __future__ import annotations

@@ -10,36 +10,17 @@ re-anchors it. Batch and streaming give the same numbers.
 import numpy as np
 import pytest
 
-from handtrack_ros.core.model import SEG_INDEX, SEGMENTS, subject_from_dict
-from handtrack_ros.core.pipeline import FusionStage, HandTracker, run_batch, SolverStage
+from handtrack_ros.core.model import SEG_INDEX, SEGMENTS
+from handtrack_ros.core.pipeline import FusionStage, HandTracker, SolverStage
 from handtrack_ros.core.session import ImuStreams
-from handtrack_ros.sim import simulate
-from handtrack_ros.sim import virtual_hand
 
-from test_faults_gates import _copy, _fingers_of, _two_pose_motion, METHODS, RATE, TOL
+# the two-pose session and its fault-free run are the gates tests' (module-scoped fixtures)
+from test_faults_gates import (_copy, _fingers_of, clean, METHODS, model, RATE,  # noqa: F401
+                               session, TOL)
 
 HOLD = int(round(0.05 * RATE))
 K0 = 900                        # first missing sample (9 s, the hand moving)
 STRIP = ['F3p', 'F3m', 'F3d']
-
-
-@pytest.fixture(scope='module')
-def session():
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(virtual_hand, 'build_motion', _two_pose_motion)
-        s = simulate('F-F2', 'lab', seed=1, rate=RATE, optical=False)
-    assert s.meta['second_pose'][0] > 12.0
-    return s
-
-
-@pytest.fixture(scope='module')
-def model(session):
-    return subject_from_dict(session.subject)
-
-
-@pytest.fixture(scope='module')
-def clean(session, model):
-    return run_batch(session.imu, model, METHODS, ipa_window=session.initial_pose)
 
 
 def _absent(session, segs, n=100):

@@ -1,0 +1,516 @@
+"""Magnetometer-free relative headings on any kinematic chain (docs/chain.md).
+
+The idea of method M3 (:mod:`.m3`; Laidig, Schauer, Seel 2017; Seel, Raisch, Schauer 2014)
+written against a :class:`~.chain.Chain`: the 6D orientations of the chain's IMUs have
+correct tilts but headings that drift apart, mostly because of the residual gyro bias about
+the vertical, a nearly linear ramp on real gyros. Per joint j the corrector estimates the
+child's heading relative to its parent's, applied on the left (global vertical) of the
+child's 6D orientation, accumulated along the tree into one heading per segment:
+
+    q_s = qz(h_s) ⊗ q6_s,   h_child = h_parent + delta_j
+
+State per joint (i.e. per segment, relative to its parent): ``x_j = (delta_j, rho_j)``,
+the heading offset and its drift rate (the residual gyro biases about the vertical of the
+two IMUs, ``rho_j = b_child - b_parent``), a Kalman filter per joint (the joints share no
+state, so a bad constraint can only touch its own joint):
+
+* prediction over a window: ``delta += rho * T`` with T the time the joint was not at rest
+  (VQF's rest detection: a joint rests when both its IMUs do; at rest the 6D filters learn
+  the full gyro bias, the headings do not drift and the rate is not extrapolated); at rest
+  the rate forgets towards zero with ``rest_forget`` (the 6D filter has just learnt the
+  bias); process noise ``drift`` (heading) and ``bias_rw`` (rate); prior of rho from the
+  gyros' bias stability (``bias_stability`` per IMU);
+* measurements, each sample (every d-th above ``measure_rate``) a residual f and its slope,
+  summed per window of ``window`` s into information and gradient on (delta, rho) (the
+  sample at moving time tau into the window sees ``delta + rho tau``): a hinge's axis seen
+  from both segments points the same way (``f = (u × Rz(delta) v)_z``, informative when
+  the axis is not vertical); a 2D joint has no axial rotation (``f = u · Rz(delta) v -
+  cos(axis_angle)``); the joint-centre acceleration ``a + dω/dt × r + ω × (ω × r)`` seen
+  from both IMUs agrees horizontally (lever arms known).
+
+Consistency gates, per constraint and window (counted in :attr:`ChainCorrector.counts`):
+
+* residual: after the best heading for the window alone, the weighted residual sum (each
+  measured sample counting ``1 / correlated``) against the chi-square quantile of its
+  degrees of freedom (``gate_alpha``): above it the window is rejected (a joint that is not
+  the hinge it was declared to be, soft-tissue acceleration); between its dof and the
+  quantile the window's information is down-weighted by dof / residual;
+* innovation: the window's own heading against the prediction and its variance (normalised
+  innovation squared, 1 dof); rejected, unless ``relock`` windows in a row were rejected so
+  while consistent in themselves (then the heading variance is widened and it is taken);
+* a constraint that had more than ``disable_share`` of its last ``disable_windows``
+  informative windows rejected is switched off for good, and its joint goes back to plain
+  6D (its state reset; its other constraints start again from there).
+
+Causal: the correction of a sample comes from the windows before its own (and the rate
+times the moving time since the window began); batch and streaming give identical
+numbers.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.stats import chi2
+
+from .chain import Chain
+from .quaternion import cross, qmul, qrotate, qz
+
+__all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
+           'apply_headings']
+
+COUNT_KEYS = ('windows', 'used', 'downweighted', 'rejected_residual', 'rejected_innovation',
+              'relocked', 'disabled')
+_CONS = ('hinge', '2d', 'acc')
+DEG = np.pi / 180.0
+
+
+@dataclass
+class ChainParams:
+    window: float = 1.0            # s, accumulation window
+    measure_rate: float = 100.0    # Hz, samples measured at about this rate (0: every one)
+    sigma_hinge: float = 0.08      # rad, model error of the hinge-axis constraint
+    sigma_2d: float = 0.08         # rad, model error of the no-axial-rotation constraint
+    sigma_acc: float = 0.2         # m/s^2, error of the joint-centre accelerations
+    min_rate: float = 0.3          # rad/s, joint motion needed for the rotational constraints
+    min_acc: float = 0.3           # m/s^2, horizontal joint-centre acceleration needed
+    min_horizontal: float = 0.2    # min horizontal share of a hinge axis / 2D slope
+    correlated: float = 20.0       # measured samples per effectively independent one
+    min_information: float = 25.0  # 1/rad^2, a constraint's window below this is not used
+    heading_prior: float = 2.0 * DEG   # rad, std of each joint's heading at the start
+    # rad/s, std of each IMU's residual gyro bias about the vertical (the gyro's bias
+    # stability after the 6D filter's own estimation); a joint's rate prior is sqrt(2) x
+    bias_stability: float = 0.5 * DEG
+    bias_rw: float = 0.01 * DEG    # rad/s/sqrt(s), random walk of the rate (per joint)
+    drift: float = 0.001           # rad/sqrt(s), random walk of the heading (per joint)
+    rest_forget: float = 10.0      # s, at rest the rate decays with this time constant (0: off)
+    max_step: float = 0.1          # rad (and rad/s for the rate: / window), largest step
+    gate_alpha: float = 1e-3       # false-alarm probability of each consistency test
+    relock: int = 5                # consistent windows rejected in a row before relocking
+    disable_windows: int = 30      # a constraint's last informative windows ...
+    disable_share: float = 0.5     # ... rejected above this share: switched off
+    disable_min: int = 10          # (only after this many informative windows)
+    rate_state: bool = True        # False: random-walk heading only (M3's model)
+    gates: bool = True             # False: no consistency gates (studies only)
+
+
+def fuse_6d(gyr: np.ndarray, acc: np.ndarray, rate: float,
+            params: dict | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Plain 6D fusion of each IMU with VQF: (quat6D (N, S, 4), restDetected (N, S),
+    bias estimate (N, S, 3)) from gyr, acc (N, S, 3)."""
+    from vqf import VQF
+    n, S = gyr.shape[:2]
+    q = np.zeros((n, S, 4))
+    rest = np.zeros((n, S), dtype=bool)
+    bias = np.zeros((n, S, 3))
+    for s in range(S):
+        f = VQF(1.0 / rate, **(params or {}))
+        out = f.updateBatchFullState(np.ascontiguousarray(gyr[:, s], dtype=float),
+                                     np.ascontiguousarray(acc[:, s], dtype=float))
+        q[:, s] = out['quat6D']
+        rest[:, s] = out['restDetected']
+        bias[:, s] = out['bias']
+    return q, rest, bias
+
+
+def apply_headings(q6: np.ndarray, h: np.ndarray) -> np.ndarray:
+    """``qz(h_s) ⊗ q6_s`` (..., S, 4) for headings h (..., S)."""
+    return qmul(qz(h), q6)
+
+
+def relative_heading_error(q_est: np.ndarray, q_true: np.ndarray, chain: Chain,
+                           align: int = 0) -> np.ndarray:
+    """(N, J) rad: each joint's relative heading error, the heading of ``q_true ⊗ q_est*``
+    of the child minus the parent's, taken as zero at sample ``align``, wrapped."""
+    err = qmul(q_true, q_est * np.array([1.0, -1.0, -1.0, -1.0]))
+    hd = 2.0 * np.arctan2(err[..., 3], err[..., 0])
+    par = np.array([j.parent for j in chain.joints])
+    chi = np.array([j.child for j in chain.joints])
+    r = hd[:, chi] - hd[:, par]
+    r = r - r[align]
+    return (r + np.pi) % (2 * np.pi) - np.pi
+
+
+class ChainCorrector:
+    """Relative headings of a chain's segments from its joint constraints (streaming and
+    batch; see the module docstring).
+
+    Inputs per sample: the IMUs' 6D orientations q6 (S, 4), rates gyr (S, 3) and specific
+    forces acc (S, 3) in the IMU frames, VQF's rest flags (S,) and validity (S,). ``mount``
+    (S, 4) is the fixed rotation from each IMU frame to its segment frame (the frame of
+    the chain's axes and lever arms; default identity). ``initial_heading`` (S,) is each
+    segment's heading offset at the start (e.g. from an initial-pose alignment)."""
+
+    def __init__(self, chain: Chain, rate: float, params: ChainParams | None = None,
+                 mount: np.ndarray | None = None, initial_heading: np.ndarray | None = None):
+        self.chain = chain
+        self.rate = float(rate)
+        self.p = params or ChainParams()
+        p = self.p
+        S = chain.n_segments
+        self.S = S
+        mr = p.measure_rate
+        self.d = max(1, int(round(rate / mr))) if mr > 0 else 1
+        self.W = max(1, int(round(p.window * rate / self.d)))
+        self.span = self.W * self.d
+        js = chain.joints
+        self.J = len(js)
+        self.par = np.array([j.parent for j in js], dtype=int)
+        self.chi = np.array([j.child for j in js], dtype=int)
+        self.mount = (np.tile([1.0, 0.0, 0.0, 0.0], (S, 1)) if mount is None
+                      else np.asarray(mount, dtype=float))
+        ez = np.array([0.0, 0.0, 1.0])
+        ax_p = np.array([j.axis_parent if j.axis_parent is not None else ez for j in js])
+        ax_c = np.array([j.axis_child if j.axis_child is not None else ez for j in js])
+        # axes and lever arms in the IMU frames
+        self.ax_p = qrotate(self.mount[self.par], ax_p).reshape(-1, 3)
+        self.ax_c = qrotate(self.mount[self.chi], ax_c).reshape(-1, 3)
+        self.cos2 = np.array([np.cos(j.axis_angle) for j in js])
+        zero = np.zeros(3)
+        lp = np.array([j.lever_parent if j.lever_parent is not None else zero for j in js])
+        lc = np.array([j.lever_child if j.lever_child is not None else zero for j in js])
+        self.r_p = qrotate(self.mount[self.par], lp).reshape(-1, 3)
+        self.r_c = qrotate(self.mount[self.chi], lc).reshape(-1, 3)
+        self.uses = {c: np.array([c in j.use for j in js], dtype=bool) for c in _CONS}
+        # the path of joints from a root to each segment (for the segment headings)
+        self.path = np.zeros((S, self.J))
+        by_child = {j.child: k for k, j in enumerate(js)}
+        for s in range(S):
+            a = s
+            while a in by_child:
+                k = by_child[a]
+                self.path[s, k] = 1.0
+                a = int(self.par[k])
+        self.h0 = (np.zeros(S) if initial_heading is None
+                   else np.asarray(initial_heading, dtype=float).copy())
+        root = np.arange(S)
+        for s in range(S):
+            while chain.parent[root[s]] >= 0:
+                root[s] = chain.parent[root[s]]
+        self.h_root = self.h0[root]
+        self._q_res = chi2.ppf(1.0 - p.gate_alpha, 1)
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def _p0(self) -> np.ndarray:
+        p = self.p
+        P = np.zeros((self.J, 2, 2))
+        P[:, 0, 0] = p.heading_prior ** 2
+        P[:, 1, 1] = 2.0 * p.bias_stability ** 2 if p.rate_state else 0.0
+        return P
+
+    def reset(self) -> None:
+        J = self.J
+        self.delta0 = self.h0[self.chi] - self.h0[self.par]
+        self.x = np.zeros((J, 2))
+        self.x[:, 0] = self.delta0
+        self.P = self._p0()
+        self.t_moving = np.zeros(J)                # moving time since the start (per joint)
+        self.counts = {c: {k: np.zeros(J, dtype=int) for k in COUNT_KEYS} for c in _CONS}
+        self.enabled = {c: self.uses[c].copy() for c in _CONS}
+        self._hist = {c: np.zeros((self.disable_windows, J), dtype=int) - 1 for c in _CONS}
+        self._hist_i = {c: np.zeros(J, dtype=int) for c in _CONS}
+        self._streak = {c: np.zeros(J, dtype=int) for c in _CONS}
+        self._ring = np.full((self.d, self.S, 3), np.nan)
+        self._g = 0
+        self._n = 0
+        self._tau = np.zeros(J)
+        self._rest_t = np.zeros(J)
+        W, S = self.W, self.S
+        self._buf = (np.empty((W, S, 4)), np.empty((W, S, 3)), np.empty((W, S, 3)),
+                     np.empty((W, S, 3)), np.zeros((W, S), dtype=bool), np.zeros((W, J)))
+
+    @property
+    def disable_windows(self) -> int:
+        return max(1, int(self.p.disable_windows))
+
+    @property
+    def delta(self) -> np.ndarray:
+        """(J,) each joint's current relative heading offset (at the window's start)."""
+        return self.x[:, 0].copy()
+
+    @property
+    def rate_estimate(self) -> np.ndarray:
+        """(J,) rad/s, each joint's drift-rate estimate."""
+        return self.x[:, 1].copy()
+
+    def headings(self, delta: np.ndarray) -> np.ndarray:
+        """Segment headings (..., S) from joint offsets (..., J): each root's initial
+        heading plus the offsets along the path to the segment."""
+        return self.h_root + delta @ self.path.T
+
+    # ------------------------------------------------------------------ measurement
+    def _joint_moving(self, rest: np.ndarray) -> np.ndarray:
+        """(..., J) the joint is not at rest (a joint rests when both its IMUs do)."""
+        return ~(rest[..., self.par] & rest[..., self.chi])
+
+    def _measure(self, qa, gyr, acc, prev, valid, tau):
+        """Per constraint: information Y (J, 2, 2), gradient y (J, 2), weighted residual
+        sum r (J,) and count n (J,) over the window's measured samples (n, ...), with the
+        correction ``delta + rho tau`` of each sample."""
+        p = self.p
+        d = self.x[:, 0] + self.x[:, 1] * tau                    # (n, J)
+        cz, sz = np.cos(d), np.sin(d)
+
+        def rz(v):
+            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1],
+                             v[..., 2]], -1)
+
+        qp, qc = qa[:, self.par], qa[:, self.chi]
+        ok = (valid[:, self.par] & valid[:, self.chi] & np.isfinite(qp[..., 0])
+              & np.isfinite(qc[..., 0]))
+        gp, gc = gyr[:, self.par], gyr[:, self.chi]
+        moving = (np.linalg.norm(gp, axis=-1) + np.linalg.norm(gc, axis=-1)) > p.min_rate
+        u = qrotate(qp, self.ax_p)
+        v = rz(qrotate(qc, self.ax_c))
+        out = {}
+        # hinge
+        f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+        Jd = u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
+        mag = np.hypot(u[..., 0], u[..., 1]) * np.hypot(v[..., 0], v[..., 1])
+        use = (ok & moving & self.enabled['hinge'] & (Jd > p.min_horizontal ** 2)
+               & (mag > p.min_horizontal ** 2))
+        w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
+        out['hinge'] = self._sums(w, f, Jd, tau)
+        # 2d: no axial rotation
+        f2 = np.sum(u * v, -1) - self.cos2
+        J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
+        use2 = ok & moving & self.enabled['2d'] & (np.abs(J2) > p.min_horizontal)
+        w2 = np.where(use2, 1.0 / p.sigma_2d ** 2, 0.0)
+        out['2d'] = self._sums(w2, f2, J2, tau)
+        # joint-centre acceleration
+        en = self.enabled['acc']
+        if en.any():
+            dgyr = (gyr - prev) * (self.rate / self.d)
+            ap = self._centre(acc[:, self.par], gp, dgyr[:, self.par], self.r_p)
+            ac = self._centre(acc[:, self.chi], gc, dgyr[:, self.chi], self.r_c)
+            ua = qrotate(qp, ap)
+            va = rz(qrotate(qc, ac))
+            fa = ua[..., 0] * va[..., 1] - ua[..., 1] * va[..., 0]
+            Ja = ua[..., 0] * va[..., 0] + ua[..., 1] * va[..., 1]
+            nu = np.hypot(ua[..., 0], ua[..., 1])
+            nv = np.hypot(va[..., 0], va[..., 1])
+            fin = np.isfinite(fa) & np.isfinite(Ja)
+            use3 = ok & en & fin & (nu > p.min_acc) & (nv > p.min_acc) & (Ja > 0.0)
+            w3 = np.where(use3, 1.0 / (p.sigma_acc ** 2 * np.maximum(nu * nv, 1e-9)), 0.0)
+            out['acc'] = self._sums(w3, np.where(use3, fa, 0.0), np.where(use3, Ja, 0.0), tau)
+        else:
+            out['acc'] = self._sums(np.zeros_like(f), f * 0.0, f * 0.0, tau)
+        return out
+
+    @staticmethod
+    def _centre(acc, w, dw, r):
+        return acc + cross(dw, r) + cross(w, cross(w, r))
+
+    def _sums(self, w, f, Jd, tau):
+        H = np.stack([Jd, Jd * tau if self.p.rate_state else 0.0 * tau], -1)   # (n, J, 2)
+        Y = np.einsum('nj,nja,njb->jab', w, H, H)
+        y = np.einsum('nj,nja,nj->ja', w, H, f)
+        r = np.einsum('nj,nj,nj->j', w, f, f)
+        n = np.count_nonzero(w > 0, axis=0)
+        return Y, y, r, n
+
+    # ------------------------------------------------------------------ window
+    def _window(self, qa, gyr, acc, prev, valid, tau, T, rest_t) -> None:
+        m = self._measure(qa, gyr, acc, prev, valid, tau)
+        p = self.p
+        c = 1.0 / p.correlated
+        Ysum = np.zeros((self.J, 2, 2))
+        ysum = np.zeros((self.J, 2))
+        for name in _CONS:
+            Y, y, r, n = m[name]
+            cnt = self.counts[name]
+            inform = self.enabled[name] & (Y[:, 0, 0] > p.min_information)
+            if not inform.any():
+                continue
+            cnt['windows'] += inform
+            Y00 = np.maximum(Y[:, 0, 0], 1e-12)
+            scale = np.ones(self.J)
+            rej_r = np.zeros(self.J, dtype=bool)
+            rej_i = np.zeros(self.J, dtype=bool)
+            relock = np.zeros(self.J, dtype=bool)
+            if p.gates:
+                rss = c * np.maximum(r - y[:, 0] ** 2 / Y00, 0.0)
+                dof = np.maximum(c * n - 1.0, 1.0)
+                rej_r = inform & (rss > chi2.ppf(1.0 - p.gate_alpha, dof))
+                down = inform & ~rej_r & (rss > dof)
+                scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
+                cnt['downweighted'] += down
+                nu = -y[:, 0] / Y00
+                var = 1.0 / (c * scale * Y00) + self.P[:, 0, 0]
+                bad_i = inform & ~rej_r & (nu * nu / var > self._q_res)
+                streak = np.where(bad_i, self._streak[name] + 1, 0)
+                relock = bad_i & (streak >= max(1, p.relock))
+                rej_i = bad_i & ~relock
+                self._streak[name] = np.where(relock, 0, streak)
+                cnt['rejected_residual'] += rej_r
+                cnt['rejected_innovation'] += rej_i
+                cnt['relocked'] += relock
+                if relock.any():
+                    self.P[relock, 0, 0] += nu[relock] ** 2
+            acc_ = inform & ~rej_r & ~rej_i
+            cnt['used'] += acc_
+            s = np.where(acc_, c * scale, 0.0)
+            Ysum += s[:, None, None] * Y
+            ysum += s[:, None] * y
+            self._history(name, inform, rej_r | rej_i)
+        self._update(Ysum, ysum)
+        self._predict(T, rest_t)
+
+    def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> None:
+        """Remember the outcome of each informative window; switch a constraint off whose
+        recent windows were mostly rejected (its joint back to plain 6D)."""
+        p = self.p
+        if not p.gates:
+            return
+        h = self._hist[name]               # a ring per joint: only informative windows
+        cols = np.flatnonzero(inform)
+        ptr = self._hist_i[name]
+        h[ptr[cols], cols] = rejected[cols]
+        ptr[cols] = (ptr[cols] + 1) % h.shape[0]
+        seen = np.sum(h >= 0, axis=0)
+        share = np.sum(h == 1, axis=0) / np.maximum(seen, 1)
+        off = (self.enabled[name] & inform & (seen >= max(1, p.disable_min))
+               & (share > p.disable_share))
+        if off.any():
+            self.enabled[name] = self.enabled[name] & ~off
+            self.counts[name]['disabled'] += off
+            self.x[off, 0] = self.delta0[off]
+            self.x[off, 1] = 0.0
+            P0 = self._p0()
+            P0[:, 0, 0] += (p.bias_stability ** 2 * 2.0) * self.t_moving ** 2
+            self.P[off] = P0[off]
+
+    def _update(self, Y: np.ndarray, y: np.ndarray) -> None:
+        """Information-form update per joint: ``P = (P^-1 + Y)^-1``, ``x -= P y``."""
+        p = self.p
+        use = Y[:, 0, 0] > 0
+        if not use.any():
+            return
+        P = self.P[use]
+        if not p.rate_state:
+            P = P.copy()
+            P[:, 1, 1] = 1.0            # a dummy rate variance; its information is zero
+        Pn = np.linalg.inv(np.linalg.inv(P) + Y[use])
+        Pn = 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+        dx = -np.einsum('jab,jb->ja', Pn, y[use])
+        lim = np.array([p.max_step, p.max_step / max(p.window, 1e-9)])
+        dx = np.clip(dx, -lim, lim)
+        if not p.rate_state:
+            dx[:, 1] = 0.0
+            Pn[:, 1, :] = 0.0
+            Pn[:, :, 1] = 0.0
+        self.P[use] = Pn
+        self.x[use] += dx
+
+    def _predict(self, T: np.ndarray, rest_t: np.ndarray) -> None:
+        """Through the window: ``delta += rho T`` (T: moving time), rate forgetting at
+        rest, process noise."""
+        p = self.p
+        F = np.zeros((self.J, 2, 2))
+        F[:, 0, 0] = 1.0
+        F[:, 1, 1] = 1.0
+        if p.rate_state:
+            F[:, 0, 1] = T
+            if p.rest_forget > 0:
+                F[:, 1, 1] = np.exp(-rest_t / p.rest_forget)
+        self.x = np.einsum('jab,jb->ja', F, self.x)
+        P = np.einsum('jab,jbc,jdc->jad', F, self.P, F)
+        P[:, 0, 0] += p.drift ** 2 * T
+        if p.rate_state:
+            P[:, 1, 1] += p.bias_rw ** 2 * T
+            if p.rest_forget > 0:       # at rest the rate's uncertainty returns to a prior
+                a2 = np.exp(-2.0 * rest_t / p.rest_forget)
+                P[:, 1, 1] += (1.0 - a2) * (p.bias_rw ** 2 * p.rest_forget)
+        self.P = P
+        self.t_moving += T
+
+    # ------------------------------------------------------------------ streaming
+    def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Remember this sample's rates; returns those of d samples before (NaN: none)."""
+        k = self._g % self.d
+        prev = self._ring[k].copy()
+        self._ring[k] = np.where(valid[:, None], gyr, np.nan)
+        self._g += 1
+        return prev
+
+    def update(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,
+               valid: np.ndarray | None = None) -> np.ndarray:
+        """One sample; returns the segment headings h (S,) for it (``apply_headings``)."""
+        valid = np.ones(self.S, dtype=bool) if valid is None else np.asarray(valid, bool)
+        prev = self._push(np.asarray(gyr, dtype=float), valid)
+        mv = self._joint_moving(np.asarray(rest, dtype=bool))
+        return self._sample(q6, gyr, acc, prev, valid, mv)
+
+    def _sample(self, q6, gyr, acc, prev, valid, mv) -> np.ndarray:
+        """The correction of one sample, then buffer it (a full window is measured)."""
+        out = self.headings(self.x[:, 0] + self.x[:, 1] * self._tau)
+        i = self._n
+        if i % self.d == 0:
+            j = i // self.d
+            bq, bg, ba, bp, bv, bt = self._buf
+            bq[j], bg[j], ba[j], bp[j], bv[j], bt[j] = q6, gyr, acc, prev, valid, self._tau
+        dt = 1.0 / self.rate
+        self._tau = self._tau + dt * mv
+        self._rest_t = self._rest_t + dt * ~mv
+        self._n += 1
+        if self._n == self.span:
+            bq, bg, ba, bp, bv, bt = self._buf
+            self._window(bq, bg, ba, bp, bv, bt, self._tau, self._rest_t)
+            self._n = 0
+            self._tau = np.zeros(self.J)
+            self._rest_t = np.zeros(self.J)
+        return out
+
+    # ------------------------------------------------------------------ batch
+    def batch(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,
+              valid: np.ndarray | None = None) -> np.ndarray:
+        """The whole recording (N, S, ...) at once; returns the headings (N, S), the same
+        numbers as :meth:`update` sample by sample (whole windows are measured as one
+        block, a window begun before or left open at the end goes sample by sample)."""
+        n = q6.shape[0]
+        gyr = np.asarray(gyr, dtype=float)
+        valid = (np.ones((n, self.S), dtype=bool) if valid is None
+                 else np.asarray(valid, dtype=bool))
+        mv = self._joint_moving(np.asarray(rest, dtype=bool))
+        prev = np.zeros(gyr.shape)
+        d = self.d
+        g0 = self._g
+        head = min(d, n)
+        for i in range(head):                      # the ring carries the samples before
+            prev[i] = self._push(gyr[i], valid[i])
+        if n > d:
+            prev[d:] = np.where(valid[:-d, :, None], gyr[:-d], np.nan)
+            for i in range(max(head, n - d), n):
+                self._ring[(g0 + i) % d] = np.where(valid[i][:, None], gyr[i], np.nan)
+        self._g = g0 + n
+        dt = 1.0 / self.rate
+        out = np.zeros((n, self.S))
+        a = 0
+        while a < n:
+            if self._n or n - a < self.span:
+                b = min(n, a + self.span - self._n)
+                for i in range(a, b):
+                    out[i] = self._sample(q6[i], gyr[i], acc[i], prev[i], valid[i], mv[i])
+                a = b
+                continue
+            b = a + self.span
+            cum = np.cumsum(dt * mv[a:b], axis=0)
+            rest_t = np.cumsum(dt * ~mv[a:b], axis=0)[-1]
+            tau = np.concatenate([np.zeros((1, self.J)), cum[:-1]])
+            out[a:b] = self.headings(self.x[:, 0] + self.x[:, 1] * tau)
+            sel = slice(a, b, d)
+            self._window(q6[sel], gyr[sel], acc[sel], prev[sel], valid[sel], tau[::d],
+                         cum[-1], rest_t)
+            a = b
+        return out
+
+    def summary(self) -> dict:
+        """Counters per constraint and joint name (only constraints a joint uses)."""
+        out = {}
+        for k, j in enumerate(self.chain.joints):
+            out[j.name] = {c: {key: int(self.counts[c][key][k]) for key in COUNT_KEYS}
+                           for c in j.use}
+            for c in j.use:
+                out[j.name][c]['enabled'] = bool(self.enabled[c][k])
+        return out

@@ -64,6 +64,7 @@ setup(
             'handtrack-bench-core = handtrack_ros.tools.bench_core:main',
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
+            'handtrack-chain = handtrack_ros.tools.chain_run:main',
             'handtrack-urdf = handtrack_ros.tools.urdf:main',
             'handtrack-soak = handtrack_ros.tools.soak:main',
             'handtrack-fuzz = handtrack_ros.tools.fuzz_protocol:main',

@@ -38,9 +38,13 @@ Consistency gates, per constraint and window (counted in :attr:`ChainCorrector.c
 * innovation: the window's own heading against the prediction and its variance (normalised
   innovation squared, 1 dof); rejected, unless ``relock`` windows in a row were rejected so
   while consistent in themselves (then the heading variance is widened and it is taken);
+* probation: a joint's estimate is applied to its samples only once one of its
+  constraints has had ``disable_min`` informative windows with at most
+  ``probation_share`` of its last ``disable_windows`` rejected (before that the joint
+  is plain 6D while its filter learns);
 * a constraint that had more than ``disable_share`` of its last ``disable_windows``
   informative windows rejected is switched off for good, and its joint goes back to plain
-  6D (its state reset; its other constraints start again from there).
+  6D (its state reset; its other constraints start again from there, on probation).
 
 Causal: the correction of a sample comes from the windows before its own (and the rate
 times the moving time since the window began); batch and streaming give identical
@@ -57,7 +61,7 @@ from .chain import Chain
 from .quaternion import cross, qmul, qrotate, qz
 
 __all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
-           'apply_headings']
+           'apply_headings', 'initial_headings']
 
 COUNT_KEYS = ('windows', 'used', 'downweighted', 'rejected_residual', 'rejected_innovation',
               'relocked', 'disabled')
@@ -90,6 +94,8 @@ class ChainParams:
     disable_windows: int = 30      # a constraint's last informative windows ...
     disable_share: float = 0.5     # ... rejected above this share: switched off
     disable_min: int = 10          # (only after this many informative windows)
+    probation_share: float = 0.2   # applied once this many windows had at most this share
+    #                                 rejected (see the module docstring)
     rate_state: bool = True        # False: random-walk heading only (M3's model)
     gates: bool = True             # False: no consistency gates (studies only)
 
@@ -208,6 +214,8 @@ class ChainCorrector:
         self.t_moving = np.zeros(J)                # moving time since the start (per joint)
         self.counts = {c: {k: np.zeros(J, dtype=int) for k in COUNT_KEYS} for c in _CONS}
         self.enabled = {c: self.uses[c].copy() for c in _CONS}
+        # a joint's estimate is applied once one of its constraints has passed probation
+        self.trusted = np.full(J, not self.p.gates)
         self._hist = {c: np.zeros((self.disable_windows, J), dtype=int) - 1 for c in _CONS}
         self._hist_i = {c: np.zeros(J, dtype=int) for c in _CONS}
         self._streak = {c: np.zeros(J, dtype=int) for c in _CONS}
@@ -234,10 +242,20 @@ class ChainCorrector:
         """(J,) rad/s, each joint's drift-rate estimate."""
         return self.x[:, 1].copy()
 
+    def _delta_out(self, tau: np.ndarray) -> np.ndarray:
+        """The joint offsets applied to samples at moving time tau (..., J) into the
+        window: the estimate for joints whose constraints have passed probation, plain 6D
+        (the initial offset) for the others."""
+        return np.where(self.trusted, self.x[:, 0] + self.x[:, 1] * tau, self.delta0)
+
     def headings(self, delta: np.ndarray) -> np.ndarray:
         """Segment headings (..., S) from joint offsets (..., J): each root's initial
-        heading plus the offsets along the path to the segment."""
-        return self.h_root + delta @ self.path.T
+        heading plus the offsets along the path to the segment (joint by joint, the same
+        sums for one sample as for many: batch = streaming bit for bit)."""
+        out = np.zeros(delta.shape[:-1] + (self.S,)) + self.h_root
+        for k in range(self.J):
+            out += delta[..., k, None] * self.path[:, k]
+        return out
 
     # ------------------------------------------------------------------ measurement
     def _joint_moving(self, rest: np.ndarray) -> np.ndarray:
@@ -372,7 +390,11 @@ class ChainCorrector:
         share = np.sum(h == 1, axis=0) / np.maximum(seen, 1)
         off = (self.enabled[name] & inform & (seen >= max(1, p.disable_min))
                & (share > p.disable_share))
+        passed = (self.enabled[name] & ~off & (seen >= max(1, p.disable_min))
+                  & (share <= p.probation_share))
+        self.trusted = self.trusted | passed
         if off.any():
+            self.trusted = self.trusted & ~off
             self.enabled[name] = self.enabled[name] & ~off
             self.counts[name]['disabled'] += off
             self.x[off, 0] = self.delta0[off]
@@ -444,7 +466,7 @@ class ChainCorrector:
 
     def _sample(self, q6, gyr, acc, prev, valid, mv) -> np.ndarray:
         """The correction of one sample, then buffer it (a full window is measured)."""
-        out = self.headings(self.x[:, 0] + self.x[:, 1] * self._tau)
+        out = self.headings(self._delta_out(self._tau))
         i = self._n
         if i % self.d == 0:
             j = i // self.d
@@ -498,10 +520,10 @@ class ChainCorrector:
             cum = np.cumsum(dt * mv[a:b], axis=0)
             rest_t = np.cumsum(dt * ~mv[a:b], axis=0)[-1]
             tau = np.concatenate([np.zeros((1, self.J)), cum[:-1]])
-            out[a:b] = self.headings(self.x[:, 0] + self.x[:, 1] * tau)
+            out[a:b] = self.headings(self._delta_out(tau))
             sel = slice(a, b, d)
-            self._window(q6[sel], gyr[sel], acc[sel], prev[sel], valid[sel], tau[::d],
-                         cum[-1], rest_t)
+            blk = [np.ascontiguousarray(v[sel]) for v in (q6, gyr, acc, prev, valid)]
+            self._window(*blk, np.ascontiguousarray(tau[::d]), cum[-1], rest_t)
             a = b
         return out
 
@@ -514,3 +536,49 @@ class ChainCorrector:
             for c in j.use:
                 out[j.name][c]['enabled'] = bool(self.enabled[c][k])
         return out
+
+
+def initial_headings(chain: Chain, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
+                     rate: float, params: ChainParams | None = None,
+                     mount: np.ndarray | None = None) -> np.ndarray:
+    """Segment headings (S,) that best fit the hinge and joint-centre constraints over the
+    samples given (e.g. the first 20 s of a recording without a reference), for a start
+    far from the truth: per joint the offset maximising ``sum w u · Rz(delta) v`` in
+    closed form, ``delta = -atan2(sum w (u × v)_z, sum w (u · v)_h)``; a joint with
+    neither constraint (or no information) keeps its 6D relative heading (0). Roots get 0."""
+    c = ChainCorrector(chain, rate, params, mount)
+    p = c.p
+    n = q6.shape[0]
+    prev = np.full(gyr.shape, np.nan)
+    d = c.d
+    if n > d:
+        prev[d:] = gyr[:-d]
+    qp, qc = q6[:, c.par], q6[:, c.chi]
+    moving = (np.linalg.norm(gyr[:, c.par], axis=-1)
+              + np.linalg.norm(gyr[:, c.chi], axis=-1)) > p.min_rate
+    A = np.zeros(c.J)
+    B = np.zeros(c.J)
+    pairs = []
+    hinge = c.uses['hinge']
+    u = qrotate(qp, c.ax_p)
+    v = qrotate(qc, c.ax_c)
+    w = (moving & hinge & np.isfinite(u[..., 0]) & np.isfinite(v[..., 0])).astype(float)
+    pairs.append((w, u, v))
+    if c.uses['acc'].any():
+        dg = (gyr - prev) * (rate / d)
+        ap = c._centre(acc[:, c.par], gyr[:, c.par], dg[:, c.par], c.r_p)
+        ac = c._centre(acc[:, c.chi], gyr[:, c.chi], dg[:, c.chi], c.r_c)
+        ua, va = qrotate(qp, ap), qrotate(qc, ac)
+        ok = np.isfinite(ua[..., 0]) & np.isfinite(va[..., 0])
+        wa = np.where(ok & c.uses['acc'] & ~hinge, 1.0, 0.0)
+        pairs.append((wa, np.where(ok[..., None], ua, 0.0),
+                      np.where(ok[..., None], va, 0.0)))
+    for w, u, v in pairs:
+        w = np.where(np.isfinite(w), w, 0.0)
+        u = np.where(np.isfinite(u), u, 0.0)
+        v = np.where(np.isfinite(v), v, 0.0)
+        # u · Rz(delta) v = cos(delta) (u · v)_h + sin(delta) (u × v)_z (horizontal parts)
+        A += np.sum(w * (u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]), 0)
+        B += np.sum(w * (u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]), 0)
+    delta = np.where(np.hypot(A, B) > 0, -np.arctan2(B, A), 0.0)
+    return delta @ c.path.T

@@ -1,0 +1,251 @@
+"""Run 6D fusion (VQF) and the chain heading corrector on a recording of any chain.
+
+Inputs (layouts in docs/chain.md): a recording (``.npz`` with ``gyr`` (N, S, 3) rad/s,
+``acc`` (N, S, 3) m/s^2, ``rate`` or ``t``, optional ``segments``, ``valid``,
+``quat_ref`` (N, S, 4) reference orientations; or a ``.csv`` with a column ``t`` and
+``<segment>_gx .. _gz``, ``<segment>_ax .. _az``, optional ``<segment>_qw .. _qz``) and
+the chain YAML (docs/chain.md). With a reference, every segment's initial heading is taken
+from it at ``--align`` and each joint's relative heading RMSE is printed for plain 6D and
+the corrector; without one, the initial headings come from the constraints over the
+first ``--search`` seconds (:func:`~handtrack_ros.core.chain_corrector.initial_headings`).
+
+``--simulate DIR`` first writes a simulated recording of the 5-segment arm chain
+(:mod:`handtrack_ros.sim.chain`) to DIR/recording.npz and DIR/chain.yaml, then runs on it.
+
+Usage: ``handtrack-chain REC --chain CHAIN.yaml [--out OUT.npz] [--json OUT.json]``,
+``handtrack-chain --simulate DIR [--duration S] [--soft] [--seed N]``
+"""
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+import json
+from pathlib import Path
+import sys
+
+import numpy as np
+
+from ..core.chain import Chain, ChainError, load_chain
+from ..core.chain_corrector import (ChainCorrector, ChainParams, apply_headings, fuse_6d,
+                                    initial_headings, relative_heading_error)
+from ..core.quaternion import qmul
+
+DEG = np.pi / 180.0
+
+
+class RecordingError(ValueError):
+    """A recording does not have the layout of docs/chain.md."""
+
+
+def _rate_from_t(t: np.ndarray) -> float:
+    dt = np.diff(np.asarray(t, dtype=float))
+    if dt.size == 0 or not np.all(dt > 0):
+        raise RecordingError('t must increase')
+    return float(1.0 / np.median(dt))
+
+
+def load_recording(path: Path, chain: Chain) -> dict:
+    """gyr, acc (N, S, 3), rate, valid (N, S), quat_ref (N, S, 4) or None, in the chain's
+    segment order."""
+    names = list(chain.segments)
+    if path.suffix == '.npz':
+        with np.load(path, allow_pickle=False) as z:
+            d = {k: z[k] for k in z.files}
+        for k in ('gyr', 'acc'):
+            if k not in d:
+                raise RecordingError(f'{path}: no array {k!r}')
+        gyr = np.asarray(d['gyr'], dtype=float)
+        acc = np.asarray(d['acc'], dtype=float)
+        if gyr.ndim != 3 or gyr.shape[2] != 3 or acc.shape != gyr.shape:
+            raise RecordingError(f'{path}: gyr and acc must both be (N, S, 3)')
+        order = list(range(gyr.shape[1]))
+        if 'segments' in d:
+            seg = [str(s) for s in d['segments']]
+            missing = [n for n in names if n not in seg]
+            if missing:
+                raise RecordingError(f'{path}: no data for segments {missing}')
+            order = [seg.index(n) for n in names]
+        elif gyr.shape[1] != len(names):
+            raise RecordingError(f'{path}: {gyr.shape[1]} segments, the chain has '
+                                 f'{len(names)} (add "segments" to map them)')
+        if 'rate' in d:
+            rate = float(d['rate'])
+        elif 't' in d:
+            rate = _rate_from_t(d['t'])
+        else:
+            raise RecordingError(f'{path}: give "rate" or "t"')
+        ref = d.get('quat_ref')
+        valid = d.get('valid')
+        out = {'gyr': gyr[:, order], 'acc': acc[:, order], 'rate': rate,
+               'quat_ref': None if ref is None else np.asarray(ref, float)[:, order],
+               'valid': None if valid is None else np.asarray(valid, bool)[:, order]}
+    elif path.suffix == '.csv':
+        with open(path, encoding='utf-8') as fh:
+            head = fh.readline().strip().split(',')
+        data = np.loadtxt(path, delimiter=',', skiprows=1, ndmin=2)
+        col = {h.strip(): i for i, h in enumerate(head)}
+        if 't' not in col:
+            raise RecordingError(f'{path}: no column "t"')
+
+        def cols(seg: str, keys: str, req: bool) -> np.ndarray | None:
+            idx = [col.get(f'{seg}_{k}') for k in keys.split()]
+            if any(i is None for i in idx):
+                if req:
+                    raise RecordingError(f'{path}: missing columns {seg}_{keys.split()}')
+                return None
+            return data[:, idx]
+        gyr = np.stack([cols(n, 'gx gy gz', True) for n in names], 1)
+        acc = np.stack([cols(n, 'ax ay az', True) for n in names], 1)
+        refs = [cols(n, 'qw qx qy qz', False) for n in names]
+        out = {'gyr': gyr, 'acc': acc, 'rate': _rate_from_t(data[:, col['t']]),
+               'quat_ref': np.stack(refs, 1) if all(r is not None for r in refs) else None,
+               'valid': None}
+    else:
+        raise RecordingError(f'{path}: expected a .npz or .csv recording')
+    if out['valid'] is None:
+        out['valid'] = np.isfinite(out['gyr']).all(-1) & np.isfinite(out['acc']).all(-1)
+    return out
+
+
+def _headings_from_ref(q6: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    e = qmul(ref, q6 * np.array([1.0, -1.0, -1.0, -1.0]))
+    return 2.0 * np.arctan2(e[..., 3], e[..., 0])
+
+
+def run(rec: dict, chain: Chain, params: ChainParams, align: int = 0,
+        search: float = 20.0) -> dict:
+    """6D fusion, the corrector (batch), and the scores when there is a reference."""
+    rate = rec['rate']
+    gyr = np.where(rec['valid'][..., None], rec['gyr'], 0.0)
+    acc = np.where(rec['valid'][..., None], rec['acc'], 0.0)
+    q6, rest, _ = fuse_6d(gyr, acc, rate)
+    ref = rec['quat_ref']
+    n = q6.shape[0]
+    if not (0 <= align < n):
+        raise RecordingError(f'--align {align}: outside the recording (0..{n - 1})')
+    if ref is not None:
+        h0 = _headings_from_ref(q6[align], ref[align])
+        if not np.isfinite(h0).all():
+            raise RecordingError(f'no reference at sample {align} (--align)')
+    else:
+        m = min(n, max(1, int(search * rate)))
+        h0 = initial_headings(chain, q6[:m], gyr[:m], acc[:m], rate, params)
+        # the search's headings are good to a few degrees, not to the reference's 2
+        params = replace(params, heading_prior=max(params.heading_prior, 10.0 * DEG))
+    corr = ChainCorrector(chain, rate, params, initial_heading=h0)
+    h = corr.batch(q6, gyr, acc, rest, rec['valid'])
+    q_corr = apply_headings(q6, h)
+    out = {'quat6d': q6, 'rest': rest, 'heading': h, 'quat': q_corr,
+           'summary': corr.summary(), 'rate_estimate': corr.rate_estimate,
+           'initial_heading': h0}
+    if ref is not None:
+        ok = np.isfinite(ref).all(-1).all(-1)
+        e6 = relative_heading_error(apply_headings(q6, np.tile(h0, (n, 1))), ref, chain, align)
+        ec = relative_heading_error(q_corr, ref, chain, align)
+        out['rmse_6d'] = np.sqrt(np.nanmean(e6[ok] ** 2, 0))
+        out['rmse'] = np.sqrt(np.nanmean(ec[ok] ** 2, 0))
+    return out
+
+
+def table(chain: Chain, res: dict) -> str:
+    """The per-joint table: kind, constraints, RMSE (6D, corrected), windows used /
+    rejected, switched off."""
+    lines = ['| joint | type | constraints | 6D RMSE (deg) | corrected RMSE (deg) | '
+             'windows used / rejected / down-weighted | switched off |',
+             '|---|---|---|---|---|---|---|']
+    for k, j in enumerate(chain.joints):
+        s = res['summary'][j.name]
+        used = sum(v['used'] for v in s.values())
+        rej = sum(v['rejected_residual'] + v['rejected_innovation'] for v in s.values())
+        down = sum(v['downweighted'] for v in s.values())
+        off = ', '.join(c for c, v in s.items() if not v['enabled']) or '-'
+        r6 = f'{res["rmse_6d"][k] / DEG:.2f}' if 'rmse' in res else '-'
+        rc = f'{res["rmse"][k] / DEG:.2f}' if 'rmse' in res else '-'
+        lines.append(f'| {j.name} | {j.kind} | {", ".join(j.use) or "-"} | {r6} | {rc} | '
+                     f'{used} / {rej} / {down} | {off} |')
+    return '\n'.join(lines)
+
+
+def simulate_to(folder: Path, duration: float, soft: bool, seed: int,
+                tip_abduction: float = 0.0) -> tuple[Path, Path]:
+    """Write a simulated arm-chain recording and its chain YAML; returns their paths."""
+    import yaml
+
+    from ..sim.chain import ChainSimParams, simulate_chain
+    r = simulate_chain(ChainSimParams(duration=duration, soft=soft, seed=seed,
+                                      tip_abduction_deg=tip_abduction))
+    folder.mkdir(parents=True, exist_ok=True)
+    rec = folder / 'recording.npz'
+    np.savez_compressed(rec, gyr=r.gyr, acc=r.acc, t=r.t, quat_ref=r.quat,
+                        segments=np.array(r.chain.segments))
+    yml = folder / 'chain.yaml'
+    with open(yml, 'w', encoding='utf-8') as fh:
+        yaml.safe_dump(r.chain.to_dict(), fh, sort_keys=False, default_flow_style=None)
+    return rec, yml
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description='6D fusion + chain heading corrector on a '
+                                 'recording of any kinematic chain (docs/chain.md)')
+    ap.add_argument('recording', nargs='?', type=Path, help='.npz or .csv recording')
+    ap.add_argument('--chain', type=Path, help='chain YAML (docs/chain.md)')
+    ap.add_argument('--simulate', type=Path, metavar='DIR',
+                    help='write a simulated arm-chain recording to DIR and run on it')
+    ap.add_argument('--duration', type=float, default=1200.0, help='--simulate: seconds')
+    ap.add_argument('--soft', action='store_true', help='--simulate: soft attachment')
+    ap.add_argument('--seed', type=int, default=0, help='--simulate: seed')
+    ap.add_argument('--tip-abduction', type=float, default=0.0, metavar='DEG',
+                    help='--simulate: the last hinge also abducts by up to DEG (a wrongly '
+                    'declared hinge)')
+    ap.add_argument('--window', type=float, default=1.0, help='s, accumulation window')
+    ap.add_argument('--bias-stability', type=float, default=0.5, metavar='DEG_S',
+                    help='deg/s, std of each gyro\'s residual bias about the vertical')
+    ap.add_argument('--no-rate-state', action='store_true',
+                    help='random-walk heading only (no drift-rate state)')
+    ap.add_argument('--no-gates', action='store_true', help='no consistency gates')
+    ap.add_argument('--align', type=int, default=0,
+                    help='sample where the reference sets the initial headings')
+    ap.add_argument('--search', type=float, default=20.0,
+                    help='s, without a reference: initial headings from this much data')
+    ap.add_argument('--out', type=Path, help='write headings and orientations (.npz)')
+    ap.add_argument('--json', type=Path, help='write the summary (.json)')
+    args = ap.parse_args(argv)
+    try:
+        rec_path, chain_path = args.recording, args.chain
+        if args.simulate is not None:
+            rec_path, yml = simulate_to(args.simulate, args.duration, args.soft, args.seed,
+                                        args.tip_abduction)
+            chain_path = chain_path or yml
+        if rec_path is None or chain_path is None:
+            ap.error('give a recording and --chain, or --simulate DIR')
+        chain = load_chain(chain_path)
+        rec = load_recording(rec_path, chain)
+        params = ChainParams(window=args.window, bias_stability=args.bias_stability * DEG,
+                             rate_state=not args.no_rate_state, gates=not args.no_gates)
+        res = run(rec, chain, params, args.align, args.search)
+    except (ChainError, RecordingError, OSError) as exc:
+        print(f'handtrack-chain: {exc}', file=sys.stderr)
+        return 2
+    n = res['heading'].shape[0]
+    print(f'{chain.name}: {chain.n_segments} segments, {n} samples at {rec["rate"]:g} Hz '
+          f'({n / rec["rate"] / 60:.1f} min)')
+    print(table(chain, res))
+    if args.out is not None:
+        np.savez_compressed(args.out, heading=res['heading'], quat=res['quat'],
+                            quat6d=res['quat6d'], rest=res['rest'],
+                            segments=np.array(chain.segments))
+    if args.json is not None:
+        js = {'chain': chain.name, 'samples': int(n), 'rate': rec['rate'],
+              'joints': res['summary'],
+              'rate_estimate_deg_s': [float(v / DEG) for v in res['rate_estimate']]}
+        if 'rmse' in res:
+            js['rmse_deg'] = {j.name: float(res['rmse'][k] / DEG)
+                              for k, j in enumerate(chain.joints)}
+            js['rmse_6d_deg'] = {j.name: float(res['rmse_6d'][k] / DEG)
+                                 for k, j in enumerate(chain.joints)}
+        args.json.write_text(json.dumps(js, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

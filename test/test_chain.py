@@ -233,3 +233,18 @@ def test_command_npz_and_csv(tmp_path, capsys):
     # errors: a clear message and exit status 2
     assert chain_run.main([str(csv), '--chain', str(tmp_path / 'none.yaml')]) == 2
     assert 'not found' in capsys.readouterr().err
+
+
+def test_initial_headings_without_reference():
+    """Without a reference the constraints over the first 20 s give each joint's relative
+    heading within a few degrees of the reference's."""
+    from handtrack_ros.core.chain_corrector import initial_headings
+    r, q6, rest, h0 = _run(40.0)
+    h = initial_headings(r.chain, q6[:2000], r.gyr[:2000], r.acc[:2000], 100.0)
+    par = np.array([j.parent for j in r.chain.joints])
+    chi = np.array([j.child for j in r.chain.joints])
+
+    def rel(x):
+        return (x[chi] - x[par] + np.pi) % (2 * np.pi) - np.pi
+    assert np.abs(rel(h0)).max() > 5 * DEG               # the 6D headings are far apart
+    assert np.abs((rel(h) - rel(h0) + np.pi) % (2 * np.pi) - np.pi).max() < 3 * DEG

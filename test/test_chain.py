@@ -6,8 +6,10 @@
 * the drift-rate state at rest: the heading is not extrapolated while the chain is held
   still (with a gyro bias ramp), but is without the rest flags;
 * consistency gates: a joint declared a hinge that is not one is rejected, counted and
-  switched off, its result no worse than plain 6D; soft-tissue acceleration switches the
-  joint-centre constraint off; a correct chain keeps every constraint;
+  switched off, its result no worse than plain 6D (declared a 2d joint, it is
+  corrected); soft-tissue acceleration switches the joint-centre constraint off; a
+  correct chain keeps every constraint;
+* the initial headings from the constraints alone (no reference);
 * the command on npz and CSV recordings.
 """
 from __future__ import annotations
@@ -122,6 +124,9 @@ def test_batch_equals_streaming():
     r, q6, rest, h0 = _run(40.0, soft=True)
     valid = np.ones(rest.shape, dtype=bool)
     valid[1500:1530, 2] = False                 # a dropout of one IMU
+    q6 = q6.copy()
+    q6[2500:2520, 3] = np.nan                   # and no orientation for another
+    valid[2500:2520, 3] = False
     p = ChainParams(measure_rate=50.0)          # every second sample measured
     a = ChainCorrector(r.chain, 100.0, p, initial_heading=h0)
     hb = a.batch(q6, r.gyr, r.acc, rest, valid)
@@ -135,6 +140,7 @@ def test_batch_equals_streaming():
         np.array([c.update(q6[i], r.gyr[i], r.acc[i], rest[i], valid[i])
                   for i in range(cut1, cut2)]),
         c.batch(q6[cut2:], r.gyr[cut2:], r.acc[cut2:], rest[cut2:], valid[cut2:])])
+    assert np.isfinite(hb).all()
     assert np.array_equal(hb, hs)
     assert np.array_equal(hb, hm)
     assert np.ptp(hb, axis=0)[1:].max() > 1e-3          # it did correct something
@@ -195,6 +201,14 @@ def test_wrongly_declared_hinge_is_rejected():
     c0 = ChainCorrector(r.chain, 100.0, ChainParams(gates=False), initial_heading=h0)
     c0.batch(q6, r.gyr, r.acc, rest)
     assert c0.summary()['j4_tip']['hinge']['used'] > 10 * tip['used']
+    # the same joint declared a 2d joint (its hinge axis, then its abduction axis): the
+    # no-axial-rotation constraint fits and corrects it
+    c2 = ChainCorrector(r.truth.chain('2d'), 100.0, initial_heading=h0)
+    h2 = c2.batch(q6, r.gyr, r.acc, rest)
+    s2 = c2.summary()['j4_tip']['2d']
+    assert s2['enabled'] and s2['used'] > 100 and s2['rejected_residual'] == 0
+    _, rc2, _, _ = _score(r, q6, h2, h0)
+    assert rc2[3] <= 3.0 and rc2[3] < 0.5 * r6[3]
     # a correct chain: every constraint stays on
     r, q6, rest, h0 = _run(150.0)
     c = ChainCorrector(r.chain, 100.0, initial_heading=h0)

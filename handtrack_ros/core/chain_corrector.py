@@ -57,7 +57,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
-from .chain import Chain
+from .chain import Chain, ChainError
 from .quaternion import cross, qmul, qrotate, qz
 
 __all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
@@ -160,11 +160,17 @@ class ChainCorrector:
         self.W = max(1, int(round(p.window * rate / self.d)))
         self.span = self.W * self.d
         js = chain.joints
+        if not js:
+            raise ChainError(f'{chain.name}: no joints, nothing to correct')
+        if not (np.isfinite(self.rate) and self.rate > 0):
+            raise ChainError(f'rate must be positive, got {rate!r}')
         self.J = len(js)
         self.par = np.array([j.parent for j in js], dtype=int)
         self.chi = np.array([j.child for j in js], dtype=int)
         self.mount = (np.tile([1.0, 0.0, 0.0, 0.0], (S, 1)) if mount is None
                       else np.asarray(mount, dtype=float))
+        if self.mount.shape != (S, 4):
+            raise ChainError(f'mount: expected ({S}, 4), got {self.mount.shape}')
         ez = np.array([0.0, 0.0, 1.0])
         ax_p = np.array([j.axis_parent if j.axis_parent is not None else ez for j in js])
         ax_c = np.array([j.axis_child if j.axis_child is not None else ez for j in js])
@@ -189,12 +195,14 @@ class ChainCorrector:
                 a = int(self.par[k])
         self.h0 = (np.zeros(S) if initial_heading is None
                    else np.asarray(initial_heading, dtype=float).copy())
+        if self.h0.shape != (S,) or not np.isfinite(self.h0).all():
+            raise ChainError(f'initial_heading: expected ({S},) finite, got {self.h0.shape}')
         root = np.arange(S)
         for s in range(S):
             while chain.parent[root[s]] >= 0:
                 root[s] = chain.parent[root[s]]
         self.h_root = self.h0[root]
-        self._q_res = chi2.ppf(1.0 - p.gate_alpha, 1)
+        self._q_innov = chi2.ppf(1.0 - p.gate_alpha, 1)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -313,7 +321,7 @@ class ChainCorrector:
             w3 = np.where(use3, 1.0 / (p.sigma_acc ** 2 * np.maximum(nu * nv, 1e-9)), 0.0)
             out['acc'] = self._sums(w3, np.where(use3, fa, 0.0), np.where(use3, Ja, 0.0), tau)
         else:
-            out['acc'] = self._sums(np.zeros_like(f), f * 0.0, f * 0.0, tau)
+            out['acc'] = self._sums(np.zeros_like(f), f, f, tau)
         return out
 
     @staticmethod
@@ -321,11 +329,16 @@ class ChainCorrector:
         return acc + cross(dw, r) + cross(w, cross(w, r))
 
     def _sums(self, w, f, Jd, tau):
+        """Sums over the samples (n, J) with weight w > 0 (the others, NaN included, are
+        zeroed first)."""
+        used = w > 0
+        f = np.where(used, f, 0.0)
+        Jd = np.where(used, Jd, 0.0)
         H = np.stack([Jd, Jd * tau if self.p.rate_state else 0.0 * tau], -1)   # (n, J, 2)
         Y = np.einsum('nj,nja,njb->jab', w, H, H)
         y = np.einsum('nj,nja,nj->ja', w, H, f)
         r = np.einsum('nj,nj,nj->j', w, f, f)
-        n = np.count_nonzero(w > 0, axis=0)
+        n = np.count_nonzero(used, axis=0)
         return Y, y, r, n
 
     # ------------------------------------------------------------------ window
@@ -356,7 +369,7 @@ class ChainCorrector:
                 cnt['downweighted'] += down
                 nu = -y[:, 0] / Y00
                 var = 1.0 / (c * scale * Y00) + self.P[:, 0, 0]
-                bad_i = inform & ~rej_r & (nu * nu / var > self._q_res)
+                bad_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
                 streak = np.where(bad_i, self._streak[name] + 1, 0)
                 relock = bad_i & (streak >= max(1, p.relock))
                 rej_i = bad_i & ~relock
@@ -400,7 +413,9 @@ class ChainCorrector:
             self.x[off, 0] = self.delta0[off]
             self.x[off, 1] = 0.0
             P0 = self._p0()
-            P0[:, 0, 0] += (p.bias_stability ** 2 * 2.0) * self.t_moving ** 2
+            # plain 6D's relative heading has drifted for t_moving (at most 1 rad std)
+            P0[:, 0, 0] = np.minimum(P0[:, 0, 0] + 2.0 * p.bias_stability ** 2
+                                     * self.t_moving ** 2, 1.0)
             self.P[off] = P0[off]
 
     def _update(self, Y: np.ndarray, y: np.ndarray) -> None:

@@ -164,8 +164,7 @@ class ChainTruth:
             else:
                 q[:, i] = qfrom_axis_angle(self.axes[i], hinge[:, i])
                 if i == S - 1 and self.p.tip_abduction_deg > 0:
-                    ab = np.cross(self.axes[i], [0.0, 1.0, 0.0])
-                    ab = ab / np.linalg.norm(ab)
+                    ab = self.tip_abduction_axis()
                     q[:, i] = qmul(q[:, i], qfrom_axis_angle(ab, self._abd(s)[:, 0]))
         return q
 
@@ -199,9 +198,16 @@ class ChainTruth:
         return qmul(q, rot), pos + qrotate(q, off)
 
     # ------------------------------------------------------------------ description
+    def tip_abduction_axis(self) -> np.ndarray:
+        """The last joint's second axis (child frame; used with ``tip_abduction_deg``)."""
+        ab = np.cross(self.axes[-1], [0.0, 1.0, 0.0])
+        return ab / np.linalg.norm(ab)
+
     def chain(self, declare_tip: str = 'hinge') -> Chain:
         """The chain as a calibrated setup would know it: axes and lever arms in the IMU
-        frames of the nominal mounting (without the soft attachment's motion)."""
+        frames of the nominal mounting (without the soft attachment's motion). The last
+        joint is declared ``declare_tip``: a hinge, or ``2d`` (its hinge axis, then the
+        abduction axis of ``tip_abduction_deg``)."""
         segs = []
         for i, name in enumerate(self.names):
             d: dict = {'name': name}
@@ -219,6 +225,11 @@ class ChainTruth:
                     j['axis_parent'] = qrotate(qconj(self.imu_rot[p]), self.axes[i]).tolist()
                     j['axis_child'] = qrotate(qconj(self.imu_rot[i]), self.axes[i]).tolist()
                     j['constraints'] = ['hinge']
+                    if i == len(self.names) - 1 and declare_tip == '2d':
+                        j['type'] = '2d'
+                        j['axis_child'] = qrotate(qconj(self.imu_rot[i]),
+                                                  self.tip_abduction_axis()).tolist()
+                        j['constraints'] = ['2d']
                 d['parent'] = self.names[p]
                 d['joint'] = j
             segs.append(d)

@@ -13,7 +13,8 @@ first ``--search`` seconds (:func:`~handtrack_ros.core.chain_corrector.initial_h
 (:mod:`handtrack_ros.sim.chain`) to DIR/recording.npz and DIR/chain.yaml, then runs on it.
 
 Usage: ``handtrack-chain REC --chain CHAIN.yaml [--out OUT.npz] [--json OUT.json]``,
-``handtrack-chain --simulate DIR [--duration S] [--soft] [--seed N]``
+``handtrack-chain --simulate DIR [--duration S] [--soft] [--seed N] [--tip-abduction DEG]
+[--tip-declared hinge|2d]``
 """
 from __future__ import annotations
 
@@ -167,7 +168,8 @@ def table(chain: Chain, res: dict) -> str:
 
 
 def simulate_to(folder: Path, duration: float, soft: bool, seed: int,
-                tip_abduction: float = 0.0) -> tuple[Path, Path]:
+                tip_abduction: float = 0.0,
+                tip_declared: str = 'hinge') -> tuple[Path, Path]:
     """Write a simulated arm-chain recording and its chain YAML; returns their paths."""
     import yaml
 
@@ -180,7 +182,8 @@ def simulate_to(folder: Path, duration: float, soft: bool, seed: int,
                         segments=np.array(r.chain.segments))
     yml = folder / 'chain.yaml'
     with open(yml, 'w', encoding='utf-8') as fh:
-        yaml.safe_dump(r.chain.to_dict(), fh, sort_keys=False, default_flow_style=None)
+        yaml.safe_dump(r.truth.chain(tip_declared).to_dict(), fh, sort_keys=False,
+                       default_flow_style=None)
     return rec, yml
 
 
@@ -197,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--tip-abduction', type=float, default=0.0, metavar='DEG',
                     help='--simulate: the last hinge also abducts by up to DEG (a wrongly '
                     'declared hinge)')
+    ap.add_argument('--tip-declared', choices=('hinge', '2d'), default='hinge',
+                    help='--simulate: how DIR/chain.yaml declares the last joint')
     ap.add_argument('--window', type=float, default=1.0, help='s, accumulation window')
     ap.add_argument('--bias-stability', type=float, default=0.5, metavar='DEG_S',
                     help='deg/s, std of each gyro\'s residual bias about the vertical')
@@ -214,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
         rec_path, chain_path = args.recording, args.chain
         if args.simulate is not None:
             rec_path, yml = simulate_to(args.simulate, args.duration, args.soft, args.seed,
-                                        args.tip_abduction)
+                                        args.tip_abduction, args.tip_declared)
             chain_path = chain_path or yml
         if rec_path is None or chain_path is None:
             ap.error('give a recording and --chain, or --simulate DIR')

@@ -348,6 +348,7 @@ class ChainCorrector:
         c = 1.0 / p.correlated
         Ysum = np.zeros((self.J, 2, 2))
         ysum = np.zeros((self.J, 2))
+        switched = np.zeros(self.J, dtype=bool)
         for name in _CONS:
             Y, y, r, n = m[name]
             cnt = self.counts[name]
@@ -384,16 +385,20 @@ class ChainCorrector:
             s = np.where(acc_, c * scale, 0.0)
             Ysum += s[:, None, None] * Y
             ysum += s[:, None] * y
-            self._history(name, inform, rej_r | rej_i)
+            switched |= self._history(name, inform, rej_r | rej_i)
+        # a joint reset to 6D in this window takes none of it (linearised at the old state)
+        Ysum[switched] = 0.0
+        ysum[switched] = 0.0
         self._update(Ysum, ysum)
         self._predict(T, rest_t)
 
-    def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> None:
+    def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> np.ndarray:
         """Remember the outcome of each informative window; switch a constraint off whose
-        recent windows were mostly rejected (its joint back to plain 6D)."""
+        recent windows were mostly rejected (its joint back to plain 6D); returns the
+        joints switched off now."""
         p = self.p
         if not p.gates:
-            return
+            return np.zeros(self.J, dtype=bool)
         h = self._hist[name]               # a ring per joint: only informative windows
         cols = np.flatnonzero(inform)
         ptr = self._hist_i[name]
@@ -417,6 +422,7 @@ class ChainCorrector:
             P0[:, 0, 0] = np.minimum(P0[:, 0, 0] + 2.0 * p.bias_stability ** 2
                                      * self.t_moving ** 2, 1.0)
             self.P[off] = P0[off]
+        return off
 
     def _update(self, Y: np.ndarray, y: np.ndarray) -> None:
         """Information-form update per joint: ``P = (P^-1 + Y)^-1``, ``x -= P y``."""

@@ -262,3 +262,52 @@ def test_initial_headings_without_reference():
         return (x[chi] - x[par] + np.pi) % (2 * np.pi) - np.pi
     assert np.abs(rel(h0)).max() > 5 * DEG               # the 6D headings are far apart
     assert np.abs((rel(h) - rel(h0) + np.pi) % (2 * np.pi) - np.pi).max() < 3 * DEG
+
+
+def _centre_residual(r):
+    """Per joint: RMS of the global joint-centre acceleration from the parent's IMU minus
+    the child's (m/s^2) and the largest angle between the hinge axis seen from both (deg),
+    from the simulator's truth orientations and its measurements."""
+    from handtrack_ros.core.quaternion import cross, qrotate
+    q, g, a = r.quat, r.gyr, r.acc
+    dg = np.zeros_like(g)
+    dg[1:] = (g[1:] - g[:-1]) * 100.0
+    out = []
+    for j in r.chain.joints:
+        def centre(s, lever):
+            return qrotate(q[:, s], a[:, s] + cross(dg[:, s], lever)
+                           + cross(g[:, s], cross(g[:, s], lever)))
+        d = centre(j.parent, j.lever_parent) - centre(j.child, j.lever_child)
+        rms = float(np.sqrt(np.mean(np.sum(d[1:] ** 2, -1))))
+        ang = 0.0
+        if j.kind == 'hinge':
+            cos = np.sum(qrotate(q[:, j.parent], j.axis_parent)
+                         * qrotate(q[:, j.child], j.axis_child), -1)
+            ang = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max())
+        out.append((rms, ang))
+    return np.array(out)
+
+
+def test_chain_simulator_consistent():
+    """Clean sensors, rigid: the chain YAML's lever arms and axes fit the simulated
+    measurements (joint centres agree within the finite difference of dω/dt, hinge axes
+    within 1e-4 deg, gravity at rest exactly); soft attachment: centre accelerations off
+    by ~1 m/s^2 and hinge axes by a few degrees, as docs/chain.md says."""
+    from handtrack_ros.core.quaternion import qconj, qrotate
+    from handtrack_ros.sim.sensors import SensorParams
+    p = ChainSimParams(duration=30.0, bias_min=0.0, bias_max=0.0)
+    r = simulate_chain(p, sensors=SensorParams.clean())
+    res = _centre_residual(r)
+    assert res[:, 0].max() < 0.06 and res[:, 1].max() < 1e-4
+    rs = r.rest
+    assert rs.sum() > 200
+    grav = qrotate(qconj(r.quat[rs]), np.array([0.0, 0.0, 9.81]))
+    assert np.abs(r.acc[rs] - grav).max() < 1e-5
+    soft = simulate_chain(ChainSimParams(duration=30.0, bias_min=0.0, bias_max=0.0,
+                                         soft=True), sensors=SensorParams.clean())
+    rs_ = _centre_residual(soft)
+    assert rs_[:, 0].min() > 0.5
+    assert 1.0 < rs_[1:, 1].min() and rs_[1:, 1].max() < 15.0
+    # at rest the tissue is still: the soft IMUs measure gravity only
+    grav = qrotate(qconj(soft.quat[rs]), np.array([0.0, 0.0, 9.81]))
+    assert np.abs(soft.acc[rs] - grav).max() < 1e-5

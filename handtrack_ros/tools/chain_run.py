@@ -168,14 +168,15 @@ def table(chain: Chain, res: dict) -> str:
 
 
 def simulate_to(folder: Path, duration: float, soft: bool, seed: int,
-                tip_abduction: float = 0.0,
-                tip_declared: str = 'hinge') -> tuple[Path, Path]:
+                tip_abduction: float = 0.0, tip_declared: str = 'hinge',
+                soft_mm: float = 3.0, soft_deg: float = 2.0) -> tuple[Path, Path]:
     """Write a simulated arm-chain recording and its chain YAML; returns their paths."""
     import yaml
 
     from ..sim.chain import ChainSimParams, simulate_chain
     r = simulate_chain(ChainSimParams(duration=duration, soft=soft, seed=seed,
-                                      tip_abduction_deg=tip_abduction))
+                                      tip_abduction_deg=tip_abduction, soft_mm=soft_mm,
+                                      soft_deg=soft_deg))
     folder.mkdir(parents=True, exist_ok=True)
     rec = folder / 'recording.npz'
     np.savez_compressed(rec, gyr=r.gyr, acc=r.acc, t=r.t, quat_ref=r.quat,
@@ -196,6 +197,12 @@ def main(argv: list[str] | None = None) -> int:
                     help='write a simulated arm-chain recording to DIR and run on it')
     ap.add_argument('--duration', type=float, default=1200.0, help='--simulate: seconds')
     ap.add_argument('--soft', action='store_true', help='--simulate: soft attachment')
+    ap.add_argument('--soft-mm', type=float, default=3.0, metavar='MM',
+                    help='--simulate --soft: IMU motion relative to the segment, mm RMS per '
+                    'axis (default 3)')
+    ap.add_argument('--soft-deg', type=float, default=2.0, metavar='DEG',
+                    help='--simulate --soft: IMU rotation relative to the segment, deg RMS '
+                    'per axis (default 2)')
     ap.add_argument('--seed', type=int, default=0, help='--simulate: seed')
     ap.add_argument('--tip-abduction', type=float, default=0.0, metavar='DEG',
                     help='--simulate: the last hinge also abducts by up to DEG (a wrongly '
@@ -219,7 +226,8 @@ def main(argv: list[str] | None = None) -> int:
         rec_path, chain_path = args.recording, args.chain
         if args.simulate is not None:
             rec_path, yml = simulate_to(args.simulate, args.duration, args.soft, args.seed,
-                                        args.tip_abduction, args.tip_declared)
+                                        args.tip_abduction, args.tip_declared,
+                                        args.soft_mm, args.soft_deg)
             chain_path = chain_path or yml
         if rec_path is None or chain_path is None:
             ap.error('give a recording and --chain, or --simulate DIR')

@@ -342,7 +342,7 @@ def test_the_fusion_got_every_segment_sent_unless_the_machine_got_in_the_way(cha
     """Frames in which the fusion lacked a sent segment: none when this process published
     every frame in one go, nothing was lost and no message came late; else few."""
     cut = chain_run.cut()
-    v = chain_run.last_status('segment_fusion: frames')
+    v = chain_run.last_status('/hand/segment_fusion: frames')
     if not chain_run.stalled and not chain_run.lost() and v['dropped_late_total'] == '0':
         assert not cut, sorted(cut)[:20]
     assert len(cut) <= 0.05 * len(chain_run.session.imu), (sorted(cut)[:20], chain_run.stalled)
@@ -413,7 +413,7 @@ def test_reordered_and_duplicated_messages_lose_no_frame(chain_run):
 
 
 def test_diagnostics_count_the_dropped_messages(chain_run):
-    v = chain_run.last_status('segment_fusion: frames')
+    v = chain_run.last_status('/hand/segment_fusion: frames')
     dups = chain_run.dups
     assert int(v['dropped_duplicate_total']) == dups['imu'] > 0
     assert int(v['dropped_mag_duplicate_total']) == dups['mag'] > 0
@@ -500,7 +500,7 @@ def test_bag_play_of_a_bag_with_a_50ms_dropout_recovers(tmp_path):
     full = np.array([seg_present[x].all() for x in ks])
     assert full.mean() > 0.8, f'{int((~full).sum())} of {len(full)} frames after the dropout'
     assert full[:3].any(), (ks[:3], full[:3])       # back within 2 frames of the return
-    v = [d for d in rec.data.diagnostics if d[1] == 'segment_fusion: frames'][-1][4]
+    v = [d for d in rec.data.diagnostics if d[1] == '/hand/segment_fusion: frames'][-1][4]
     assert int(v['skipped_frames_total']) >= g
     # and so do the fingertips, once the chain is aligned (under load a frame cut in the
     # initial pose can restart it until the motion begins: then nothing is valid)

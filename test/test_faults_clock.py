@@ -226,7 +226,7 @@ def test_hand_composed_stuck_clock_from_start_keeps_tracking_dds(tmp_path):
     def values():
         for arr in reversed(diag):
             for st in arr.status:
-                if st.name == 'hand_composed: pipeline':
+                if st.name == '/hand/hand_composed: pipeline':
                     return {kv.key: kv.value for kv in st.values}
         return {}
     composed = device = None

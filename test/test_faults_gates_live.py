@@ -69,7 +69,7 @@ def test_gyro_spike_through_the_chain(tmp_path, domain):
     assert spike.sum() == 1
     assert not valid[spike, f2].any() and valid[spike][:, [0, 2, 3, 4]].all()
     assert valid[tracking & ~spike].all()
-    gates = [d for d in data.diagnostics if d[1] == 'segment_fusion: gates']
+    gates = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: gates']
     assert gates and gates[-1][4]['rejected.F2d'] == 'gyr_saturated=1', gates[-1:]
     assert gates[-1][4]['rejected_samples_total'] == '1'
     warned = [d for d in gates if d[2] == 1]

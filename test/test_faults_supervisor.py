@@ -115,7 +115,10 @@ def start_script(chain: LiveChain, name: str, script: Path, params: dict):
 
 
 def statuses(rec: ChainRecorder, name: str):
-    return [d for d in rec.data.diagnostics if d[1] == name]
+    """The statuses ``<node>: <what>`` of the recorder's namespace (named by the node's
+    fully qualified name, ``/hand/segment_fusion: frames``)."""
+    full = f'{rec.node.get_namespace().rstrip("/")}/{name}'
+    return [d for d in rec.data.diagnostics if d[1] == full]
 
 
 def assert_recovers(st: np.ndarray, valid: np.ndarray, fault: np.ndarray, order: np.ndarray,

@@ -100,7 +100,7 @@ def test_live_chain_equals_batch_and_loses_nothing(tmp_path, domain):
     # every session frame sent since the driver opened the port reached the driver's topics,
     # the fusion and the solver
     assert all(s in data.raw for s in stamps.tolist()), chain.log('imu_driver')[-2000:]
-    link = [d for d in data.diagnostics if d[1] == 'imu_driver: serial link']
+    link = [d for d in data.diagnostics if d[1] == '/hand/imu_driver: serial link']
     assert link and link[-1][4]['lost_frames'] == '0'
     st, _, tips, valid = data.tip_arrays()
     keep = np.isin(st, stamps)
@@ -132,9 +132,9 @@ def test_live_chain_equals_batch_and_loses_nothing(tmp_path, domain):
     assert np.median(terr) < 5e-3
     # diagnostics of both nodes arrived and say tracking
     names = {d[1] for d in data.diagnostics}
-    assert {'segment_fusion: frames', 'segment_fusion: state',
-            'hand_solver: tracking'} <= names
-    last_state = [d for d in data.diagnostics if d[1] == 'segment_fusion: state'][-1]
+    assert {'/hand/segment_fusion: frames', '/hand/segment_fusion: state',
+            '/hand/hand_solver: tracking'} <= names
+    last_state = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: state'][-1]
     assert last_state[4]['state'] == 'tracking'
 
 
@@ -173,16 +173,16 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     # the diagnostics said so while it was out, and not before or after
     t_send = dict(zip(log['index'].tolist(), log['send_mono_ns'].tolist()))
     t0, t1 = t_send[int(start * RATE)], t_send[int(end * RATE) - 1]
-    strips = [d for d in data.diagnostics if d[1] == 'segment_fusion: strips']
+    strips = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: strips']
     during = [d for d in strips if t0 + 3e8 < d[0] < t1]
     after = [d for d in strips if d[0] > t1 + 6e8]
     assert during and all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
                           for d in during)
     assert after and all(d[4]['missing_strips_now'] == 'none' for d in after)
-    gates = [d for d in data.diagnostics if d[1] == 'segment_fusion: gates'
+    gates = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: gates'
              and d[0] > t1 + 6e8]
     assert gates and all(d[4]['awaiting_initial_pose'] == 'F2p F2m F2d'
                          and d[4]['filter_resets_total'] == '3' for d in gates)
-    solver = [d for d in data.diagnostics if d[1] == 'hand_solver: tracking'
+    solver = [d for d in data.diagnostics if d[1] == '/hand/hand_solver: tracking'
               and t0 + 3e8 < d[0] < t1]
     assert solver and all('F2' in d[3] for d in solver)

@@ -11,7 +11,7 @@ from handtrack_ros.core.pipeline import run_batch
 from handtrack_ros.tools.synthetic import synthetic_session
 from handtrack_ros.tools.view import main, SessionPlayer, strip_states
 from handtrack_ros.view.scene import LinkPoses, PoseHold, status_markdown, ViewFrame
-from handtrack_ros.view.status import ChainStatus
+from handtrack_ros.view.status import ChainStatus, status_namespace
 from viewer_browser import free_port
 
 F2 = np.array([n.startswith('f2_') for n in DOF_NAMES])
@@ -67,30 +67,52 @@ def test_drawn_fingertips_are_the_published_ones(session, results):
 def test_chain_status_from_diagnostics():
     st = ChainStatus()
     assert st.alignment_text().startswith('unknown')
-    st.update('segment_fusion: strips', {'missing_strips_now': 'F3 F5'}, now=0.0)
+    st.update('/hand/segment_fusion: strips', {'missing_strips_now': 'F3 F5'}, now=0.0)
     assert st.strips['F3'] == 'absent' and st.strips['F1'] == 'present'
-    st.update('imu_driver: sensor strips', {'F3': 'partial', 'F5': 'absent'}, now=1.0)
+    st.update('/hand/imu_driver: sensor strips', {'F3': 'partial', 'F5': 'absent'}, now=1.0)
     assert st.strips['F3'] == 'partial' and st.strips['hand'] == 'unknown'
     # the driver's strips win over segment_fusion's while the driver reports
-    st.update('segment_fusion: strips', {'missing_strips_now': 'none'}, now=1.5)
+    st.update('/hand/segment_fusion: strips', {'missing_strips_now': 'none'}, now=1.5)
     assert st.strips['F3'] == 'partial'
-    st.update('segment_fusion: strips', {'missing_strips_now': 'none'}, now=9.0)
+    st.update('/hand/segment_fusion: strips', {'missing_strips_now': 'none'}, now=9.0)
     assert st.strips['F3'] == 'present'                # the driver went quiet
-    st.update('hand_solver: tracking', {'solver_rate_hz': '99.000', 'method': 'M3',
-                                        'aligned': 'false'}, now=9.0)
-    st.update('imu_driver: serial link', {'frame_rate_hz': '100.20'}, now=9.1)
-    st.update('hand_solver: tracking', {'solver_rate_hz': '50.000'}, now=9.2)
+    st.update('/hand/hand_solver: tracking', {'solver_rate_hz': '99.000', 'method': 'M3',
+                                              'aligned': 'false'}, now=9.0)
+    st.update('/hand/imu_driver: serial link', {'frame_rate_hz': '100.20'}, now=9.1)
+    st.update('/hand/hand_solver: tracking', {'solver_rate_hz': '50.000'}, now=9.2)
     assert st.rate_hz == pytest.approx(100.2) and st.method == 'M3'
-    st.update('segment_fusion: state', {'state': 'aligning'}, now=9.3)
+    st.update('/hand/segment_fusion: state', {'state': 'aligning'}, now=9.3)
     assert st.alignment_text() == ('aligning: hold the hand still in the neutral pose, '
                                    'not aligned')
     st2 = ChainStatus()
-    st2.update('hand_composed: pipeline', {'frame_rate_hz': '1000.0', 'method': 'M1',
-                                           'state': 'tracking', 'aligned': 'true',
-                                           'missing_strips_now': 'F1'}, now=0.0)
+    st2.update('/hand/hand_composed: pipeline', {'frame_rate_hz': '1000.0', 'method': 'M1',
+                                                 'state': 'tracking', 'aligned': 'true',
+                                                 'missing_strips_now': 'F1'}, now=0.0)
     assert (st2.rate_hz, st2.method, st2.strips['F1'], st2.strips['F2']) == \
         (1000.0, 'M1', 'absent', 'present')
     assert st2.alignment_text() == 'tracking, aligned'
+
+
+def test_chain_status_takes_its_own_namespace_only():
+    """Two hands publish on the one /diagnostics: a viewer in /left uses /left's statuses
+    and not /right's; a name without a namespace is used by every viewer."""
+    assert status_namespace('/left/segment_fusion: gates') == '/left'
+    assert status_namespace('/a/b/hand_solver: tracking') == '/a/b'
+    assert status_namespace('/imu_driver: serial link') == '/'
+    assert status_namespace('imu_driver: serial link') is None
+    left, top = ChainStatus(namespace='/left'), ChainStatus(namespace='/')
+    for st in (left, top):
+        st.update('/right/imu_driver: serial link', {'frame_rate_hz': '250.0'}, now=0.0)
+        st.update('/left/imu_driver: serial link', {'frame_rate_hz': '100.0'}, now=0.0)
+        st.update('/left/hand_solver: tracking', {'method': 'M1'}, now=0.0)
+        st.update('/right/hand_solver: tracking', {'method': 'M2'}, now=0.0)
+    assert (left.rate_hz, left.method, left.rate_source) == \
+        (100.0, 'M1', '/left/imu_driver: serial link')
+    assert (top.rate_hz, top.method) == (None, None)
+    top.update('/imu_driver: serial link', {'frame_rate_hz': '50.0'}, now=0.0)
+    left.update('segment_fusion: state', {'state': 'aligning'}, now=0.0)
+    assert (top.rate_hz, left.state) == (50.0, 'aligning')
+    assert ChainStatus().accepts('/right/imu_driver: serial link')
 
 
 def test_status_text_names_invalid_fingers():

@@ -46,7 +46,7 @@ from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
-                      declare_frame_prefix,
+                      declare_frame_prefix, diag_name,
                       diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       method_change, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
@@ -137,6 +137,7 @@ class HandComposedNode(Node):
             raw=raw_from_matrices({k: (c.matrix, c.bias) for k, c in cal.sensors.items()}))
         self._gate_diag = GateDiagnostics()
         self.transport = open_transport(port, baud, 0.05)
+        self.hardware_id = self.transport.name      # the device in every diagnostics status
         if self.record_file:
             try:
                 self.transport = RecordingTransport(self.transport, self.record_file)
@@ -338,7 +339,8 @@ class HandComposedNode(Node):
             text = gate_msg if level == DIAG_OK else f'{text}; {gate_msg}'
             level = DIAG_WARN if level == DIAG_OK else level
         self.pub_diag.publish(diag_array(self, [
-            diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
+            diag_status(diag_name(self, 'pipeline'), self.hardware_id, level, text,
+                        values)]))
 
     @staticmethod
     def _clock_text(values: dict) -> str:

@@ -39,7 +39,7 @@ from handtrack_ros.driver.timesync import TimeSync
 from handtrack_ros.nodes.portloop import PortLoop
 from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
                                          check_override, check_parameter_keys,
-                                         declare_frame_prefix, run_node,
+                                         declare_frame_prefix, diag_name, run_node,
                                          StartupError)
 from handtrack_ros.nodes.supervisor import Supervisor
 from handtrack_ros.driver.transport import open_transport, RecordingTransport, TransportError
@@ -149,6 +149,7 @@ class ImuDriverNode(Node):
                                if p['record_file'] else transport)
         except (TransportError, ValueError) as exc:     # capture file not writable
             raise StartupError(f'imu_driver: {exc}') from None
+        self.hardware_id = transport.name       # the device in every diagnostics status
         self._last_present = None
         self._diag_prev = (time.monotonic(), 0, 0, 0)
         self.create_timer(p['diagnostics_period'],
@@ -205,8 +206,7 @@ class ImuDriverNode(Node):
         self._diag_prev = (now, st.frames, st.lost_frames, st.errors)
         ts = self._stream.timesync.state
         port = self._transport.name
-        name = self.get_name()
-        link = DiagnosticStatus(name=f'{name}: serial link', hardware_id=port)
+        link = DiagnosticStatus(name=diag_name(self, 'serial link'), hardware_id=port)
         if self._loop.state != 'open':
             link.level, link.message = ERROR, f'port {self._loop.state}'
         elif st.frames == f_prev:
@@ -239,7 +239,7 @@ class ImuDriverNode(Node):
         }
         link.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         self._clock_faults_seen = ts.clock_faults
-        strips = DiagnosticStatus(name=f'{name}: sensor strips', hardware_id=port)
+        strips = DiagnosticStatus(name=diag_name(self, 'sensor strips'), hardware_id=port)
         pres = self._last_present
         if pres is None or link.message == 'no data' or self._loop.state != 'open':
             strips.level, strips.message = STALE, 'no data'

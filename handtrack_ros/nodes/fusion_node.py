@@ -38,7 +38,8 @@ from .assembly import AssembledFrame, FrameAssembler
 from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
 from .runtime import (check_input_file, check_parameter_keys, declare_frame_prefix,
                       DIAG_OK, DIAG_WARN,
-                      StartupError, declare, diag_array, diag_status, latched_qos,
+                      StartupError, declare, diag_array, diag_hardware_id, diag_name,
+                      diag_status, latched_qos,
                       output_qos, run_node, sensor_qos)
 from .supervisor import Supervisor
 
@@ -410,20 +411,20 @@ class SegmentFusionNode(Node):
                                               else f'{self.last_event_stamp * 1e-9:.6f}'),
                   'rate_hz': (st.rate if st else self.rate_hint),
                   'publish_imu_data': self.publish_imu_data}
-        hw = 'handtrack_imus'
+        hw = diag_hardware_id(self)               # no device of its own: the node's name
         gate_values, gate_msg = self._gate_diag(
             *((st.gate_counts, st.resets, st.pending, st.missed) if st else
               (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool),
                np.zeros(NSEG))))
         self.pub_diag.publish(diag_array(self, [
-            diag_status('segment_fusion: gates', hw, DIAG_WARN if gate_msg else DIAG_OK,
+            diag_status(diag_name(self, 'gates'), hw, DIAG_WARN if gate_msg else DIAG_OK,
                         gate_msg or 'no rejected samples', gate_values),
-            diag_status('segment_fusion: frames', hw, level, msg, values),
-            diag_status('segment_fusion: strips', hw,
+            diag_status(diag_name(self, 'frames'), hw, level, msg, values),
+            diag_status(diag_name(self, 'strips'), hw,
                         DIAG_WARN if missing_strips else DIAG_OK,
                         'missing: ' + ', '.join(missing_strips) if missing_strips
                         else 'all strips present', strips),
-            diag_status('segment_fusion: state', hw, DIAG_OK, state, fusion),
+            diag_status(diag_name(self, 'state'), hw, DIAG_OK, state, fusion),
         ]))
         self._win_frames = 0
         self._win_incomplete = 0

@@ -28,7 +28,8 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy)
 
 __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', 'latched_qos',
-           'diag_status', 'diag_array', 'StartupError', 'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
+           'diag_status', 'diag_array', 'diag_name', 'diag_hardware_id', 'StartupError',
+           'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
            'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
            'check_output_file', 'declare_frame_prefix']
 
@@ -390,8 +391,25 @@ def latched_qos() -> QoSProfile:
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
+def diag_name(node: Node, what: str) -> str:
+    """A DiagnosticStatus name as diagnostic_updater makes them: ``<node fqn>: <what>``
+    (``/left/segment_fusion: gates``), so two hands' statuses differ by their namespace
+    and a renamed node (``-r __node:=...``) keeps its own."""
+    return f'{node.get_fully_qualified_name()}: {what}'
+
+
+def diag_hardware_id(node: Node) -> str:
+    """The device behind a node's statuses: its ``hardware_id`` attribute where it has one
+    (the serial port, the virtual device's pseudo-terminal, ``replay:<capture>``), else
+    the node's fully qualified name (a node without a device of its own)."""
+    hw = getattr(node, 'hardware_id', None)
+    return hw if isinstance(hw, str) and hw else node.get_fully_qualified_name()
+
+
 def diag_status(name: str, hardware_id: str, level: int, message: str,
                 values: dict[str, Any]) -> DiagnosticStatus:
+    """One status; ``name`` from :func:`diag_name`, ``hardware_id`` from
+    :func:`diag_hardware_id`."""
     st = DiagnosticStatus()
     st.level = bytes([level]) if isinstance(level, int) else level
     st.name = name

@@ -35,7 +35,7 @@ from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
 from .contract import declare_output_contract, LatencyMonitor
 from .runtime import (check_input_file, check_parameter_keys, declare,
-                      declare_frame_prefix, diag_array, DIAG_OK,
+                      declare_frame_prefix, diag_array, diag_hardware_id, diag_name, DIAG_OK,
                       diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
                       run_node, StartupError)
 from .supervisor import Supervisor
@@ -413,7 +413,8 @@ class HandSolverNode(Node):
             text += (f'; latency up to {lat["latency_ms_max"]:.1f} ms (limit '
                      f'{self.contract.max_latency * 1e3:.1f} ms)')
         self.pub_diag.publish(diag_array(self, [
-            diag_status('hand_solver: tracking', 'handtrack_solver', level, text, values)]))
+            diag_status(diag_name(self, 'tracking'), diag_hardware_id(self), level, text,
+                        values)]))
         self._win_frames = 0
         self._win_valid[:] = 0
         self._win_start = now

@@ -38,8 +38,8 @@ from typing import Callable
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
-                      EXIT_FAULT)
+from .runtime import (declare, diag_array, DIAG_ERROR, diag_hardware_id, diag_name, DIAG_OK,
+                      diag_status, DIAG_WARN, EXIT_FAULT)
 
 __all__ = ['Supervisor', 'EXIT_FAULT', 'ERROR_HOLD_S', 'FAIL_EXIT_MIN_CALLS']
 
@@ -219,6 +219,6 @@ class Supervisor:
 
     def publish(self) -> None:
         level, text, values = self.status()
-        name = self.node.get_name()
         self.pub.publish(diag_array(self.node, [
-            diag_status(f'{name}: supervisor', name, level, text, values)]))
+            diag_status(diag_name(self.node, 'supervisor'), diag_hardware_id(self.node),
+                        level, text, values)]))

@@ -36,7 +36,8 @@ from ..core.pipeline import METHODS
 from ..view.scene import ViewerPage, ViewFrame
 from ..view.status import ChainStatus
 from .rawmsg import parse_pose_array, RawFormatError
-from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
+from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG_WARN,
+                      latched_qos,
                       run_node, StartupError)
 
 __all__ = ['HandViewerNode', 'main', 'joint_angles', 'tip_validity']
@@ -92,7 +93,7 @@ class HandViewerNode(Node):
             model = load_subject(subject_file or None)
         except SubjectError as exc:
             raise StartupError(f'hand_viewer: {exc}') from None
-        self.status = ChainStatus()
+        self.status = ChainStatus(namespace=self.get_namespace())   # this hand's only
         self._tips: bytes | None = None
         self._joints: bytes | None = None
         self._angles: np.ndarray | None = None
@@ -153,8 +154,9 @@ class HandViewerNode(Node):
             self.messages += 1
 
     def _on_diag(self, msg: DiagnosticArray) -> None:
+        own = diag_name(self, '')              # this viewer's statuses: not the chain's
         for st in msg.status:
-            if st.name.startswith('hand_viewer'):
+            if st.name.startswith(own):
                 continue
             self.status.update(st.name, {kv.key: kv.value for kv in st.values})
 
@@ -265,7 +267,7 @@ class HandViewerNode(Node):
         self._win = (now, self.frames_drawn)
         low = rate < 0.8 * self.frame_rate
         self.pub_diag.publish(diag_array(self, [diag_status(
-            'hand_viewer: view', f'http://localhost:{self.page.port}',
+            diag_name(self, 'view'), f'http://localhost:{self.page.port}',
             DIAG_WARN if low else DIAG_OK,
             f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,

@@ -72,7 +72,7 @@ class ViewProbe:
 
     def _on_diag(self, msg) -> None:
         for st in msg.status:
-            if st.name == 'hand_viewer: view':
+            if st.name.endswith('/hand_viewer: view'):
                 v = {kv.key: kv.value for kv in st.values}
                 try:
                     cpu = proc_cpu_seconds(self.proc.pid)

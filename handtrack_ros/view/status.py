@@ -1,8 +1,10 @@
 """The chain's state as the view shows it, from /diagnostics statuses (ROS-free).
 
 Statuses are taken as (name, {key: value}) pairs; the names are those of the nodes'
-diagnostics (docs/nodes.md), matched by their suffix so that a renamed node
-(``-r __node:=...``) is still understood.
+diagnostics (docs/nodes.md), ``<node fqn>: <what>``, matched by their suffix so that a
+renamed node (``-r __node:=...``) is still understood. With a ``namespace`` only the
+statuses of nodes in that namespace are used (a second hand's are left out); a name
+without a namespace (not starting with ``/``) is used whatever the namespace.
 """
 from __future__ import annotations
 
@@ -11,7 +13,7 @@ import time
 
 from ..core.model import FINGERS
 
-__all__ = ['ChainStatus']
+__all__ = ['ChainStatus', 'status_namespace']
 
 STRIP_NAMES = ('forearm', 'hand') + FINGERS
 
@@ -23,9 +25,20 @@ def _float(v: str | None) -> float | None:
         return None
 
 
+def status_namespace(name: str) -> str | None:
+    """The namespace of the node that published a status named ``<node fqn>: <what>``
+    (``/left/segment_fusion: gates`` -> ``/left``; ``/imu_driver: ...`` -> ``/``), None
+    when the name does not start with a fully qualified node name."""
+    node = name.partition(': ')[0]
+    if not node.startswith('/'):
+        return None
+    return node.rsplit('/', 1)[0] or '/'
+
+
 @dataclass
 class ChainStatus:
     """The newest values seen per diagnostics source, with the wall time they came."""
+    namespace: str | None = None           # only statuses of this namespace (None: all)
     strips: dict[str, str] = field(default_factory=dict)
     strips_source: str = ''
     rate_hz: float | None = None
@@ -51,6 +64,8 @@ class ChainStatus:
     def update(self, name: str, values: dict[str, str], now: float | None = None) -> None:
         """Take one DiagnosticStatus (its name and key/value pairs)."""
         now = time.monotonic() if now is None else now
+        if not self.accepts(name):
+            return
         used = True
         if name.endswith(': sensor strips'):                       # imu_driver
             if self._take('strips', 0, now):
@@ -78,6 +93,13 @@ class ChainStatus:
             used = False
         if used:
             self.received = now
+
+    def accepts(self, name: str) -> bool:
+        """Is a status of this name one of our namespace's (see the module's doc)?"""
+        if self.namespace is None:
+            return True
+        ns = status_namespace(name)
+        return ns is None or ns == '/' + self.namespace.strip('/')
 
     def _rate(self, name: str, v: str | None, rank: int, now: float) -> None:
         r = _float(v)

@@ -5,7 +5,7 @@ settings the driver would change when opening it) and the capture file is not cr
 One test per class of error (wrong type, out of range, not one of the choices, missing
 file, unreadable file, a folder instead of a file, an output file in a missing folder,
 unknown parameter from a params file and from the command line), for each node where it
-applies.
+applies. The line comes from the node's own logger, so /rosout carries it too (last test).
 """
 from __future__ import annotations
 
@@ -52,6 +52,14 @@ def pty():
     p.close()
 
 
+def quick_env() -> dict[str, str]:
+    """The nodes' environment, exiting at once after a start-up error (nobody listens
+    to /rosout here; see test_start_up_error_reaches_rosout_and_stderr)."""
+    e = env(DOMAIN)
+    e['HANDTRACK_ROSOUT_WAIT'] = '0'
+    return e
+
+
 def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float = 30.0):
     """Run ``node`` with ``args`` (after ``--ros-args``); for a node with a port, on the
     pty and (the driver) with a capture file. Returns (code, stdout, stderr lines)."""
@@ -61,7 +69,7 @@ def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float =
     if node == 'imu_driver':
         extra += ['-p', f'record_file:={tmp_path / "capture.htcap"}']
     p = subprocess.run([sys.executable, '-m', MODULES[node], '--ros-args', '-r',
-                        '__ns:=/hand', *extra, *args], cwd=ROOT, env=env(DOMAIN),
+                        '__ns:=/hand', *extra, *args], cwd=ROOT, env=quick_env(),
                        capture_output=True, timeout=timeout)
     err = [ln for ln in p.stderr.decode(errors='replace').splitlines() if ln.strip()]
     return p.returncode, p.stdout.decode(errors='replace'), err
@@ -230,3 +238,53 @@ def test_params_file_missing_or_a_folder(tmp_path, pty, make, says):
     code, out, err = start('hand_solver', ['--params-file', str(f)], pty, tmp_path)
     assert code == 1 and len(err) == 1, err
     assert f"--params-file '{f}' {says}" in err[0], err[0]
+
+
+@pytest.mark.parametrize('node,arg,says', [
+    ('hand_solver', 'method:=M9', "parameter 'method' = 'M9' is not one of"),
+    ('segment_fusion', 'rate:=fast', "parameter 'rate' = 'fast' has the wrong type"),
+])
+def test_start_up_error_reaches_rosout_and_stderr(tmp_path, node, arg, says):
+    """The node's own logger says it (``hand.<node>``, as the node is named in /hand): one
+    FATAL line on stderr and the same message on /rosout, where rqt_console or a log
+    aggregator listening at the time receives it; exit code 1 all the same. The node
+    waits for the listener to be discovered (``HANDTRACK_ROSOUT_WAIT``, here long enough
+    for a loaded machine) and exits 0.2 s after it matched."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    import rclpy
+    from rcl_interfaces.msg import Log
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+    domain = 132 + os.getpid() % 2
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    listener = rclpy.create_node('rosout_listener', context=ctx, enable_rosout=False)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(listener)
+    logs: list = []
+    listener.create_subscription(Log, '/rosout', logs.append, QoSProfile(
+        depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
+    try:
+        e = env(domain)
+        e['HANDTRACK_ROSOUT_WAIT'] = '20'      # discovery under load: up to 2 s seen
+        p = subprocess.Popen([sys.executable, '-m', MODULES[node], '--ros-args', '-r',
+                              '__ns:=/hand', '-p', arg], cwd=ROOT, env=e,
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        end = time.monotonic() + 40.0
+        while p.poll() is None and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.02)
+        out, err = p.communicate(timeout=10)
+        for _ in range(25):                       # anything still in flight
+            ex.spin_once(timeout_sec=0.02)
+    finally:
+        listener.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    lines = [ln for ln in err.decode(errors='replace').splitlines() if ln.strip()]
+    assert p.returncode == 1, (out, lines)
+    assert len(lines) == 1 and lines[0].startswith('[FATAL]'), lines
+    assert f'[hand.{node}]: {node}: ' in lines[0] and says in lines[0], lines[0]
+    fatal = [m for m in logs if m.name == f'hand.{node}' and m.level == Log.FATAL]
+    assert len(fatal) == 1, [(m.name, m.level, m.msg) for m in logs]
+    assert fatal[0].msg.startswith(f'{node}: ') and says in fatal[0].msg, fatal[0].msg
+    assert fatal[0].msg in lines[0]

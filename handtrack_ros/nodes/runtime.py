@@ -15,6 +15,7 @@ import os
 import re
 from pathlib import Path
 import sys
+import time
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -57,8 +58,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     ``until(node)`` is true), clean up.
 
     Returns a process exit code: 0 on a clean stop; 1 when the node could not start (a
-    bad parameter, file or argument: one line through the logger, i.e. on stderr and in
-    the ROS log, see :func:`startup_error_text`); 2 (``EXIT_FAULT``) when its supervisor
+    bad parameter, file or argument: one line through the logger of the node being built,
+    i.e. on stderr, in the ROS log and on /rosout, see :func:`startup_error_text` and
+    :func:`node_being_built`); 2 (``EXIT_FAULT``) when its supervisor
     (``node.supervisor``, :mod:`.supervisor`) asks it to stop because it cannot go on.
     An exception escaping a callback that has no guard is counted by the supervisor
     (stage ``executor``) and spinning goes on.
@@ -82,7 +84,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node = factory()
             check_parameter_keys(node)
         except _STARTUP_ERRORS as exc:
-            _log_startup_error(node, exc)
+            built = _log_startup_error(node, exc)
+            if node is None and built is not None:
+                _destroy_half_built(built)
             code = 1
             return code
         ex = make_executor(executor)
@@ -135,9 +139,36 @@ def startup_error_text(exc: BaseException) -> str:
     return ' '.join(text.split())
 
 
-def _log_startup_error(node: Node | None, exc: BaseException) -> None:
+def node_being_built(exc: BaseException) -> Node | None:
+    """The node whose constructor raised ``exc`` (the innermost ``self`` of the
+    traceback that is a :class:`Node`), or None when it failed before ``Node.__init__``
+    ran or outside a constructor."""
+    found = None
+    tb = exc.__traceback__
+    while tb is not None:
+        obj = tb.tb_frame.f_locals.get('self')
+        if isinstance(obj, Node) and _has_handle(obj):
+            found = obj
+        tb = tb.tb_next
+    return found
+
+
+def _has_handle(node: Node) -> bool:
+    """Did ``Node.__init__`` get as far as creating the rcl node?"""
+    try:
+        node.get_fully_qualified_name()
+    except Exception:                          # noqa: B902 - no rcl node (yet)
+        return False
+    return True
+
+
+def _log_startup_error(node: Node | None, exc: BaseException) -> Node | None:
+    """One FATAL line through the logger of the node being built (stderr, the log file
+    and ``/rosout``), or of a logger named after the node when no node exists yet (stderr
+    and the log file). Returns the node whose logger was used, to be destroyed."""
     text = startup_error_text(exc)
     name = text.partition(': ')[0]
+    node = node if node is not None else node_being_built(exc)
     if node is not None:
         log = node.get_logger()
     elif name.isidentifier():
@@ -145,6 +176,54 @@ def _log_startup_error(node: Node | None, exc: BaseException) -> None:
     else:
         log = rclpy.logging.get_logger('handtrack_ros')
     log.fatal(text)
+    if node is not None:
+        _let_rosout_deliver(node)
+    return node
+
+
+ROSOUT_WAIT_ENV = 'HANDTRACK_ROSOUT_WAIT'
+ROSOUT_WAIT_S = 2.0         # how long a failing node looks for a /rosout subscriber
+ROSOUT_FLUSH_S = 0.2        # and then lets the message reach it
+
+
+def rosout_wait() -> float:
+    """Seconds a node that cannot start waits for a ``/rosout`` subscriber: the
+    environment's ``HANDTRACK_ROSOUT_WAIT`` (0: exit at once), else
+    :data:`ROSOUT_WAIT_S`."""
+    try:
+        v = float(os.environ.get(ROSOUT_WAIT_ENV, ROSOUT_WAIT_S))
+    except ValueError:
+        return ROSOUT_WAIT_S
+    return min(max(v, 0.0), 60.0) if math.isfinite(v) else ROSOUT_WAIT_S
+
+
+def _let_rosout_deliver(node: Node) -> None:
+    """The start-up error was published on ``/rosout`` (reliable, transient local) just
+    after the node appeared, before discovery matched anyone (1-2 s on a loaded 2-core
+    machine): when a subscriber (rqt_console, a log aggregator) shows up within
+    :func:`rosout_wait`, stay :data:`ROSOUT_FLUSH_S` longer so that it receives the line
+    before the node goes; with nobody listening the exit comes that much later."""
+    wait = rosout_wait()
+    if wait <= 0:
+        return
+    end = time.monotonic() + wait
+    try:
+        while node.count_subscribers('/rosout') == 0:
+            if time.monotonic() >= end:
+                return
+            time.sleep(0.02)
+    except Exception:                          # noqa: B902 - a half-built node: no wait
+        return
+    time.sleep(ROSOUT_FLUSH_S)
+
+
+def _destroy_half_built(node: Node) -> None:
+    """Destroy a node whose constructor raised: its own ``destroy_node`` may expect what
+    was never made, rclpy's frees what was."""
+    try:
+        node.destroy_node()
+    except Exception:                          # noqa: B902 - attributes never made
+        Node.destroy_node(node)
 
 
 def params_file_problem(argv: Sequence[str]) -> str | None:

@@ -69,6 +69,8 @@ setup(
             'handtrack-fuzz = handtrack_ros.tools.fuzz_protocol:main',
             'handtrack-view = handtrack_ros.tools.view:main',
             'handtrack-bench-view = handtrack_ros.tools.bench_view:main',
+            'handtrack-capture = handtrack_ros.tools.capture:main',
+            'handtrack-bench-capture = handtrack_ros.tools.bench_capture:main',
         ],
     },
 )

@@ -51,6 +51,7 @@ from .runtime import (check_input_file, check_output_file, check_parameter_keys,
                       method_change, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
 from .supervisor import Supervisor
+from .tf_out import TfOutput
 
 __all__ = ['HandComposedNode', 'main']
 
@@ -117,6 +118,7 @@ class HandComposedNode(Node):
         # everything is declared: check names, values and files before any port or file
         # is touched
         self.frame_prefix = declare_frame_prefix(self)
+        self.tf = TfOutput(self, self.frame_prefix)
         check_parameter_keys(self)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
@@ -168,6 +170,7 @@ class HandComposedNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
         self.pub_event = self.create_publisher(Header, 'initial_pose_event', latched_qos())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.tf.open()
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
         sup = self.supervisor
@@ -273,6 +276,7 @@ class HandComposedNode(Node):
                 s.stamp_ns - self._last_marker >= 1e9 / self.marker_rate:
             self._last_marker = s.stamp_ns
             self.pub_markers.publish(self.out.markers_raw(s.stamp_ns, r))
+        self.tf.update(s.stamp_ns, r)
         self.frames += 1
         self.last_present = s.present
         self.last_valid = r.valid

@@ -39,6 +39,7 @@ from .runtime import (check_input_file, check_parameter_keys, declare,
                       diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
                       run_node, StartupError)
 from .supervisor import Supervisor
+from .tf_out import TfOutput
 
 __all__ = ['HandSolverNode', 'main', 'poses_to_quats', 'TrackOutputs']
 
@@ -259,6 +260,7 @@ class HandSolverNode(Node):
         self.latency = LatencyMonitor()
         self.supervisor = sup = Supervisor(self, diag_period, what='orientation messages')
         self.frame_prefix = declare_frame_prefix(self)
+        self.tf = TfOutput(self, self.frame_prefix)
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
         try:
@@ -287,6 +289,7 @@ class HandSolverNode(Node):
         self.pub_joints = self.create_publisher(JointState, 'joint_states', ctl)
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.tf.open()
         # raw=True: serialised messages, read with numpy (see .rawmsg)
         on_orient = sup.guard(self._on_orient, 'orientations', data=True)
         self.sub9 = self.create_subscription(PoseArray, 'segment_orientations',
@@ -370,6 +373,7 @@ class HandSolverNode(Node):
         self.pub_tips.publish(self.out.fingertips_raw(st, r))
         self.pub_joints.publish(self.out.joint_states_raw(st, r))
         self.latency.add(self.get_clock().now().nanoseconds, st, self.contract.max_latency)
+        self.tf.update(st, r)
         self.frames += 1
         self._win_frames += 1
         self._win_valid += r.valid

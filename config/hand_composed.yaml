@@ -20,6 +20,8 @@
     initial_pose.neutral_threshold: 0.6
     initial_pose.neutral_check: true
     marker_rate: 30.0
+    publish_tf: false
+    tf_rate: 30.0
     publish_joint_states: true
     reconnect_interval: 1.0
     diagnostics_period: 1.0

@@ -8,6 +8,10 @@
     subject_file: ''
     # skeleton marker rate, Hz; 0 = off (read-only)
     marker_rate: 30.0
+    # segment poses on /tf (needs tf2_msgs; or robot_state_publisher + URDF), at tf_rate Hz
+    # (0 = every frame) (read-only; docs/robot_model.md)
+    publish_tf: false
+    tf_rate: 30.0
     # orientation frames kept to serve a late initial-pose event (read-only)
     buffer_frames: 200
     # /diagnostics interval, s (read-only)

@@ -42,7 +42,7 @@ __all__ = ['main', 'run_composed', 'check_capture']
 
 
 def run_composed(rate: float, duration: float, domain: int, workdir: Path,
-                 record: Path | None, tag: str, rest: float = 4.0) -> dict:
+                 record: Path | None, tag: str, rest: float = 4.0, realtime: int = 0) -> dict:
     """One run of hand_composed on the virtual device; fingertip latency and, with
     ``record``, the capture written there. Returns the row (with the send log)."""
     mag_every = max(1, int(round(rate / 100.0)))
@@ -53,7 +53,7 @@ def run_composed(rate: float, duration: float, domain: int, workdir: Path,
     send_log = workdir / f'send_{tag}.npz'
     row: dict = {'tag': tag, 'rate': rate}
     params = {'port': str(link), 'reconnect_interval': 0.05, 'rate': rate,
-              'mag_rate': rate / mag_every, 'method': 'M2'}
+              'mag_rate': rate / mag_every, 'method': 'M2', 'realtime_priority': realtime}
     if record is not None:
         params['record_file'] = str(record)
     rec = None
@@ -84,9 +84,13 @@ def run_composed(rate: float, duration: float, domain: int, workdir: Path,
     idx = map_stamps(st, log['send_wall_ns'], rate)
     ok = idx < n
     lat = (recv[ok] - log['send_mono_ns'][idx[ok]]) * 1e-6
-    row['p50'] = float(np.percentile(lat, 50))
-    row['p99'] = float(np.percentile(lat, 99))
     row['delivered'] = len(np.unique(idx[ok]))
+    row['missed'] = n - int(idx[ok].min()) - row['delivered']
+    # the stamp -> frame mapping (live_chain.map_stamps) counts gap by gap: with frames
+    # missing by the hundred (an overloaded machine) it slips, and so would the latency
+    if row['missed'] <= 0.01 * n:
+        row['p50'] = float(np.percentile(lat, 50))
+        row['p99'] = float(np.percentile(lat, 99))
     return row
 
 
@@ -137,6 +141,13 @@ def device_replay_frames(session_source: Path) -> int:
     return sum(len(parser.feed(dev.frame(i))) for i in range(len(dev)))
 
 
+def _lat(row: dict) -> str:
+    """p50 / p99 of a run, or why not (frames missed: the stamp mapping would slip)."""
+    if np.isfinite(row.get('p99', np.nan)):
+        return f"{row['p50']:6.2f} / {row['p99']:6.2f}"
+    return f"n/a ({row.get('missed', 0)} missed)"
+
+
 def _stats(values: list[float]) -> str:
     if not values:
         return '-'
@@ -153,6 +164,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--runs', type=int, default=3, help='pairs of runs (default 3)')
     ap.add_argument('--domain', type=int,
                     default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN', '37')))
+    ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                    help="the node's reader thread under SCHED_FIFO at PRIO (needs "
+                    'CAP_SYS_NICE; 0: normal scheduling)')
     ap.add_argument('--no-baseline', action='store_true',
                     help='only the runs with capture (no latency comparison)')
     ap.add_argument('--workdir', default=None, help='keep captures, bags and logs here')
@@ -160,7 +174,9 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_cap_'))
     work.mkdir(parents=True, exist_ok=True)
     print(f'handtrack-bench-capture: hand_composed, 17 IMUs at {opt.rate:g} Hz, '
-          f'{opt.duration:g} s per run, {opt.runs} runs, {os.cpu_count()} CPUs, '
+          f'{opt.duration:g} s per run, {opt.runs} runs, reader '
+          f'{"SCHED_FIFO " + str(opt.realtime) if opt.realtime else "normal"}, '
+          f'{os.cpu_count()} CPUs, '
           f'ROS_DOMAIN_ID {opt.domain}, files in {work}; load average '
           f'{" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     print(f"{'run':>3s} {'sent':>7s} {'not read':>8s} {'captured':>8s} {'lost':>5s} "
@@ -169,7 +185,8 @@ def main(argv: list[str] | None = None) -> int:
     p99_rec, p99_base, p50_rec, p50_base, lost, rc = [], [], [], [], [], 0
     for k in range(opt.runs):
         cap = work / f'capture_{k}.htcap'
-        r = run_composed(opt.rate, opt.duration, opt.domain, work, cap, f'rec{k}')
+        r = run_composed(opt.rate, opt.duration, opt.domain, work, cap, f'rec{k}',
+                         realtime=opt.realtime)
         if 'error' in r:
             print(f'{k:3d} error: {r["error"]}', flush=True)
             rc = 1
@@ -177,13 +194,15 @@ def main(argv: list[str] | None = None) -> int:
         c = check_capture(cap, r['log'], work)
         b = None
         if not opt.no_baseline:
-            b = run_composed(opt.rate, opt.duration, opt.domain, work, None, f'base{k}')
+            b = run_composed(opt.rate, opt.duration, opt.domain, work, None, f'base{k}',
+                             realtime=opt.realtime)
             if 'error' in b:
                 print(f'    baseline error: {b["error"]}')
                 b = None
-        p99_rec.append(r['p99'])
-        p50_rec.append(r['p50'])
-        if b is not None:
+        if np.isfinite(r['p99']):
+            p99_rec.append(r['p99'])
+            p50_rec.append(r['p50'])
+        if b is not None and np.isfinite(b['p99']):
             p99_base.append(b['p99'])
             p50_base.append(b['p50'])
         lost.append(c['lost'] + c['port_dropped'])
@@ -191,12 +210,11 @@ def main(argv: list[str] | None = None) -> int:
                 c['replay_frames'] != c['captured'] or c['bag_rows'] != c['captured'] or \
                 c['device_frames'] != c['captured']:
             rc = 1
-        base = f'{b["p50"]:6.2f} / {b["p99"]:6.2f}' if b is not None else '-'
+        base = _lat(b) if b is not None else '-'
         print(f"{k:3d} {c['sent']:7d} {c['port_dropped']:8d} {c['captured']:8d} "
               f"{c['lost']:5d} {c['tail']:5d} {c['crc_errors']:4d} "
               f"{c['parser_errors']:6d} {c['bytes'] / 1e6:6.2f} {c['replay_frames']:7d} "
-              f"{c['bag_rows']:8d} {c['device_frames']:7d}  {r['p50']:6.2f} / {r['p99']:6.2f}"
-              f"    {base}", flush=True)
+              f"{c['bag_rows']:8d} {c['device_frames']:7d}  {_lat(r)}    {base}", flush=True)
     print(f'fingertip latency p99 ms, min / median / max: with capture {_stats(p99_rec)}, '
           f'without {_stats(p99_base)}; p50: {_stats(p50_rec)} and {_stats(p50_base)}; '
           f'frames lost per run: {lost}')

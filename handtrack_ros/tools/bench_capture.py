@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
                     help='seconds of session per run (default 10)')
     ap.add_argument('--runs', type=int, default=3, help='pairs of runs (default 3)')
     ap.add_argument('--domain', type=int,
-                    default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN', '37')))
+                    default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN', '135')))
     ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
                     help="the node's reader thread under SCHED_FIFO at PRIO (needs "
                     'CAP_SYS_NICE; 0: normal scheduling)')

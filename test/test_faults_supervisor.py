@@ -117,7 +117,7 @@ def start_script(chain: LiveChain, name: str, script: Path, params: dict):
 def statuses(rec: ChainRecorder, name: str):
     """The statuses ``<node>: <what>`` of the recorder's namespace (named by the node's
     fully qualified name, ``/hand/segment_fusion: frames``)."""
-    full = f'{rec.node.get_namespace().rstrip("/")}/{name}'
+    full = f'{rec.namespace.rstrip("/")}/{name}'
     return [d for d in rec.data.diagnostics if d[1] == full]
 
 

@@ -206,6 +206,7 @@ class ChainRecorder:
         rclpy.init(context=self.context, domain_id=domain_id)
         self.node = rclpy.create_node('fes_controller_standin', namespace=namespace,
                                       context=self.context)
+        self.namespace = self.node.get_namespace()     # also after close()
         self.executor = EventsExecutor(context=self.context)
         self.executor.add_node(self.node)
         self.data = Recorded()

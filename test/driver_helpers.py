@@ -39,6 +39,9 @@ def env(domain: int | None = None) -> dict[str, str]:
     e['PYTHONPATH'] = str(ROOT) + os.pathsep + e.get('PYTHONPATH', '')
     e['PYTHONUNBUFFERED'] = '1'
     e['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    # a node that cannot start exits at once instead of waiting up to 2 s for a /rosout
+    # subscriber (runtime.rosout_wait; test_faults_startup's /rosout test sets its own)
+    e.setdefault('HANDTRACK_ROSOUT_WAIT', '0')
     if domain is not None:
         e['ROS_DOMAIN_ID'] = str(domain)
     return e

@@ -52,14 +52,6 @@ def pty():
     p.close()
 
 
-def quick_env() -> dict[str, str]:
-    """The nodes' environment, exiting at once after a start-up error (nobody listens
-    to /rosout here; see test_start_up_error_reaches_rosout_and_stderr)."""
-    e = env(DOMAIN)
-    e['HANDTRACK_ROSOUT_WAIT'] = '0'
-    return e
-
-
 def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float = 30.0):
     """Run ``node`` with ``args`` (after ``--ros-args``); for a node with a port, on the
     pty and (the driver) with a capture file. Returns (code, stdout, stderr lines)."""
@@ -69,7 +61,7 @@ def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float =
     if node == 'imu_driver':
         extra += ['-p', f'record_file:={tmp_path / "capture.htcap"}']
     p = subprocess.run([sys.executable, '-m', MODULES[node], '--ros-args', '-r',
-                        '__ns:=/hand', *extra, *args], cwd=ROOT, env=quick_env(),
+                        '__ns:=/hand', *extra, *args], cwd=ROOT, env=env(DOMAIN),
                        capture_output=True, timeout=timeout)
     err = [ln for ln in p.stderr.decode(errors='replace').splitlines() if ln.strip()]
     return p.returncode, p.stdout.decode(errors='replace'), err

@@ -140,7 +140,8 @@ class TfOutput:
         """After each solver update: publish at ``tf_rate`` (``r`` a TrackResult)."""
         if self.pub is None:
             return
-        if self.rate > 0 and stamp_ns - self._last < 1e9 / self.rate:
+        # (a stamp before the last one sent, after a device clock restart, starts over)
+        if self.rate > 0 and 0 <= stamp_ns - self._last < 1e9 / self.rate:
             return
         msg = self.message(stamp_ns, r.poses, r.valid, bool(r.aligned))
         if msg is not None:

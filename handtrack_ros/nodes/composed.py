@@ -46,11 +46,12 @@ from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
-                      declare_frame_prefix,
+                      declare_frame_prefix, diag_name,
                       diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       method_change, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
 from .supervisor import Supervisor
+from .tf_out import TfOutput
 
 __all__ = ['HandComposedNode', 'main']
 
@@ -117,6 +118,7 @@ class HandComposedNode(Node):
         # everything is declared: check names, values and files before any port or file
         # is touched
         self.frame_prefix = declare_frame_prefix(self)
+        self.tf = TfOutput(self, self.frame_prefix)
         check_parameter_keys(self)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
@@ -137,6 +139,7 @@ class HandComposedNode(Node):
             raw=raw_from_matrices({k: (c.matrix, c.bias) for k, c in cal.sensors.items()}))
         self._gate_diag = GateDiagnostics()
         self.transport = open_transport(port, baud, 0.05)
+        self.hardware_id = self.transport.name      # the device in every diagnostics status
         if self.record_file:
             try:
                 self.transport = RecordingTransport(self.transport, self.record_file)
@@ -167,6 +170,7 @@ class HandComposedNode(Node):
         self.pub_markers = self.create_publisher(MarkerArray, 'markers', 5)
         self.pub_event = self.create_publisher(Header, 'initial_pose_event', latched_qos())
         self.pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.tf.open()
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
         sup = self.supervisor
@@ -272,6 +276,7 @@ class HandComposedNode(Node):
                 s.stamp_ns - self._last_marker >= 1e9 / self.marker_rate:
             self._last_marker = s.stamp_ns
             self.pub_markers.publish(self.out.markers_raw(s.stamp_ns, r))
+        self.tf.update(s.stamp_ns, r)
         self.frames += 1
         self.last_present = s.present
         self.last_valid = r.valid
@@ -338,7 +343,8 @@ class HandComposedNode(Node):
             text = gate_msg if level == DIAG_OK else f'{text}; {gate_msg}'
             level = DIAG_WARN if level == DIAG_OK else level
         self.pub_diag.publish(diag_array(self, [
-            diag_status('hand_composed: pipeline', self.transport.name, level, text, values)]))
+            diag_status(diag_name(self, 'pipeline'), self.hardware_id, level, text,
+                        values)]))
 
     @staticmethod
     def _clock_text(values: dict) -> str:

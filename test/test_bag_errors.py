@@ -103,13 +103,9 @@ def test_truncated_mcap_without_data(bag, tmp_path):
 
 
 def _chunk_offsets(mcap: Path) -> list[int]:
-    from rosbags.rosbag2.storage_mcap import McapReader
-    reader = McapReader(mcap)
-    reader.open()
-    try:
-        return [c.chunk_start_offset for c in reader.chunks]
-    finally:
-        reader.close()
+    from handtrack_ros.io.mcap_io import read_index
+    with open(mcap, 'rb') as fh:
+        return [c.chunk_start_offset for c in read_index(fh).chunks]
 
 
 def test_damaged_mcap_chunk(session, bag, tmp_path):

@@ -206,7 +206,11 @@ def test_bulk_mcap_path_equals_message_by_message(session, tmp_path, monkeypatch
     monkeypatch.setattr(bagmod, 'read_topics', spy)
     fast = read_session(path)
     assert used and used[0] > 30
-    monkeypatch.setattr(bagmod, 'mcap_storages', lambda reader: [])
+
+    def unavailable(*args):
+        raise bagmod.FastPathUnavailable('test: message by message')
+
+    monkeypatch.setattr(bagmod, 'read_topics', unavailable)
     slow = read_session(path)
     for name in IMU_FIELDS:
         assert same_array(getattr(fast.imu, name), getattr(slow.imu, name)), name

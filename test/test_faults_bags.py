@@ -141,13 +141,14 @@ def test_killed_recorder_keeps_all_but_the_last_second(tmp_path, storage):
 
 # ---------------------------------------------------------------------- damaged MCAP chunks
 def _chunks(mcap: Path) -> list:
-    from rosbags.rosbag2.storage_mcap import McapReader
-    reader = McapReader(mcap)
-    reader.open()
-    try:
-        return sorted(reader.chunks, key=lambda c: c.chunk_start_offset)
-    finally:
-        reader.close()
+    """The chunk indexes of an MCAP file in file order, each with ``channel_count``
+    (messages per channel, from its message index records)."""
+    from handtrack_ros.io.mcap_io import message_counts, read_index
+    with open(mcap, 'rb') as fh:
+        chunks = read_index(fh).chunks
+        for c in chunks:
+            c.channel_count = message_counts(fh, c)
+    return chunks
 
 
 def test_damaged_chunk_is_skipped_and_reported(tmp_path):

@@ -25,19 +25,18 @@ import struct
 from typing import Any, Iterator, Mapping
 
 import numpy as np
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness,
-                                QosReliability, QosTime)
-from rosbags.rosbag2 import Reader, StoragePlugin
-from rosbags.rosbag2.errors import ReaderError, WriterError
+from rosbags.rosbag2 import Reader, ReaderError, StoragePlugin, WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
 
 from . import convert
-from .mcap_fast import FastPathUnavailable, mcap_storages, read_topics
+from .mcap_fast import FastPathUnavailable, read_topics
+from .mcap_io import ChunkError
 from .mcap_recover import recover_mcap
 from .msgs import (ANNOTATIONS, CUSTOM_TYPES, INFO, INITIAL_POSE, LAYOUT, layouts, OPTICAL,
                    poses_to_values, SUBJECT, typestore, values_to_poses)
-from .storage import BagWriter, SQLITE_SIDE_FILES, sqlite_side_files, sqlite_snapshot
+from .storage import (BagWriter, LATCHED_QOS, SQLITE_SIDE_FILES, sqlite_side_files,
+                      sqlite_snapshot)
 from ..core.model import (CONTACT_POINTS, DOF_NAMES, FINGERS, HandModel, SEGMENTS,
                           SubjectError)
 from ..core.session import GroundTruth, ImuStreams, Session
@@ -73,12 +72,9 @@ _STREAM_RE = re.compile(
     r'^/?(?:(?P<ns>.*)/)?(?:(?P<seg>forearm|hand|f[1-5][pmd])/imu/(?P<kind>data_raw|mag)'
     r'|(?P<group>session|truth)/(?P<name>[a-z_]+))$')
 _SEG_BY_LOWER = {s.lower(): s for s in SEGMENTS}
-_INFINITE = QosTime(sec=9223372036, nsec=854775807)
-# Written once at the session start; recorded as transient local, so that a player that
-# offers them again (bag_play does for the standard types) latches them for late subscribers.
-LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE,
-                  QosDurability.TRANSIENT_LOCAL, _INFINITE, _INFINITE,
-                  QosLiveliness.AUTOMATIC, _INFINITE, False)
+# session/* are written once at the session start with LATCHED_QOS (transient local), so
+# that a player that offers them again (bag_play does for the standard types) latches them
+# for late subscribers.
 _BLOCK_ROWS = 2000   # rows encoded and written per block (bounds memory on long sessions)
 _MAX_LISTED = 10     # gaps etc. listed one by one in the warnings before summarising
 # Exceptions that rosbags (and its storage back ends) raise on unreadable input.
@@ -271,7 +267,7 @@ class _Stream:
     layout: Any
 
 
-def _stream_plan(writer: Writer, ts: Any, seg_present: np.ndarray, seg_mag: np.ndarray,
+def _stream_plan(writer: BagWriter, ts: Any, seg_present: np.ndarray, seg_mag: np.ndarray,
                  truth: dict[str, np.ndarray] | None) -> dict[str, _Stream]:
     lay = layouts()
     plan: dict[str, _Stream] = {}
@@ -317,7 +313,7 @@ _TRUTH_FIELD = {'segment_poses': 'poses', 'fingertips': 'poses', 'contacts': 'po
                 'joint_states': 'position', 'wcs_pose': 'poses'}
 
 
-def _write_block(writer: Writer, streams: dict[str, _Stream], stamps: np.ndarray,
+def _write_block(writer: BagWriter, streams: dict[str, _Stream], stamps: np.ndarray,
                  imu: ImuStreams, present: np.ndarray, mag_ok: np.ndarray, a: int,
                  truth: dict[str, np.ndarray] | None) -> None:
     """Encode rows [a, a + len(stamps)) of every stream and write them in time order."""
@@ -376,9 +372,12 @@ class _Topic:
 
 def _is_latched(conn: Any) -> bool:
     """Whether a rosbags connection was offered transient local (a latched topic)."""
-    for p in getattr(conn.ext, 'offered_qos_profiles', None) or []:
+    profiles = getattr(conn.ext, 'offered_qos_profiles', None) or []
+    if isinstance(profiles, str):        # the YAML text of rosbag2 metadata before v9
+        return 'durability: 1' in profiles or 'transient_local' in profiles
+    for p in profiles:
         dur = getattr(p, 'durability', None)
-        if dur == QosDurability.TRANSIENT_LOCAL or getattr(dur, 'name', '') == 'TRANSIENT_LOCAL':
+        if str(getattr(dur, 'name', dur)).lower() == 'transient_local':
             return True
     return False
 
@@ -555,17 +554,19 @@ def _collect(src: _Source, names: set[str], bulk: set[str] | None = None
     every = set(names)
     out: dict[str, list[Any]] = {n: [] for n in names}
     bulk = (bulk or set()) & names
-    storages = mcap_storages(src.reader) if src.reader is not None and bulk else []
-    if storages:
-        try:
-            out.update(read_topics(storages, bulk, src.chunk_stats))
-            names = names - bulk
-        except (FastPathUnavailable,) + _READ_ERRORS:
-            out.update({n: [] for n in bulk})
+    files = _storage_files(_resolve(src.path)[0]) if src.reader is not None and bulk else []
     try:
+        if files and all(f.suffix == '.mcap' for f in files):
+            try:
+                out.update(read_topics(files, bulk, src.chunk_stats))
+                names = names - bulk
+            except ChunkError:
+                raise
+            except (FastPathUnavailable,) + _READ_ERRORS:
+                out.update({n: [] for n in bulk})
         for topic, data in src.messages(names):
             out[topic].append(data)
-    except _READ_ERRORS as exc:
+    except (ChunkError,) + _READ_ERRORS as exc:
         if src.recovered is not None:
             raise BagCorruptError(src.path, f'reading messages failed: {exc}') from None
         src.close()

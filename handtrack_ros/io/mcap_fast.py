@@ -3,23 +3,29 @@
 ``rosbags`` yields one (connection, timestamp, bytes) tuple per message, which dominates the
 time to read a long session (millions of IMU messages). An indexed MCAP file lists, after
 every chunk, the offset of each message of each channel inside the chunk (message index
-records). This module reads a chunk, decompresses it with ``rosbags``' own function, and cuts
-all messages of a channel out of it at once with numpy fancy indexing, giving ``(k, L)``
-arrays of serialised messages of equal length ``L``.
+records). This module reads the file's summary (:func:`.mcap_io.read_index`), reads a chunk,
+decompresses and checks it (:func:`.mcap_io.decompress`), and cuts all messages of a channel
+out of it at once with numpy fancy indexing, giving ``(k, L)`` arrays of serialised messages
+of equal length ``L``.
 
-It works on an opened ``rosbags`` MCAP storage reader (whose summary parsing and checks
-have already run) and raises :class:`FastPathUnavailable` on anything unexpected (no chunk
-index, a record that is not the message the index promises); the caller then reads the
-same topics through ``rosbags``' ordinary message iterator.
+It runs on files that ``rosbags.rosbag2.Reader`` has opened (so its checks have passed) and
+raises :class:`FastPathUnavailable` on anything unexpected (no summary or chunk index, a
+record that is not the message the index promises); the caller then reads the same topics
+through ``rosbags``' ordinary message iterator. A damaged chunk (CRC-32 mismatch, does not
+decompress) raises :class:`.mcap_io.ChunkError`; the caller then goes to the recovery,
+which skips that chunk.
 """
 from __future__ import annotations
 
+from pathlib import Path
 import struct
 from typing import Any
 
 import numpy as np
 
-__all__ = ['FastPathUnavailable', 'mcap_storages', 'read_topics']
+from .mcap_io import decompress, McapIndexError, read_index
+
+__all__ = ['FastPathUnavailable', 'read_topics']
 
 _OP_MESSAGE = 0x05
 _OP_MESSAGE_INDEX = 0x07
@@ -30,54 +36,54 @@ class FastPathUnavailable(Exception):
     """The file does not allow the bulk path; read it message by message instead."""
 
 
-def mcap_storages(reader: Any) -> list[Any]:
-    """The MCAP storage readers behind an opened ``rosbags.rosbag2.Reader`` (or [])."""
-    storage = getattr(reader, 'storage', None)
-    parts = getattr(storage, 'storages', [storage])
-    out = [p for p in parts if type(p).__name__ == 'McapReader']
-    return out if len(out) == len(parts) else []
-
-
-def read_topics(storages: list[Any], topics: set[str], stats: dict[str, int] | None = None
+def read_topics(files: list[Path], topics: set[str], stats: dict[str, int] | None = None
                 ) -> dict[str, list[np.ndarray]]:
-    """Serialised messages of ``topics`` as lists of ``(k, L)`` uint8 arrays (file order).
+    """Serialised messages of ``topics`` in the MCAP ``files`` as lists of ``(k, L)`` uint8
+    arrays (file order).
 
-    Every chunk read is checked against its CRC-32 (``rosbags``' ``decompress``; a mismatch
-    raises its ReaderError and the caller falls back to the recovery, which skips the damaged
-    chunk). ``stats`` (if given) gets ``chunks`` read and ``unchecked``: those written
-    without a CRC (0, "not computed"), whose damage cannot be detected."""
-    try:
-        from rosbags.rosbag2.storage_mcap import decompress
-    except ImportError:  # pragma: no cover - rosbags internals moved
-        raise FastPathUnavailable('rosbags MCAP decompression not available') from None
+    Every chunk read is checked against its CRC-32 (a mismatch raises
+    :class:`.mcap_io.ChunkError`). ``stats`` (if given) gets ``chunks`` read and
+    ``unchecked``: those written without a CRC (0, "not computed"), whose damage cannot be
+    detected."""
     out: dict[str, list[np.ndarray]] = {t: [] for t in topics}
-    for st in storages:
-        chunks = getattr(st, 'chunks', None)
-        channels = getattr(st, 'channels', None)
-        bio = getattr(st, 'bio', None)
-        if not chunks or channels is None or bio is None:
-            raise FastPathUnavailable('MCAP file without a chunk index')
-        wanted = {cid: ch.topic for cid, ch in channels.items() if ch.topic in topics}
-        if not wanted:
-            continue
-        for chunk in sorted(chunks, key=lambda c: c.chunk_start_offset):
-            cids = [c for c in wanted if chunk.message_index_offsets.get(c)]
-            if not cids:
-                continue
-            bio.seek(chunk.chunk_start_offset + 9 + 24)
-            (crc,) = struct.unpack('<I', bio.read(4))
-            if stats is not None:
-                stats['chunks'] = stats.get('chunks', 0) + 1
-                stats['unchecked'] = stats.get('unchecked', 0) + (crc == 0)
-            bio.seek(chunk.chunk_start_offset + 9 + 40 + len(chunk.compression))
-            data = bio.read(chunk.compressed_size)
-            raw = decompress(data, chunk.compression, chunk.uncompressed_size, crc)
-            arr = np.frombuffer(raw, dtype=np.uint8)
-            for cid in cids:
-                offsets = _index_offsets(bio, chunk.message_index_offsets[cid], cid)
-                for rows in _cut(arr, offsets, cid):
-                    out[wanted[cid]].append(rows)
+    for path in files:
+        with open(path, 'rb') as bio:
+            _read_file(bio, topics, out, stats)
     return out
+
+
+def _read_file(bio: Any, topics: set[str], out: dict[str, list[np.ndarray]],
+               stats: dict[str, int] | None) -> None:
+    try:
+        index = read_index(bio)
+    except McapIndexError as exc:
+        raise FastPathUnavailable(f'MCAP file without a usable summary: {exc}') from None
+    if not index.chunks:
+        if any(ch[0] in topics for ch in index.channels.values()):
+            raise FastPathUnavailable('MCAP file without a chunk index')
+        return
+    wanted = {cid: ch[0] for cid, ch in index.channels.items() if ch[0] in topics}
+    for chunk in index.chunks:
+        cids = [c for c in wanted if chunk.message_index_offsets.get(c)]
+        if not cids:
+            continue
+        bio.seek(chunk.chunk_start_offset)
+        head = bio.read(9 + 28 + 4 + len(chunk.compression.encode()) + 8)
+        if len(head) < 49 or head[0] != 0x06:
+            raise FastPathUnavailable(f'no chunk record at byte {chunk.chunk_start_offset}')
+        (crc,) = struct.unpack_from('<I', head, 9 + 24)
+        if stats is not None:
+            stats['chunks'] = stats.get('chunks', 0) + 1
+            stats['unchecked'] = stats.get('unchecked', 0) + (crc == 0)
+        data = bio.read(chunk.compressed_size)
+        if len(data) != chunk.compressed_size:
+            raise FastPathUnavailable(f'chunk at byte {chunk.chunk_start_offset} is cut off')
+        raw = decompress(data, chunk.compression, chunk.uncompressed_size, crc)
+        arr = np.frombuffer(raw, dtype=np.uint8)
+        for cid in cids:
+            offsets = _index_offsets(bio, chunk.message_index_offsets[cid], cid)
+            for rows in _cut(arr, offsets, cid):
+                out[wanted[cid]].append(rows)
 
 
 def _index_offsets(bio: Any, pos: int, cid: int) -> np.ndarray:

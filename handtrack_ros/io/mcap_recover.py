@@ -8,7 +8,7 @@ parse. A chunk whose own framing is intact but whose content is damaged (CRC-32 
 does not decompress, records inside that do not parse) is skipped: none of its messages is
 returned, it is listed in :attr:`RecoveredMcap.damaged` (offset, time range, message count
 from the message index records that follow it) and reading goes on with the next record.
-Chunk decompression and CRC checks are ``rosbags``' own.
+Chunk decompression and CRC checks: :func:`.mcap_io.decompress`.
 """
 from __future__ import annotations
 
@@ -17,7 +17,7 @@ import mmap
 from pathlib import Path
 import struct
 
-from rosbags.rosbag2.errors import ReaderError
+from .mcap_io import ChunkError, decompress
 
 __all__ = ['DamagedChunk', 'RecoveredMcap', 'recover_mcap']
 
@@ -64,17 +64,9 @@ def _decompress(data: bytes, compression: str, size: int, crc: int) -> bytes:
     if compression == '' and not crc:
         return data
     try:
-        from rosbags.rosbag2.storage_mcap import decompress
-    except ImportError:  # pragma: no cover - rosbags internals moved
-        if compression == '':
-            return data
-        raise _Damaged(f'chunk compression {compression!r} not supported') from None
-    try:
         return decompress(data, compression, size, crc)
-    except ReaderError as exc:
+    except ChunkError as exc:
         raise _Damaged(str(exc)) from None
-    except Exception as exc:  # noqa: BLE001 - any decompressor error means a damaged chunk
-        raise _Damaged(f'chunk does not decompress: {exc}') from None
 
 
 class _Cursor:

@@ -14,7 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from rosbags.rosbag2.errors import WriterError
+from rosbags.rosbag2 import WriterError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
 
 from .bag import BagError, BagExistsError, BagMessages, LATCHED_QOS, STORAGES

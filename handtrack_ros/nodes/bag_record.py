@@ -37,8 +37,7 @@ import sys
 from geometry_msgs.msg import PoseArray
 from rclpy.node import Node
 from rclpy.utilities import remove_ros_args
-from rosbags.rosbag2 import StoragePlugin
-from rosbags.rosbag2.errors import WriterError
+from rosbags.rosbag2 import StoragePlugin, WriterError
 from rosbags.typesys import Stores, get_typestore
 from sensor_msgs.msg import Imu, JointState, MagneticField
 from std_msgs.msg import Header

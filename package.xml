@@ -30,7 +30,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <!-- pip-only dependencies (no rosdep key): vqf (orientation filter, C++ core),
        rosbags (rosbag2 mcap/sqlite3 reading and writing). Install them with
-       `pip install vqf==2.1.2 rosbags==0.11.9` on a ROS install; see README. -->
+       `pip install vqf==2.1.2 'rosbags>=0.11.0,<0.12'` on a ROS install; see README. -->
 
   <test_depend>python3-pytest</test_depend>
 

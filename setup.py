@@ -28,7 +28,9 @@ setup(
         'numpy>=1.24',
         'scipy>=1.10',
         'vqf==2.1.2',
-        'rosbags==0.11.9',
+        # public API only (test/test_rosbags_public_api.py); the bag tests pass with 0.11.0
+        # and 0.11.9 (docs/bags.md)
+        'rosbags>=0.11.0,<0.12',
         'pyserial==3.5',
         'PyYAML>=6.0',
     ],

@@ -263,3 +263,19 @@ def test_optical_reference_round_trip(tmp_path, storage):
     assert b.fixture_frame == o.fixture_frame
     s.optical = None
     assert read_session(write_session(s, tmp_path / 'noopt', storage=storage)).optical is None
+
+
+def test_replay_reader_equals_rosbags_iterator(session, tmp_path):
+    """The package's own MCAP replay path (every chunk checked against its CRC-32) yields
+    exactly the messages, times and order of rosbags' message iterator."""
+    from handtrack_ros.io import BagMessages
+    from handtrack_ros.io.mcap_fast import iter_messages
+    path = write_session(session, tmp_path / 'bag')
+    with Reader(path) as r:
+        want = [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
+    topics = {t for t, _, _ in want}
+    own = [(t, s, bytes(d)) for t, s, d in iter_messages(path / 'bag.mcap', topics)]
+    assert len(want) > 1000 and own == want
+    with BagMessages(path) as bag:
+        assert [(t, s, bytes(d)) for t, s, d in bag.messages()] == want
+        assert not bag.warnings

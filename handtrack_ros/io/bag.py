@@ -30,7 +30,7 @@ from rosbags.serde import SerdeError
 from rosbags.typesys import get_types_from_msg, get_typestore, Stores, TypesysError
 
 from . import convert
-from .mcap_fast import FastPathUnavailable, read_topics
+from .mcap_fast import FastPathUnavailable, iter_messages, read_topics
 from .mcap_io import ChunkError
 from .mcap_recover import recover_mcap
 from .msgs import (ANNOTATIONS, CUSTOM_TYPES, INFO, INITIAL_POSE, LAYOUT, layouts, OPTICAL,
@@ -1027,12 +1027,23 @@ class BagMessages:
             conns = [c for c in src.reader.connections if c.topic in names]
             if not conns:
                 return
+            files = _storage_files(_resolve(src.path)[0])
             try:
+                if len(files) == 1 and files[0].suffix == '.mcap':
+                    # our own chunk reader: every chunk checked against its CRC-32
+                    try:
+                        for topic, t_ns, data in iter_messages(files[0], names):
+                            last = t_ns
+                            yield topic, t_ns, data
+                        return
+                    except FastPathUnavailable:
+                        if last is not None:
+                            raise
                 for conn, t_ns, data in src.reader.messages(connections=conns):
                     last = t_ns
                     yield conn.topic, t_ns, data
                 return
-            except _READ_ERRORS as exc:
+            except (ChunkError, FastPathUnavailable) + _READ_ERRORS as exc:
                 why = ' '.join(f'reading messages failed: {exc}'.split())
             src.close()
             target, _ = _resolve(src.path)

@@ -102,8 +102,8 @@ def iter_messages(path: Path, topics: set[str]) -> Iterator[tuple[str, int, byte
     try:
         index = _index(bio)
         wanted = {cid: ch[0] for cid, ch in index.channels.items() if ch[0] in topics}
-        chunks = sorted(index.chunks, key=lambda c: (c.message_start_time,
-                                                      c.chunk_start_offset))
+        chunks = sorted(index.chunks,
+                        key=lambda c: (c.message_start_time, c.chunk_start_offset))
         end = -1
         for c in chunks:
             if c.message_index_offsets and c.message_start_time < end:

@@ -81,8 +81,8 @@ def _worker_io(out: Path, minutes: float, keep: bool) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- mcap StreamReader
-def stream_reader_recover(path: Path) -> tuple[dict[int, str], list[tuple[int, int, bytes]],
-                                                int]:
+def stream_reader_recover(path: Path
+                          ) -> tuple[dict[int, str], list[tuple[int, int, bytes]], int]:
     """What :func:`recover_mcap` does, on the ``mcap`` library's ``StreamReader``: top-level
     records up to the first one that does not read; a chunk whose records do not decompress,
     fail their CRC-32 or do not parse is skipped. Returns (channel id -> topic, messages
@@ -223,8 +223,8 @@ def bench_recover(minutes: float, runs: int, work: Path) -> None:
                 f'{_stats(ours)} ({n_ours} msgs, {len(recover_mcap(f).damaged)} damaged chunks)')
         if have_mcap:
             line += (f'\n  {"":13s} {"":8s}  StreamReader {_stats(lib)} ({len(msgs)} msgs, '
-                     f'{damaged} damaged chunks, same messages: {same}); '
-                     f'StreamReader / ours = {statistics.median(lib) / statistics.median(ours):.2f}')
+                     f'{damaged} damaged chunks, same messages: {same}); StreamReader / ours '
+                     f'= {statistics.median(lib) / statistics.median(ours):.2f}')
         print(line)
     cut.unlink()
     bad.unlink()

@@ -212,6 +212,7 @@ def bench_recover(minutes: float, runs: int, work: Path) -> None:
             rec = recover_mcap(f)
             ours.append(time.perf_counter() - t0)
             n_ours = len(rec.messages)
+            n_damaged = len(rec.damaged)
             if have_mcap:
                 t0 = time.perf_counter()
                 chans, msgs, damaged = stream_reader_recover(f)
@@ -220,7 +221,7 @@ def bench_recover(minutes: float, runs: int, work: Path) -> None:
                         == [(m[0], m[1], bytes(m[2])) for m in msgs])
             del rec
         line = (f'  {f.name:13s} {f.stat().st_size / 1e6:5.0f} MB  recover_mcap '
-                f'{_stats(ours)} ({n_ours} msgs, {len(recover_mcap(f).damaged)} damaged chunks)')
+                f'{_stats(ours)} ({n_ours} msgs, {n_damaged} damaged chunks)')
         if have_mcap:
             line += (f'\n  {"":13s} {"":8s}  StreamReader {_stats(lib)} ({len(msgs)} msgs, '
                      f'{damaged} damaged chunks, same messages: {same}); StreamReader / ours '

@@ -39,7 +39,8 @@ setup(
         'plots': ['matplotlib>=3.7'],
         'view': VIEW,
         # playwright drives Debian's chromium (/usr/bin/chromium) in the browser tests
-        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0',
+        # mcap: an independent reader of the MCAP files the package writes (tests only)
+        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0', 'mcap>=1.1',
                  'pillow>=9', 'playwright>=1.49'] + VIEW,
     },
     zip_safe=True,

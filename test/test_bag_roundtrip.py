@@ -279,3 +279,22 @@ def test_replay_reader_equals_rosbags_iterator(session, tmp_path):
     with BagMessages(path) as bag:
         assert [(t, s, bytes(d)) for t, s, d in bag.messages()] == want
         assert not bag.warnings
+
+
+def test_written_mcap_reads_with_the_mcap_library(session, tmp_path):
+    """The MCAP records the package writes itself are valid for an independent reader (the
+    ``mcap`` library, CRCs checked): summary, statistics, chunk indexes and messages."""
+    reader_mod = pytest.importorskip('mcap.reader')
+    path = write_session(session, tmp_path / 'bag')
+    with Reader(path) as r:
+        want = sorted((c.topic, t, bytes(d)) for c, t, d in r.messages())
+    with open(path / 'bag.mcap', 'rb') as fh:
+        reader = reader_mod.make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert reader.get_header().profile == 'ros2'
+        assert summary.statistics.message_count == len(want)
+        assert len(summary.chunk_indexes) >= 2
+        got = sorted((ch.topic, m.log_time, bytes(m.data))
+                     for _, ch, m in reader.iter_messages())
+        assert [m.name for m in reader.iter_metadata()] == ['rosbag2']
+    assert got == want

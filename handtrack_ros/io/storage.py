@@ -16,8 +16,9 @@ tool). Its interface is that of ``rosbags.rosbag2.Writer`` (open/close or a ``wi
   consistent) and is switched back to a plain rollback-journal database on close.
 
 Message definitions and their RIHS01 hashes come from a ``rosbags`` typestore (its public
-``generate_msgdef`` / ``hash_rihs01``); the files are the layout ``rosbags`` and rosbag2
-write, and ``rosbags.rosbag2.Reader``, ``ros2 bag`` and Foxglove read them.
+``generate_msgdef`` / ``hash_rihs01``); the files have the layout that ``rosbags`` writes
+(``rosbags.rosbag2.Reader`` and the ``mcap`` library read them back in the tests; ``ros2
+bag`` was not run here).
 
 :func:`sqlite_snapshot` is the reading side: a sqlite3 bag left with a ``-wal`` or hot
 ``-journal`` file (a recorder that was killed, or one still recording) is copied with those

@@ -279,6 +279,8 @@ def test_replay_reader_equals_rosbags_iterator(session, tmp_path):
     with BagMessages(path) as bag:
         assert [(t, s, bytes(d)) for t, s, d in bag.messages()] == want
         assert not bag.warnings
+        # the offered QoS written with the session topics reads back as transient local
+        assert bag.latched('session/info') and not bag.latched(imu_topic('F2p'))
 
 
 def test_written_mcap_reads_with_the_mcap_library(session, tmp_path):

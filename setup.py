@@ -28,7 +28,9 @@ setup(
         'numpy>=1.24',
         'scipy>=1.10',
         'vqf==2.1.2',
-        'rosbags==0.11.9',
+        # public API only (test/test_rosbags_public_api.py); the bag tests pass with 0.11.0
+        # and 0.11.9 (docs/bags.md)
+        'rosbags>=0.11.0,<0.12',
         'pyserial==3.5',
         'PyYAML>=6.0',
     ],
@@ -37,7 +39,8 @@ setup(
         'plots': ['matplotlib>=3.7'],
         'view': VIEW,
         # playwright drives Debian's chromium (/usr/bin/chromium) in the browser tests
-        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0',
+        # mcap: an independent reader of the MCAP files the package writes (tests only)
+        'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0', 'mcap>=1.1',
                  'pillow>=9', 'playwright>=1.49'] + VIEW,
     },
     zip_safe=True,

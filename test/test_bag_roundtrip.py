@@ -206,7 +206,11 @@ def test_bulk_mcap_path_equals_message_by_message(session, tmp_path, monkeypatch
     monkeypatch.setattr(bagmod, 'read_topics', spy)
     fast = read_session(path)
     assert used and used[0] > 30
-    monkeypatch.setattr(bagmod, 'mcap_storages', lambda reader: [])
+
+    def unavailable(*args):
+        raise bagmod.FastPathUnavailable('test: message by message')
+
+    monkeypatch.setattr(bagmod, 'read_topics', unavailable)
     slow = read_session(path)
     for name in IMU_FIELDS:
         assert same_array(getattr(fast.imu, name), getattr(slow.imu, name)), name
@@ -259,3 +263,40 @@ def test_optical_reference_round_trip(tmp_path, storage):
     assert b.fixture_frame == o.fixture_frame
     s.optical = None
     assert read_session(write_session(s, tmp_path / 'noopt', storage=storage)).optical is None
+
+
+def test_replay_reader_equals_rosbags_iterator(session, tmp_path):
+    """The package's own MCAP replay path (every chunk checked against its CRC-32) yields
+    exactly the messages, times and order of rosbags' message iterator."""
+    from handtrack_ros.io import BagMessages
+    from handtrack_ros.io.mcap_fast import iter_messages
+    path = write_session(session, tmp_path / 'bag')
+    with Reader(path) as r:
+        want = [(c.topic, t, bytes(d)) for c, t, d in r.messages()]
+    topics = {t for t, _, _ in want}
+    own = [(t, s, bytes(d)) for t, s, d in iter_messages(path / 'bag.mcap', topics)]
+    assert len(want) > 1000 and own == want
+    with BagMessages(path) as bag:
+        assert [(t, s, bytes(d)) for t, s, d in bag.messages()] == want
+        assert not bag.warnings
+        # the offered QoS written with the session topics reads back as transient local
+        assert bag.latched('session/info') and not bag.latched(imu_topic('F2p'))
+
+
+def test_written_mcap_reads_with_the_mcap_library(session, tmp_path):
+    """The MCAP records the package writes itself are valid for an independent reader (the
+    ``mcap`` library, CRCs checked): summary, statistics, chunk indexes and messages."""
+    reader_mod = pytest.importorskip('mcap.reader')
+    path = write_session(session, tmp_path / 'bag')
+    with Reader(path) as r:
+        want = sorted((c.topic, t, bytes(d)) for c, t, d in r.messages())
+    with open(path / 'bag.mcap', 'rb') as fh:
+        reader = reader_mod.make_reader(fh, validate_crcs=True)
+        summary = reader.get_summary()
+        assert reader.get_header().profile == 'ros2'
+        assert summary.statistics.message_count == len(want)
+        assert len(summary.chunk_indexes) >= 2
+        got = sorted((ch.topic, m.log_time, bytes(m.data))
+                     for _, ch, m in reader.iter_messages())
+        assert [m.name for m in reader.iter_metadata()] == ['rosbag2']
+    assert got == want

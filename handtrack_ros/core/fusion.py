@@ -173,6 +173,13 @@ class SegmentFusion:
         self._lt_m = self._lt[2]
         self._rows = [(f.update, f.getQuat6D, f.getQuat9D, self._buf[0, s], self._buf[1, s],
                        self._buf[2, s]) for s, f in enumerate(self.filters)]
+        self._feeds = [(f.update, self._buf[0, s], self._buf[1, s], self._buf[2, s])
+                       for s, f in enumerate(self.filters)]
+        self._get6 = [f.getQuat6D for f in self.filters]
+        self._get9 = [f.getQuat9D for f in self.filters]
+        self._ok = np.zeros((3, NSEG, 3), dtype=bool)
+        self._nan = np.full((NSEG, 4), np.nan)
+        self._pkey = b''            # the last pattern of present segments (_update_subset)
         self.counts = np.zeros((NSEG, len(GATE_KEYS)), dtype=np.int64)
         self.held = np.zeros(NSEG, dtype=np.int64)
         self.resets = np.zeros(NSEG, dtype=np.int64)
@@ -208,9 +215,13 @@ class SegmentFusion:
         buf[2] = mag
         a = np.abs(buf, out=self._abs)
         lt = np.less(a, self._fast, out=self._lt)               # NaN: False
-        if self._in_run or not (_all(self._lt_ga, axis=None) and _all(present)):
+        if self._in_run:
             return self._update_checked(present, lt)
-        if not _all(self._lt_m, axis=None):
+        if not _all(present):
+            return self._update_subset(present, lt)
+        if not _all(lt, axis=None):
+            if not _all(self._lt_ga, axis=None):
+                return self._update_checked(present, lt)
             # NaN rows are "no sample" (a slower magnetometer): zero for VQF; anything
             # else above the threshold is checked
             if _any(a[2] >= self._fast[2], axis=None):
@@ -225,19 +236,59 @@ class SegmentFusion:
         if not self._last_all:
             self._has_last[:] = True
             self._last_all = True
-        rows = self._rows
-        q6 = np.empty((NSEG, 4))
-        q9 = np.empty((NSEG, 4))
-        for s in range(NSEG):
-            upd, get6, get9, g, a, m = rows[s]
+        for upd, g, a, m in self._feeds:
             upd(g, a, m)
-            q6[s] = get6()
-            q9[s] = get9()
+        return (np.array([get() for get in self._get6]),
+                np.array([get() for get in self._get9]), present.copy())
+
+    def _update_subset(self, present: np.ndarray, lt: np.ndarray):
+        """:meth:`update` when some segments are not present: if none of them is tracked
+        (absent from the start or since a re-initialisation) and the present ones pass the
+        gates, only the present segments' filters are touched (an absent segment costs
+        nothing); otherwise the checked path."""
+        key = present.tobytes()
+        if key != self._pkey:
+            self._pkey = key
+            idx = np.flatnonzero(present)
+            self._pidx = idx
+            self._pfeeds = [self._feeds[s] for s in idx]
+            self._pget6 = [self._get6[s] for s in idx]
+            self._pget9 = [self._get9[s] for s in idx]
+            self._pabsent = ~present
+            self._pabsent3 = np.broadcast_to(~present[None, :, None], lt.shape).copy()
+            self._pcol = present[:, None].copy()
+        if _any(self._pabsent & self._has_last):        # a tracked segment is missing
+            return self._update_checked(present, lt)
+        ok = np.logical_or(lt, self._pabsent3, out=self._ok)
+        if not _all(ok, axis=None):
+            if not _all(ok[:2], axis=None):
+                return self._update_checked(present, lt)
+            a = self._abs
+            if _any((a[2] >= self._fast[2]) & self._pcol, axis=None):
+                return self._update_checked(present, lt)
+            buf = self._buf
+            buf[2][_any(np.isnan(a[2]), axis=1)] = 0.0    # whole rows, as in batch
+        if self._reset_flag:
+            self.reset_now[:] = False
+            self._reset_flag = False
+        self.rejected = None
+        self.absent_now = None
+        np.copyto(self._last, self._buf[0], where=self._pcol)
+        np.logical_or(self._has_last, present, out=self._has_last)
+        for upd, g, a, m in self._pfeeds:
+            upd(g, a, m)
+        q6 = self._nan.copy()
+        q9 = self._nan.copy()
+        idx = self._pidx
+        if len(idx):
+            q6[idx] = np.array([get() for get in self._pget6])
+            q9[idx] = np.array([get() for get in self._pget9])
         return q6, q9, present.copy()
 
     def _update_checked(self, present: np.ndarray, lt: np.ndarray):
         buf = self._buf
         ok = lt[..., 0] & lt[..., 1] & lt[..., 2]                # (3, 17)
+        ok |= ~present                   # an absent segment's values are not looked at
         lim = self.limits
         bad = np.zeros((3, NSEG), dtype=bool)
         for k in range(3):

@@ -39,8 +39,9 @@ from .alignment import (AlignmentParams, InitialPoseDetector, IpaEvent, apply_he
 from .constraints import JointConstraintTable
 from .fusion import FusionOutput, SegmentFusion, finite3
 from .gates import GateLimits
-from .kinematics import (JOINT_CHILD, JOINT_PARENT, LEVEL_ORDER, LEVEL_SLICES, SLOT_SEGMENT,
-                         Kinematics, outer4, qmul_c, qmul_hinge_c, quadratic_forms)
+from .kinematics import (JOINT_CHILD, JOINT_PARENT, LEVEL_ORDER, LEVEL_SLICES, ROT_FORMS,
+                         ROT_Y_FORMS, SLOT_SEGMENT, Kinematics, outer4, qmul_c, qmul_hinge_c,
+                         quadratic_forms)
 from .m3 import HeadingCorrector, M3Params, mounting_calibration
 from .model import SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import IDENTITY, qconj, qmul
@@ -55,6 +56,7 @@ HAND = SEG_INDEX['hand']
 _SLOT_PARENT = JOINT_PARENT[LEVEL_ORDER]
 _SLOT_CHILD = JOINT_CHILD[LEVEL_ORDER]
 _any = np.logical_or.reduce          # ndarray.any() without its Python wrapper
+_all = np.logical_and.reduce
 _SMALL_N = 4        # up to this many samples _solve uses the forms with fewer numpy calls
 _CONJ_COL = np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
 # qz(z) ⊗ qx(x) = (cz cx, cz sx, sz sx, sz cx): which of (c, s) of z and of x per component
@@ -626,6 +628,7 @@ class SolverStage:
         self.kin = Kinematics(model)
         self.table = JointConstraintTable()
         self._tab = _SlotTable(self.table)
+        self.frame = _FrameSolver(self.kin, self._tab)
         self.expected = model.initial_pose_relative()
         self.set_method(method)
         self.align: dict[str, Alignment] = {}
@@ -748,8 +751,8 @@ class SolverStage:
         q, al = self._inputs(spec, q6, q9, q3)
         if q is None:
             return _invalid_result(spec.name)
-        tips, valid, angles, poses = self._solve(q[None], al, spec)
-        return TrackResult(tips[0], valid[0], angles[0], poses[0], np.bool_(True), spec.name)
+        tips, valid, angles, poses = self.frame.solve(q, al, spec)
+        return TrackResult(tips, valid, angles, poses, np.bool_(True), spec.name)
 
     # ---------------------------------------------------------------- batch
     def batch(self, fb: FusionBatch, method: str | None = None) -> TrackResult:
@@ -785,6 +788,166 @@ class SolverStage:
                 self._solve(q[a:b], al, spec,
                             (tips[a:b], valid[a:b], angles[a:b], poses[a:b]))
         return TrackResult(tips, valid, angles, poses, aligned, spec.name)
+
+
+# ====================================================================== one frame
+
+def _qmul_tensor() -> np.ndarray:
+    """TQ (16, 4): ``a ⊗ b = (a b^T).ravel() @ TQ`` (the Hamilton product as a bilinear
+    form of the 16 products a_i b_j)."""
+    e = np.eye(4)
+    return np.array([qmul(e[i], e[j]) for i in range(4) for j in range(4)])
+
+
+_TQ = _qmul_tensor()
+# qz(z) ⊗ qx(x) ⊗ qy(y) as a trilinear form of (cos, sin) of the half angles:
+# rel = (z ⊗ x ⊗ y outer).ravel() @ _ZXY, index 4 iz + 2 ix + iy (0: cos, 1: sin)
+_EZ = np.array([[1.0, 0, 0, 0], [0, 0, 0, 1]])
+_EX = np.array([[1.0, 0, 0, 0], [0, 1, 0, 0]])
+_EY = np.array([[1.0, 0, 0, 0], [0, 0, 1, 0]])
+_ZXY = np.array([qmul(qmul(_EZ[i], _EX[j]), _EY[k])
+                 for i in range(2) for j in range(2) for k in range(2)])
+# 0.5 (0, p) ⊗ o as a bilinear form of p (3) and o (4): index 4 a + b
+_TD = 0.5 * _TQ[4:]
+# Euler forms (columns num_z, num_y, den_z, den_y, sin_x) of Eqs. (20)-(22)
+_EULER_COLS = np.ascontiguousarray(_EULER_FORMS[[0, 3, 1, 4, 2]].T)       # (16, 5)
+_FOREARM_POSE = np.array([1.0, 0, 0, 0, 0, 0, 0, 0])
+# y column of R(o) (3) and R(o) row-major (9) as quadratic forms of o
+_POS_FORMS = np.ascontiguousarray(np.concatenate([ROT_Y_FORMS, ROT_FORMS]).T)   # (16, 12)
+
+
+def _heading_left(delta: float) -> np.ndarray:
+    """L (4, 4) with ``qz(delta) ⊗ q = L @ q``."""
+    c, s = np.cos(0.5 * delta), np.sin(0.5 * delta)
+    return np.array([[c, 0, 0, -s], [0, c, -s, 0], [0, s, c, 0], [s, 0, 0, c]])
+
+
+class _FrameSolver:
+    """:meth:`SolverStage._solve` for one frame, in few numpy calls on (16, k) arrays (one
+    row per joint in slot order): every step is a product of the per-row outer products
+    with a constant matrix (bilinear forms), so NaN stays in its own row. Within 1e-12 of
+    the batch path (other order of the same sums; ``test/test_batch_stream.py``).
+
+    The steps are methods so that ``handtrack-bench-core`` can time each one."""
+
+    def __init__(self, kin: Kinematics, tab: _SlotTable) -> None:
+        self.kin = kin
+        self._idx = np.concatenate([_SLOT_PARENT, _SLOT_CHILD])       # (32,) segments
+        self._length = kin.length[:, None]
+        self._base = kin.base
+        # Euler angles (16, 3) columns (z, y, x); bounds 0 where an axis is not a DoF, so
+        # that qz ⊗ qx ⊗ qy rebuilds the hinges exactly (cos 0 = 1, sin 0 = 0)
+        col = {0: 0, 1: 2, 2: 1}
+        lo = np.zeros((16, 3))
+        hi = np.zeros((16, 3))
+        lo[:, 0], hi[:, 0] = tab.lo[:16, 0], tab.hi[:16, 0]
+        xs = np.arange(16)[tab.xs]
+        ys = np.arange(16)[tab.ys]
+        lo[xs, 2], hi[xs, 2] = tab.lo[tab.ex, 0], tab.hi[tab.ex, 0]
+        lo[ys, 1], hi[ys, 1] = tab.lo[tab.ey, 0], tab.hi[tab.ey, 0]
+        self._lo, self._hi = lo, hi
+        slot_of_joint = np.argsort(LEVEL_ORDER)
+        self._dof = np.array([3 * int(slot_of_joint[f // 3]) + col[f % 3]
+                              for f in tab.dof_index])
+        self._pose_rows = np.zeros(NSEG, dtype=np.intp)      # segment <- row of slot poses
+        self._pose_rows[SLOT_SEGMENT] = np.arange(1, 17)
+        self._plain = self._relative_tensor(None)
+        self._al: Alignment | None = None
+        self._t = self._plain
+
+    def _relative_tensor(self, al: Alignment | None) -> np.ndarray:
+        """T (16, 16, 4): ``rel_j = (q_parent q_child^T).ravel() @ T_j`` (Eq. (19) with the
+        heading alignment and, for the wrist, the WCS folded in)."""
+        t = np.empty((16, 16, 4))
+        conj = np.diag([1.0, -1.0, -1.0, -1.0])
+        tq = _TQ.reshape(4, 4, 4)
+        for j in range(16):
+            if al is None:
+                a, b = conj, np.eye(4)
+            else:
+                a = _heading_left(al.delta[_SLOT_PARENT[j]])
+                if j == 0:
+                    a = al.wcs_right @ a
+                a = conj @ a
+                b = _heading_left(al.delta[_SLOT_CHILD[j]])
+            t[j] = np.einsum('au,bv,abi->uvi', a, b, tq).reshape(16, 4)
+        return t
+
+    def relative(self, q: np.ndarray, al: Alignment | None) -> tuple[np.ndarray, bool]:
+        """Relative orientations (16, 4) of Eq. (19) from the sensor orientations (17, 4),
+        and whether the wrist's was not finite (replaced by the identity)."""
+        if al is not self._al:
+            self._al = al
+            self._t = self._plain if al is None else self._relative_tensor(al)
+        g = q.take(self._idx, axis=0)
+        outer = (g[:16, :, None] * g[16:, None, :]).reshape(16, 1, 16)
+        rel = (outer @ self._t).reshape(16, 4)
+        nf = not rel[0, 0] == rel[0, 0]
+        if nf:                  # no forearm (or no hand) frame: the wrist is the identity
+            rel[0] = IDENTITY
+        return rel, nf
+
+    @staticmethod
+    def euler(rel: np.ndarray) -> np.ndarray:
+        """Intrinsic z-x-y Euler angles of Eqs. (20)-(22), (16, 3) columns (z, y, x)."""
+        f = (rel[:, :, None] * rel[:, None, :]).reshape(16, 16) @ _EULER_COLS
+        e = np.empty((16, 3))
+        np.arctan2(f[:, :2], f[:, 2:4], out=e[:, :2])
+        np.arcsin(np.minimum(np.maximum(f[:, 4], -1.0), 1.0), out=e[:, 2])
+        return e
+
+    def constrain(self, eul: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Section 2.4.3: clamped angles and the rebuilt ``qz ⊗ qx ⊗ qy`` (16, 4)."""
+        eul = np.minimum(np.maximum(eul, self._lo), self._hi)
+        half = eul * 0.5
+        cs = np.empty((16, 3, 2))
+        np.cos(half, out=cs[:, :, 0])
+        np.sin(half, out=cs[:, :, 1])
+        zx = cs[:, 0, :, None] * cs[:, 2, None, :]
+        rel = (zx[:, :, :, None] * cs[:, 1, None, None, :]).reshape(16, 8) @ _ZXY
+        return eul, rel
+
+    def chain(self, rel: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Eqs. (23)-(26): orientations (16, 4) and origins (16, 3) of the child segments
+        in the WCS (``O_child = O_parent ⊗ rel``, ``p_child = p_parent + R(O_parent) base
+        + R(O_child) bone``, as :meth:`.kinematics.Kinematics.chain`)."""
+        o = np.empty((16, 4))
+        o[0] = rel[0]
+        np.matmul((rel[0, None, :, None] * rel[1:6, None, :]).reshape(5, 16), _TQ,
+                  out=o[1:6])
+        np.matmul((o[1:6, :, None] * rel[6:11, None, :]).reshape(5, 16), _TQ, out=o[6:11])
+        np.matmul((o[6:11, :, None] * rel[11:16, None, :]).reshape(5, 16), _TQ,
+                  out=o[11:16])
+        f = (o[:, :, None] * o[:, None, :]).reshape(16, 16) @ _POS_FORMS       # (16, 12)
+        p = f[:, :3] * self._length
+        p[1:6] += self._base @ f[0, 3:].reshape(3, 3).T
+        p[1:6] += p[0]
+        p[6:11] += p[1:6]
+        p[11:16] += p[6:11]
+        return o, p
+
+    def output(self, eul: np.ndarray, o: np.ndarray, p: np.ndarray):
+        """(fingertips (5, 3), valid (5,), angles (23,), poses (17, 8)), Eq. (27)."""
+        ps = np.empty((17, 8))
+        ps[0] = _FOREARM_POSE
+        ps[1:, :4] = o
+        np.matmul((p[:, :, None] * o[:, None, :]).reshape(16, 12), _TD, out=ps[1:, 4:])
+        poses = ps.take(self._pose_rows, axis=0)
+        tips = p[11:16].copy()
+        valid = _all(np.isfinite(tips), axis=1)
+        angles = eul.take(self._dof)
+        return tips, valid, angles, poses
+
+    def solve(self, q: np.ndarray, al: Alignment | None, spec: MethodSpec):
+        rel, no_forearm = self.relative(q, al)
+        eul = self.euler(rel)
+        if spec.constrain:
+            eul, rel = self.constrain(eul)
+        o, p = self.chain(rel)
+        tips, valid, angles, poses = self.output(eul, o, p)
+        if no_forearm:
+            angles[:2] = np.nan
+        return tips, valid, angles, poses
 
 
 def _invalid_result(method: str, n: int | None = None) -> TrackResult:

@@ -236,6 +236,7 @@ class SegmentFusion:
         if not self._last_all:
             self._has_last[:] = True
             self._last_all = True
+            self._pkey = b''
         for upd, g, a, m in self._feeds:
             upd(g, a, m)
         return (np.array([get() for get in self._get6]),
@@ -247,18 +248,17 @@ class SegmentFusion:
         gates, only the present segments' filters are touched (an absent segment costs
         nothing); otherwise the checked path."""
         key = present.tobytes()
-        if key != self._pkey:
-            self._pkey = key
+        if key != self._pkey:           # a new pattern (or something else ran since)
+            if _any(~present & self._has_last):        # a tracked segment is missing
+                return self._update_checked(present, lt)
             idx = np.flatnonzero(present)
             self._pidx = idx
             self._pfeeds = [self._feeds[s] for s in idx]
-            self._pget6 = [self._get6[s] for s in idx]
-            self._pget9 = [self._get9[s] for s in idx]
-            self._pabsent = ~present
+            self._pget = [(int(s), self._get6[s], self._get9[s]) for s in idx]
             self._pabsent3 = np.broadcast_to(~present[None, :, None], lt.shape).copy()
             self._pcol = present[:, None].copy()
-        if _any(self._pabsent & self._has_last):        # a tracked segment is missing
-            return self._update_checked(present, lt)
+            np.logical_or(self._has_last, present, out=self._has_last)
+            self._pkey = key
         ok = np.logical_or(lt, self._pabsent3, out=self._ok)
         if not _all(ok, axis=None):
             if not _all(ok[:2], axis=None):
@@ -274,18 +274,22 @@ class SegmentFusion:
         self.rejected = None
         self.absent_now = None
         np.copyto(self._last, self._buf[0], where=self._pcol)
-        np.logical_or(self._has_last, present, out=self._has_last)
         for upd, g, a, m in self._pfeeds:
             upd(g, a, m)
         q6 = self._nan.copy()
         q9 = self._nan.copy()
-        idx = self._pidx
-        if len(idx):
-            q6[idx] = np.array([get() for get in self._pget6])
-            q9[idx] = np.array([get() for get in self._pget9])
+        if len(self._pget) <= 4:
+            for s, get6, get9 in self._pget:
+                q6[s] = get6()
+                q9[s] = get9()
+        else:
+            idx = self._pidx
+            q6[idx] = np.array([get6() for _, get6, _ in self._pget])
+            q9[idx] = np.array([get9() for _, _, get9 in self._pget])
         return q6, q9, present.copy()
 
     def _update_checked(self, present: np.ndarray, lt: np.ndarray):
+        self._pkey = b''
         buf = self._buf
         ok = lt[..., 0] & lt[..., 1] & lt[..., 2]                # (3, 17)
         ok |= ~present                   # an absent segment's values are not looked at
@@ -356,12 +360,14 @@ class SegmentFusion:
         self._reset_flag = True
         self._has_last[s] = False
         self._last_all = False
+        self._pkey = b''
 
     def missing(self, k: int) -> np.ndarray:
         """k whole samples that never came (a gap in the time stamps), before the next
         :meth:`update`: missing samples of every tracked segment (see the module). Only the
         first ``hold + 1`` can change anything. Returns the segments re-initialised (17,)."""
         reset = np.zeros(NSEG, dtype=bool)
+        self._pkey = b''
         bridge = self.limits.bridge == 'hold'
         zero = self._zero3
         for _ in range(min(int(k), self.hold + 1)):
@@ -413,6 +419,7 @@ class SegmentFusion:
         decide them sample by sample; advances the counters and run state as it does.
         ``gaps`` (N,): whole samples missing before each sample (as :meth:`missing`)."""
         stop = gyr.shape[0] if stop is None else stop
+        self._pkey = b''
         g, a, m = gyr[start:stop], acc[start:stop], mag[start:stop]
         p = np.asarray(present[start:stop], dtype=bool)
         n = g.shape[0]

@@ -166,6 +166,12 @@ def rotate_heading(c: np.ndarray, s: np.ndarray, q: np.ndarray) -> np.ndarray:
     return c * q + s * (q[..., _ZPERM] * _ZSIGN)
 
 
+_CHAIN_H = chain_headings(np.eye(16))          # (16, 17): h = corr @ _CHAIN_H
+_ZP = np.zeros((4, 4))                          # P q = q[_ZPERM] * _ZSIGN
+_ZP[np.arange(4), _ZPERM] = _ZSIGN
+_add_reduce = np.add.reduce
+
+
 def rotate_heading_by(h: np.ndarray, q: np.ndarray) -> np.ndarray:
     """``qz(h) ⊗ q`` for headings h (..., 17)."""
     half = 0.5 * h[..., None]
@@ -235,6 +241,7 @@ class FusionStage:
         self.alignment: Alignment | None = None
         self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
         self._mount_right = _right_matrices(self.mount)
+        self._m3_form_mount: np.ndarray | None = None  # mount of _m3_form
         self._t_prev: float | None = None             # time of the last sample
 
     def request_alignment(self) -> None:
@@ -337,6 +344,28 @@ class FusionStage:
                    else al.wcs)
             self.m3.on_initial_pose(qa, wcs, self.mount)
 
+    def _heading_mounted(self, corr: np.ndarray, q6: np.ndarray) -> np.ndarray:
+        """``qz(h) ⊗ q6 ⊗ c`` of one frame (17, 4), h = :func:`chain_headings` of the
+        joint corrections corr (16,): the chain as one product with its (16, 17) matrix
+        (when corr is finite), and per segment one bilinear form of (cos, sin)(h/2) and
+        q6 (the batch path's :func:`rotate_heading_by` and :meth:`_mounted`, within
+        rounding)."""
+        if self._m3_form_mount is not self.mount:
+            self._m3_form_mount = self.mount
+            # q ⊗ c = R q; qz(h) ⊗ q = cos q + sin P q: form rows (cos: R^T, sin: (R P)^T)
+            r = self._mount_right
+            self._m3_form = np.concatenate([r.transpose(0, 2, 1),
+                                            (r @ _ZP).transpose(0, 2, 1)], axis=1)
+        h = corr @ _CHAIN_H
+        if not -np.inf < _add_reduce(h) < np.inf:      # NaN: keep it to its own chain
+            h = chain_headings(corr)
+        half = h * 0.5
+        cs = np.empty((NSEG, 2))
+        np.cos(half, out=cs[:, 0])
+        np.sin(half, out=cs[:, 1])
+        return ((cs[:, :, None] * q6[:, None, :]).reshape(NSEG, 1, 8)
+                @ self._m3_form).reshape(NSEG, 4)
+
     def _mounted(self, q: np.ndarray) -> np.ndarray:
         """``q ⊗ c`` for orientations (..., 17, 4) (one matrix product per segment)."""
         return np.einsum('sij,...sj->...si', self._mount_right, q)
@@ -399,7 +428,7 @@ class FusionStage:
                 if self.m3.sample_mount is not self.mount:
                     self.mount = self.m3.sample_mount
                     self._mount_right = _right_matrices(self.mount)
-                q3 = self._mounted(rotate_heading_by(chain_headings(corr), q6))
+                q3 = self._heading_mounted(corr, q6)
             else:
                 self.m3.track(gyr, valid)
                 q3 = q6

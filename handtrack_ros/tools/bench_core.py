@@ -3,22 +3,37 @@
 * batch: the whole pipeline (fusion + initial pose + alignment + constraints + kinematics)
   on a 10-minute, 17-IMU, 100 Hz input, as a ratio to running VQF alone (17 filters,
   ``updateBatch``) on the same input, measured in the same run;
-* streaming: cost per frame (all 17 IMUs, one method) in microseconds.
+* streaming: cost per frame (all 17 IMUs, ``HandTracker.update``) in microseconds, as a
+  ratio to 17 plain VQF per-sample updates (``VQF.update`` + ``getQuat9D`` per IMU in a
+  Python loop) timed in the same repeat; with 16 of the 17 segments absent, against one
+  plain VQF; and where a frame's time goes, stage by stage.
 
-Usage: ``handtrack-bench-core [--minutes 10] [--repeat 3] [--methods M2,M3,M1,B]``
+Every streaming configuration is timed ``--repeat`` times (baseline first, in the same
+repeat); min / median / max over the repeats and the load average are printed.
+
+Usage: ``handtrack-bench-core [--minutes 10] [--repeat 5] [--frames 2000]
+[--methods M2,M3,M1,B] [--skip-batch]``. Also runs against another tree's core
+(``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the per-step lines are
+left out where that tree has no such steps.
 """
 from __future__ import annotations
 
 import argparse
+import gc
+import os
+import statistics
 import sys
 import time
 
 import numpy as np
 from vqf import VQF
 
-from handtrack_ros.core.model import load_subject
+from handtrack_ros.core.model import SEG_INDEX, load_subject
 from handtrack_ros.core.pipeline import HandTracker, run_batch
 from handtrack_ros.core.session import ImuStreams
+
+WARM = 500          # frames before the timed ones (the initial pose is at 3 s)
+TARGET = {'M2': 2.5, 'M3': 3.0}
 
 
 def bench_input(minutes: float, rate: float = 100.0, seed: int = 0) -> ImuStreams:
@@ -45,15 +60,215 @@ def vqf_alone(imu: ImuStreams) -> float:
     return time.perf_counter() - t0
 
 
+def load() -> str:
+    return 'load %.2f %.2f %.2f' % os.getloadavg()
+
+
+# ---------------------------------------------------------------- streaming baselines
+def plain_vqf(imu: ImuStreams, n: int, segments=range(17), kind: str = '9d') -> float:
+    """µs per frame of plain per-sample VQF for ``segments``: ``update(gyr, acc, mag)`` +
+    ``getQuat9D`` ('9d'), ``update(gyr, acc)`` + ``getQuat6D`` ('6d'), or
+    ``update(gyr, acc, mag)`` + both getters ('both', what the fusion stage calls)."""
+    ts = 1.0 / imu.rate
+    fs = [(s, VQF(ts, ts, 1.0 / imu.mag_rate)) for s in segments]
+    g, a, m = imu.gyr, imu.acc, imu.mag
+    gc.collect()
+    t0 = time.perf_counter()
+    for k in range(WARM, WARM + n):
+        gk, ak, mk = g[k], a[k], m[k]
+        if kind == '9d':
+            for s, f in fs:
+                f.update(gk[s], ak[s], mk[s])
+                f.getQuat9D()
+        elif kind == '6d':
+            for s, f in fs:
+                f.update(gk[s], ak[s])
+                f.getQuat6D()
+        else:
+            for s, f in fs:
+                f.update(gk[s], ak[s], mk[s])
+                f.getQuat6D()
+                f.getQuat9D()
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def _tracker(model, imu: ImuStreams, method: str, m3: bool) -> HandTracker:
+    tr = HandTracker(model, imu.rate, method=method, mag_rate=imu.mag_rate, m3=m3)
+    for k in range(WARM):
+        tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
+    return tr
+
+
+def streaming(model, imu: ImuStreams, method: str, m3: bool, n: int,
+              stage_only: bool = False) -> float:
+    """µs per frame of ``HandTracker.update`` (or of its fusion stage) after the initial
+    pose."""
+    tr = _tracker(model, imu, method, m3)
+    step = tr.fusion.update if stage_only else tr.update
+    t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
+    gc.collect()
+    t0 = time.perf_counter()
+    for k in range(WARM, WARM + n):
+        step(t[k], g[k], a[k], m[k], p[k])
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def absent_input(imu: ImuStreams, keep: int) -> ImuStreams:
+    """The same session with every segment but ``keep`` absent (NaN, not present)."""
+    gone = np.ones(17, dtype=bool)
+    gone[keep] = False
+    g, a, m = imu.gyr.copy(), imu.acc.copy(), imu.mag.copy()
+    for v in (g, a, m):
+        v[:, gone] = np.nan
+    p = np.zeros_like(imu.present)
+    p[:, keep] = True
+    return ImuStreams(imu.t, g, a, m, p)
+
+
+# ---------------------------------------------------------------- where the time goes
+class _Timers:
+    """Wraps bound methods of objects with perf_counter_ns accumulators (instance
+    attributes shadow the class's methods; nothing of this runs in a normal frame)."""
+
+    def __init__(self) -> None:
+        self.ns: dict[str, int] = {}
+
+    def wrap(self, obj, attr: str, key: str) -> bool:
+        fn = getattr(obj, attr, None) if obj is not None else None
+        if fn is None:
+            return False
+        self.ns.setdefault(key, 0)
+        clock = time.perf_counter_ns
+        acc = self.ns
+
+        def timed(*args, **kw):
+            t0 = clock()
+            try:
+                return fn(*args, **kw)
+            finally:
+                acc[key] += clock() - t0
+        setattr(obj, attr, timed)
+        return True
+
+
+SOLVER_STEPS = (('relative', 'alignment + relative orientations, Eq. (19)'),
+                ('euler', 'Euler angles, Eqs. (20)-(22)'),
+                ('constrain', 'joint constraints (clamp, rebuild)'),
+                ('chain', 'kinematics, Eqs. (23)-(26)'),
+                ('output', 'poses, fingertips, angles (Eq. (27))'))
+
+
+def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
+              plain_both: float) -> list[str]:
+    """Lines: µs per frame per stage and step (one instrumented run)."""
+    tr = _tracker(model, imu, method, m3)
+    tm = _Timers()
+    fs = tr.fusion
+    tm.wrap(fs.fusion, 'update', 'seg')
+    if fs.m3 is not None:
+        tm.wrap(fs.m3, 'update', 'm3')
+        tm.wrap(fs.m3, 'track', 'm3')
+    tm.wrap(fs, 'update', 'stage')
+    tm.wrap(tr.solver, 'update', 'solver')
+    frame = getattr(tr.solver, 'frame', None)
+    steps = [s for s, _ in SOLVER_STEPS if tm.wrap(frame, s, s)]
+    t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
+    gc.collect()
+    t0 = time.perf_counter_ns()
+    for k in range(WARM, WARM + n):
+        tr.update(t[k], g[k], a[k], m[k], p[k])
+    total = (time.perf_counter_ns() - t0) / n / 1e3
+    us = {k: v / n / 1e3 for k, v in tm.ns.items()}
+    lines = [f'  {method}{" (M3 corrector on)" if m3 and method != "M3" else ""}: '
+             f'{total:6.1f} us per frame instrumented']
+    seg = us['seg']
+    lines.append(f'    fusion: gates + 17 VQF (SegmentFusion.update) {seg:6.1f}  '
+                 f'(of which the VQF calls, update + getQuat6D + getQuat9D, ~{plain_both:.1f})')
+    if 'm3' in us:
+        lines.append(f'    fusion: M3 corrector (m3.update / track)         {us["m3"]:6.1f}')
+    rest = us['stage'] - seg - us.get('m3', 0.0)
+    lines.append(f'    fusion: stage bookkeeping, detector, M3 rotation {rest:6.1f}')
+    for s, label in SOLVER_STEPS:
+        if s in steps:
+            lines.append(f'    solver: {label:40s} {us[s]:6.1f}')
+    srest = us['solver'] - sum(us[s] for s in steps)
+    lines.append(f'    solver: {"(whole)" if not steps else "dispatch, result":40s} {srest:6.1f}')
+    lines.append(f'    HandTracker.update around the stages            '
+                 f'{total - us["stage"] - us["solver"]:6.1f}')
+    return lines
+
+
+def _mmm(v: list[float], fmt: str = '7.1f') -> str:
+    return (f'min {min(v):{fmt}}  median {statistics.median(v):{fmt}}  '
+            f'max {max(v):{fmt}}')
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description='core benchmark')
-    ap.add_argument('--minutes', type=float, default=10.0)
-    ap.add_argument('--repeat', type=int, default=3)
-    ap.add_argument('--frames', type=int, default=3000, help='streaming frames to time')
+    ap.add_argument('--minutes', type=float, default=10.0, help='batch input length')
+    ap.add_argument('--repeat', type=int, default=5)
+    ap.add_argument('--frames', type=int, default=2000, help='streaming frames to time')
     ap.add_argument('--methods', default='M2,M3,M1,B')
+    ap.add_argument('--skip-batch', action='store_true', help='streaming figures only')
     args = ap.parse_args(argv)
-    methods = [m.strip() for m in args.methods.split(',') if m.strip()]
+    methods = [m.strip().upper() for m in args.methods.split(',') if m.strip()]
     model = load_subject()
+    print(f'start: {load()}')
+    if not args.skip_batch:
+        batch(model, args, methods)
+    n = args.frames
+    imu = bench_input((WARM + n) / 100.0 / 60.0 + 0.01)
+    hand = SEG_INDEX['hand']
+    lone = absent_input(imu, hand)
+    # configurations: (label, method, m3, input, fusion stage only)
+    configs: list[tuple[str, str, bool, ImuStreams, bool]] = []
+    for m in methods:
+        configs.append((m, m, m == 'M3', imu, False))
+        if m == 'M2':
+            configs.append(('M2 + M3 corrector (nodes)', 'M2', True, imu, False))
+    configs.append(('fusion stage, 16 of 17 absent', 'M2', False, lone, True))
+    configs.append(('frame M2, 16 of 17 absent', 'M2', False, lone, False))
+    res: dict[str, list[float]] = {c[0]: [] for c in configs}
+    base: dict[str, list[float]] = {'9d': [], '6d': [], 'both': [], 'one': []}
+    ratio: dict[str, list[float]] = {c[0]: [] for c in configs}
+    loads = []
+    print(f'\nstreaming: {n} frames per timing after {WARM} warm-up frames, '
+          f'{args.repeat} repeats; plain VQF = 17 x (VQF.update + getQuat9D) per frame, '
+          f'timed in the same repeat')
+    for r in range(args.repeat):
+        loads.append(load())
+        for kind in ('9d', '6d', 'both'):
+            base[kind].append(plain_vqf(imu, n, kind=kind))
+        base['one'].append(plain_vqf(imu, n, segments=[hand]))
+        for label, m, m3, data, stage in configs:
+            us = streaming(model, data, m, m3, n, stage_only=stage)
+            res[label].append(us)
+            ref = base['one'][-1] if data is lone else base['9d'][-1]
+            ratio[label].append(us / ref)
+    print(f'repeats at: {"; ".join(loads)}; end: {load()}')
+    print(f'plain VQF, 17 x (update + getQuat9D)  us/frame: {_mmm(base["9d"])}')
+    print(f'plain VQF, 17 x (update 6D + getQuat6D) us/frame: {_mmm(base["6d"])}')
+    print(f'plain VQF, 17 x (update + both getters) us/frame: {_mmm(base["both"])}')
+    print(f'plain VQF, 1 IMU (update + getQuat9D)   us/frame: {_mmm(base["one"])}')
+    for label, m, _, data, _ in configs:
+        tgt = TARGET.get(label) if data is not lone else None
+        t = f'   target <= {tgt:g}x' if tgt else ''
+        ref = '1 plain VQF' if data is lone else '17 plain VQF'
+        print(f'{label:30s} us/frame: {_mmm(res[label])}')
+        print(f'{"":30s} ratio to {ref}: {_mmm(ratio[label], "6.2f")}{t}')
+    print(f'\nwhere a streaming frame spends its time (us per frame, one instrumented run of '
+          f'{n} frames; {load()}):')
+    both = statistics.median(base['both'])
+    for label, m, m3, data, stage in configs:
+        if data is imu:
+            for line in breakdown(model, data, m, m3, n, both):
+                print(line)
+    for line in breakdown(model, lone, 'M2', False, n, statistics.median(base['one'])):
+        print(line.replace('M2:', 'M2, 16 of 17 absent:').replace('17 VQF', '1 VQF'))
+    return 0
+
+
+def batch(model, args, methods: list[str]) -> None:
     imu = bench_input(args.minutes)
     print(f'input: {args.minutes:g} min, 17 IMUs, {imu.rate:g} Hz = {len(imu)} frames')
     base = min(vqf_alone(imu) for _ in range(args.repeat))
@@ -72,37 +287,7 @@ def main(argv: list[str] | None = None) -> int:
         secs = len(imu) / imu.rate
         print(f'M3 heading correction (batch M3 - batch M2): '
               f'{(best["M3"] - best["M2"]) / secs * 1e3:.2f} ms per second of data')
-    t0 = time.perf_counter()
-    run_batch(imu, model, tuple(methods))
-    tall = time.perf_counter() - t0
-    print(f'batch pipeline, all of {",".join(methods)} at once: {tall:8.3f} s   '
-          f'ratio {tall / base:5.2f}')
-    for m in methods:
-        tr = HandTracker(model, imu.rate, method=m, mag_rate=imu.mag_rate)
-        n = min(args.frames, len(imu))
-        # warm up through the initial pose, then time frames in tracking state
-        k0 = 500
-        for k in range(k0):
-            tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
-        t0 = time.perf_counter()
-        for k in range(k0, k0 + n):
-            tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
-        per = (time.perf_counter() - t0) / n * 1e6
-        print(f'streaming {m:3s}: {per:7.1f} us per frame (17 IMUs; target <= 200 us)')
-    # M3's share of a streaming frame: the fusion stage with and without its corrector
-    per = {}
-    for m3 in (True, False):
-        tr = HandTracker(model, imu.rate, method='M2', mag_rate=imu.mag_rate, m3=m3)
-        for k in range(500):
-            tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
-        n = min(args.frames, len(imu) - 500)
-        t0 = time.perf_counter()
-        for k in range(500, 500 + n):
-            tr.fusion.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
-        per[m3] = (time.perf_counter() - t0) / n * 1e6
-    print(f'M3 heading correction per streaming frame: {per[True] - per[False]:.1f} us '
-          f'(fusion stage {per[True]:.1f} us with it, {per[False]:.1f} us without)')
-    return 0
+    print(f'batch done: {load()}')
 
 
 if __name__ == '__main__':

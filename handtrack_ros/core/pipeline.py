@@ -242,6 +242,7 @@ class FusionStage:
         self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
         self._mount_right = _right_matrices(self.mount)
         self._m3_form_mount: np.ndarray | None = None  # mount of _m3_form
+        self._m3_key = b''                              # corrections of _m3_cs
         self._t_prev: float | None = None             # time of the last sample
 
     def request_alignment(self) -> None:
@@ -356,13 +357,17 @@ class FusionStage:
             r = self._mount_right
             self._m3_form = np.concatenate([r.transpose(0, 2, 1),
                                             (r @ _ZP).transpose(0, 2, 1)], axis=1)
-        h = corr @ _CHAIN_H
-        if not -np.inf < _add_reduce(h) < np.inf:      # NaN: keep it to its own chain
-            h = chain_headings(corr)
-        half = h * 0.5
-        cs = np.empty((NSEG, 2))
-        np.cos(half, out=cs[:, 0])
-        np.sin(half, out=cs[:, 1])
+        key = corr.tobytes()            # constant within an M3 window
+        if key != self._m3_key:
+            self._m3_key = key
+            h = corr @ _CHAIN_H
+            if not -np.inf < _add_reduce(h) < np.inf:      # NaN: keep it to its own chain
+                h = chain_headings(corr)
+            half = h * 0.5
+            self._m3_cs = cs = np.empty((NSEG, 2))
+            np.cos(half, out=cs[:, 0])
+            np.sin(half, out=cs[:, 1])
+        cs = self._m3_cs
         return ((cs[:, :, None] * q6[:, None, :]).reshape(NSEG, 1, 8)
                 @ self._m3_form).reshape(NSEG, 4)
 

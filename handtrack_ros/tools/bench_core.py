@@ -24,6 +24,7 @@ import os
 import statistics
 import sys
 import time
+from typing import Callable
 
 import numpy as np
 from vqf import VQF
@@ -60,36 +61,58 @@ def vqf_alone(imu: ImuStreams) -> float:
     return time.perf_counter() - t0
 
 
+CHUNK = 10          # frames per chunk (about 1 ms of work: shorter than a time slice)
+
+
+def _timed(step: Callable[[int], object], n: int) -> tuple[float, float]:
+    """(mean, best chunk) µs per frame of ``step(k)`` for frames WARM .. WARM + n - 1: the
+    mean over all frames, and that of the fastest chunk of CHUNK frames (every chunk does
+    the same work; on a shared machine the fastest one is the least disturbed)."""
+    gc.collect()
+    clock = time.perf_counter
+    best = float('inf')
+    t0 = clock()
+    for c in range(WARM, WARM + n, CHUNK):
+        tc = clock()
+        for k in range(c, min(c + CHUNK, WARM + n)):
+            step(k)
+        best = min(best, (clock() - tc) / min(CHUNK, WARM + n - c))
+    return (clock() - t0) / n * 1e6, best * 1e6
+
+
 def load() -> str:
     return 'load %.2f %.2f %.2f' % os.getloadavg()
 
 
 # ---------------------------------------------------------------- streaming baselines
-def plain_vqf(imu: ImuStreams, n: int, segments=range(17), kind: str = '9d') -> float:
-    """µs per frame of plain per-sample VQF for ``segments``: ``update(gyr, acc, mag)`` +
-    ``getQuat9D`` ('9d'), ``update(gyr, acc)`` + ``getQuat6D`` ('6d'), or
-    ``update(gyr, acc, mag)`` + both getters ('both', what the fusion stage calls)."""
+def plain_vqf(imu: ImuStreams, n: int, segments=range(17), kind: str = '9d'
+              ) -> tuple[float, float]:
+    """(mean, best chunk) µs per frame of plain per-sample VQF for ``segments``:
+    ``update(gyr, acc, mag)`` + ``getQuat9D`` ('9d'), ``update(gyr, acc)`` + ``getQuat6D``
+    ('6d'), or ``update(gyr, acc, mag)`` + both getters ('both', what the fusion calls)."""
     ts = 1.0 / imu.rate
     fs = [(s, VQF(ts, ts, 1.0 / imu.mag_rate)) for s in segments]
     g, a, m = imu.gyr, imu.acc, imu.mag
-    gc.collect()
-    t0 = time.perf_counter()
-    for k in range(WARM, WARM + n):
+
+    def step9(k: int) -> None:
         gk, ak, mk = g[k], a[k], m[k]
-        if kind == '9d':
-            for s, f in fs:
-                f.update(gk[s], ak[s], mk[s])
-                f.getQuat9D()
-        elif kind == '6d':
-            for s, f in fs:
-                f.update(gk[s], ak[s])
-                f.getQuat6D()
-        else:
-            for s, f in fs:
-                f.update(gk[s], ak[s], mk[s])
-                f.getQuat6D()
-                f.getQuat9D()
-    return (time.perf_counter() - t0) / n * 1e6
+        for s, f in fs:
+            f.update(gk[s], ak[s], mk[s])
+            f.getQuat9D()
+
+    def step6(k: int) -> None:
+        gk, ak = g[k], a[k]
+        for s, f in fs:
+            f.update(gk[s], ak[s])
+            f.getQuat6D()
+
+    def step_both(k: int) -> None:
+        gk, ak, mk = g[k], a[k], m[k]
+        for s, f in fs:
+            f.update(gk[s], ak[s], mk[s])
+            f.getQuat6D()
+            f.getQuat9D()
+    return _timed({'9d': step9, '6d': step6, 'both': step_both}[kind], n)
 
 
 def _tracker(model, imu: ImuStreams, method: str, m3: bool) -> HandTracker:
@@ -100,17 +123,13 @@ def _tracker(model, imu: ImuStreams, method: str, m3: bool) -> HandTracker:
 
 
 def streaming(model, imu: ImuStreams, method: str, m3: bool, n: int,
-              stage_only: bool = False) -> float:
-    """µs per frame of ``HandTracker.update`` (or of its fusion stage) after the initial
-    pose."""
+              stage_only: bool = False) -> tuple[float, float]:
+    """(mean, best chunk) µs per frame of ``HandTracker.update`` (or of its fusion stage)
+    after the initial pose."""
     tr = _tracker(model, imu, method, m3)
-    step = tr.fusion.update if stage_only else tr.update
+    up = tr.fusion.update if stage_only else tr.update
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
-    gc.collect()
-    t0 = time.perf_counter()
-    for k in range(WARM, WARM + n):
-        step(t[k], g[k], a[k], m[k], p[k])
-    return (time.perf_counter() - t0) / n * 1e6
+    return _timed(lambda k: up(t[k], g[k], a[k], m[k], p[k]), n)
 
 
 def absent_input(imu: ImuStreams, keep: int) -> ImuStreams:
@@ -174,18 +193,27 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     steps = [s for s, _ in SOLVER_STEPS if tm.wrap(frame, s, s)]
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
     gc.collect()
-    t0 = time.perf_counter_ns()
-    for k in range(WARM, WARM + n):
-        tr.update(t[k], g[k], a[k], m[k], p[k])
-    total = (time.perf_counter_ns() - t0) / n / 1e3
-    us = {k: v / n / 1e3 for k, v in tm.ns.items()}
+    clock = time.perf_counter_ns
+    best = None                  # (total ns, step ns) of the fastest chunk of CHUNK frames
+    for c in range(WARM, WARM + n, CHUNK):
+        before = dict(tm.ns)
+        tc = clock()
+        for k in range(c, c + CHUNK):
+            tr.update(t[k], g[k], a[k], m[k], p[k])
+        dt = clock() - tc
+        if best is None or dt < best[0]:
+            best = (dt, {key: v - before[key] for key, v in tm.ns.items()})
+    total = best[0] / CHUNK / 1e3
+    us = {key: v / CHUNK / 1e3 for key, v in best[1].items()}
     lines = [f'  {method}{" (M3 corrector on)" if m3 and method != "M3" else ""}: '
-             f'{total:6.1f} us per frame instrumented']
+             f'{total:6.1f} us per frame instrumented (fastest chunk of {CHUNK} frames)']
     seg = us['seg']
     lines.append(f'    fusion: gates + 17 VQF (SegmentFusion.update) {seg:6.1f}  '
-                 f'(of which the VQF calls, update + getQuat6D + getQuat9D, ~{plain_both:.1f})')
+                 f'(VQF calls alone, best chunk: {plain_both:.1f})')
     if 'm3' in us:
-        lines.append(f'    fusion: M3 corrector (m3.update / track)         {us["m3"]:6.1f}')
+        lines.append(f'    fusion: M3 corrector (m3.update / track)         {us["m3"]:6.1f}  '
+                     f'(mean over all frames, its window blocks included: '
+                     f'{tm.ns["m3"] / n / 1e3:.1f})')
     rest = us['stage'] - seg - us.get('m3', 0.0)
     lines.append(f'    fusion: stage bookkeeping, detector, M3 rotation {rest:6.1f}')
     for s, label in SOLVER_STEPS:
@@ -228,13 +256,14 @@ def main(argv: list[str] | None = None) -> int:
             configs.append(('M2 + M3 corrector (nodes)', 'M2', True, imu, False))
     configs.append(('fusion stage, 16 of 17 absent', 'M2', False, lone, True))
     configs.append(('frame M2, 16 of 17 absent', 'M2', False, lone, False))
-    res: dict[str, list[float]] = {c[0]: [] for c in configs}
-    base: dict[str, list[float]] = {'9d': [], '6d': [], 'both': [], 'one': []}
-    ratio: dict[str, list[float]] = {c[0]: [] for c in configs}
+    res: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
+    base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': []}
+    ratio: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
     loads = []
     print(f'\nstreaming: {n} frames per timing after {WARM} warm-up frames, '
           f'{args.repeat} repeats; plain VQF = 17 x (VQF.update + getQuat9D) per frame, '
-          f'timed in the same repeat')
+          f'timed in the same repeat; per repeat: mean over the frames / mean of the '
+          f'fastest chunk of {CHUNK} frames')
     for r in range(args.repeat):
         loads.append(load())
         for kind in ('9d', '6d', 'both'):
@@ -244,26 +273,31 @@ def main(argv: list[str] | None = None) -> int:
             us = streaming(model, data, m, m3, n, stage_only=stage)
             res[label].append(us)
             ref = base['one'][-1] if data is lone else base['9d'][-1]
-            ratio[label].append(us / ref)
+            ratio[label].append((us[0] / ref[0], us[1] / ref[1]))
     print(f'repeats at: {"; ".join(loads)}; end: {load()}')
-    print(f'plain VQF, 17 x (update + getQuat9D)  us/frame: {_mmm(base["9d"])}')
-    print(f'plain VQF, 17 x (update 6D + getQuat6D) us/frame: {_mmm(base["6d"])}')
-    print(f'plain VQF, 17 x (update + both getters) us/frame: {_mmm(base["both"])}')
-    print(f'plain VQF, 1 IMU (update + getQuat9D)   us/frame: {_mmm(base["one"])}')
+
+    def show(label: str, v: list, fmt: str = '7.1f', tail: str = '') -> None:
+        print(f'{label:36s} mean {_mmm([x[0] for x in v], fmt)}')
+        print(f'{"":36s} best {_mmm([x[1] for x in v], fmt)}{tail}')
+    show('plain VQF, 17 x (update + getQuat9D)', base['9d'])
+    show('plain VQF, 17 x (update 6D + get6D)', base['6d'])
+    show('plain VQF, 17 x (update + both gets)', base['both'])
+    show('plain VQF, 1 IMU (update + get9D)', base['one'])
     for label, m, _, data, _ in configs:
         tgt = TARGET.get(label) if data is not lone else None
-        t = f'   target <= {tgt:g}x' if tgt else ''
         ref = '1 plain VQF' if data is lone else '17 plain VQF'
-        print(f'{label:30s} us/frame: {_mmm(res[label])}')
-        print(f'{"":30s} ratio to {ref}: {_mmm(ratio[label], "6.2f")}{t}')
-    print(f'\nwhere a streaming frame spends its time (us per frame, one instrumented run of '
-          f'{n} frames; {load()}):')
-    both = statistics.median(base['both'])
+        show(f'{label} us/frame', res[label])
+        show(f'  ratio to {ref}', ratio[label], '6.2f',
+             f'   target <= {tgt:g}x' if tgt else '')
+    print(f'\nwhere a streaming frame spends its time (us per frame; one instrumented run of '
+          f'{n} frames, its fastest chunk; {load()}):')
+    both = statistics.median(x[1] for x in base['both'])
     for label, m, m3, data, stage in configs:
         if data is imu:
             for line in breakdown(model, data, m, m3, n, both):
                 print(line)
-    for line in breakdown(model, lone, 'M2', False, n, statistics.median(base['one'])):
+    one = statistics.median(x[1] for x in base['one'])
+    for line in breakdown(model, lone, 'M2', False, n, one):
         print(line.replace('M2:', 'M2, 16 of 17 absent:').replace('17 VQF', '1 VQF'))
     return 0
 

@@ -888,6 +888,7 @@ class _FrameSolver:
         self._plain = self._relative_tensor(None)
         self._al: Alignment | None = None
         self._t = self._plain
+        self._tensors: dict[int, tuple[Alignment, np.ndarray]] = {}    # per alignment
 
     def _relative_tensor(self, al: Alignment | None) -> np.ndarray:
         """T (16, 16, 4): ``rel_j = (q_parent q_child^T).ravel() @ T_j`` (Eq. (19) with the
@@ -910,9 +911,17 @@ class _FrameSolver:
     def relative(self, q: np.ndarray, al: Alignment | None) -> tuple[np.ndarray, bool]:
         """Relative orientations (16, 4) of Eq. (19) from the sensor orientations (17, 4),
         and whether the wrist's was not finite (replaced by the identity)."""
-        if al is not self._al:
+        if al is not self._al:          # a new alignment, or another method's
             self._al = al
-            self._t = self._plain if al is None else self._relative_tensor(al)
+            if al is None:
+                self._t = self._plain
+            else:
+                hit = self._tensors.get(id(al))
+                if hit is None or hit[0] is not al:
+                    if len(self._tensors) >= 8:
+                        self._tensors.clear()
+                    hit = self._tensors[id(al)] = (al, self._relative_tensor(al))
+                self._t = hit[1]
         g = q.take(self._idx, axis=0)
         outer = (g[:16, :, None] * g[16:, None, :]).reshape(16, 1, 16)
         rel = (outer @ self._t).reshape(16, 4)

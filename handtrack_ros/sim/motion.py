@@ -9,6 +9,7 @@ A :class:`Motion` holds three :class:`~handtrack_ros.sim.trajectory.Track` objec
   flat, palm down, fingers pointing north (left: x up, y north, z west; right: x down,
   y south, z west -- the ISB frames of Section 2.2.2). So yaw turns the forearm about the
   vertical, pitch raises the fingers, roll pro-/supinates about the north axis.
+  ``Motion.tilt`` adds a constant pitch and roll (a hand resting tilted, not flat).
 
 :class:`MotionBuilder` appends pieces to the three tracks with a common clock and limits
 every transition so that no joint (and no forearm angle) turns faster than ``max_rate``.
@@ -53,6 +54,9 @@ class Motion:
     description: str = ''
     sync_event: float | None = None          # time of the characteristic sync motion
     extra: dict = field(default_factory=dict)   # protocol facts for the session meta
+    # rad, (pitch, roll) added to the forearm's throughout: a hand (and forearm) that
+    # rests tilted instead of flat (``simulate(rest_tilt_deg=...)``)
+    tilt: tuple[float, float] = (0.0, 0.0)
 
     @property
     def duration(self) -> float:
@@ -67,7 +71,8 @@ class Motion:
     def wcs_pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(G_q_WCS (n, 4), WCS origin (n, 3)) in ENU."""
         w = self.wcs(t)
-        q = qmul(qmul(qmul(qz(w[:, 3]), qx(w[:, 4])), qy(w[:, 5])), flat_quat(self.side))
+        q = qmul(qmul(qmul(qz(w[:, 3]), qx(w[:, 4] + self.tilt[0])), qy(w[:, 5] + self.tilt[1])),
+                 flat_quat(self.side))
         return q, w[:, :3].copy()
 
 

@@ -26,7 +26,7 @@ from .sensors import (SensorParams, gyro_from_quats, mag_rows, random_misalignme
                       specific_force)
 
 __all__ = ['simulate', 'simulate_suite', 'list_protocols', 'SimulationError', 'SUITES',
-           'initial_pose_deviation', 'POSE_SD_DEG',
+           'initial_pose_deviation', 'POSE_SD_DEG', 'rest_tilt',
            'truth_at', 'sensor_poses']
 
 NSEG = len(SEGMENTS)
@@ -162,12 +162,28 @@ def initial_pose_deviation(rng: np.random.Generator, sd_deg: float) -> np.ndarra
     return np.radians(dev)
 
 
+def rest_tilt(rng: np.random.Generator, tilt_deg: float | tuple[float, float]
+              ) -> tuple[float, float]:
+    """(pitch, roll) rad of a hand resting ``tilt_deg`` from flat (a (low, high) pair:
+    uniform in it) in a uniformly random direction; (0, 0) for 0."""
+    lo, hi = (tilt_deg, tilt_deg) if np.isscalar(tilt_deg) else tilt_deg
+    lo, hi = float(lo), float(hi)
+    if not (np.isfinite(lo) and np.isfinite(hi) and 0.0 <= lo <= hi <= 45.0):
+        raise SimulationError(f'rest_tilt_deg must be within [0, 45] degrees, got {tilt_deg!r}')
+    if hi == 0.0:
+        return (0.0, 0.0)
+    mag = np.radians(rng.uniform(lo, hi))
+    phi = rng.uniform(0.0, 2.0 * np.pi)
+    return (float(mag * np.cos(phi)), float(mag * np.sin(phi)))
+
+
 def simulate(protocol: str, setting: str | None = None, seed: int = 0,
              model: HandModel | None = None, rate: float = 100.0,
              duration: float | None = None, side: str | None = None,
              sensors: SensorParams | None = None, field: FieldModel | None = None,
              trial: int = 1, optical: bool | None = None,
-             optical_gaps: bool = True, pose_sd_deg: float | None = None) -> Session:
+             optical_gaps: bool = True, pose_sd_deg: float | None = None,
+             rest_tilt_deg: float | tuple[float, float] = 0.0) -> Session:
     """Simulate one recording of ``protocol`` and return it as a Session.
 
     protocol: one of :func:`list_protocols`; setting: 'lab' (homogeneous field; forearm
@@ -179,7 +195,10 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     (default MPU-9250-like; ``SensorParams.clean()`` for ideal sensors); field: override
     the field model; optical: attach the optical reference (default: lab Table 4);
     pose_sd_deg: how exactly the subject holds the initial pose (default
-    ``POSE_SD_DEG``; see :func:`initial_pose_deviation`; 0: exactly the nominal pose).
+    ``POSE_SD_DEG``; see :func:`initial_pose_deviation`; 0: exactly the nominal pose);
+    rest_tilt_deg: the hand (with the forearm) rests this far from flat, the whole session
+    (initial pose included), in a random direction of pitch and roll; a (low, high) pair
+    draws the angle uniformly in it (see :func:`rest_tilt`; 0: flat).
     """
     if protocol not in PROTOCOLS:
         raise SimulationError(f'unknown protocol {protocol!r} (known: {", ".join(PROTOCOLS)})')
@@ -213,6 +232,8 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     hand = VirtualHand(model, deviation)
     kin = hand.kin
     motion = build_motion(protocol, hand, r_motion, setting, duration, trial)
+    (r_tilt,) = [np.random.default_rng(s) for s in ss.spawn(1)]   # 6th stream: others same
+    motion.tilt = rest_tilt(r_tilt, rest_tilt_deg)
     if field is None:
         field = lab_field() if setting == 'lab' else clinic_field(r_field)
 
@@ -267,6 +288,7 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
         'acc_bias_m_s2': b_acc.tolist(), 'mag_bias_T': b_mag.tolist(),
         'gyr_bias_final_rad_s': (b_gyr + rw[-1] + warm[-1] * k_temp).tolist(),
         'sync_event_s': motion.sync_event,
+        'rest_tilt_deg': [round(float(np.degrees(v)), 3) for v in motion.tilt],
         'initial_pose_deviation_deg': dict(zip(DOF_NAMES, np.degrees(deviation).round(3)
                                                .tolist())),
     }
@@ -285,7 +307,8 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
 def simulate_suite(kind: str, seeds=(0,), model: HandModel | None = None,
                    rate: float = 100.0, side: str | None = None,
                    long_minutes: float = 20.0, sensors: SensorParams | None = None,
-                   protocols=None, pose_sd_deg: float | None = None) -> list[Session]:
+                   protocols=None, pose_sd_deg: float | None = None,
+                   rest_tilt_deg: float | tuple[float, float] = 0.0) -> list[Session]:
     """The evaluation sets: 'lab' = Table 4 (+ wrist calibration) in the homogeneous field,
     'clinic' = Table 5 with P1-P3 twice (two trials) and P4 once (Section 3.2.2), 'long' =
     one long mixed session per seed (``long_minutes``)."""
@@ -298,15 +321,16 @@ def simulate_suite(kind: str, seeds=(0,), model: HandModel | None = None,
         if kind == 'lab':
             for p in protocols or LAB_PROTOCOLS:
                 out.append(simulate(p, 'lab', seed, model, rate, side=side, sensors=sensors,
-                                    pose_sd_deg=pose_sd_deg))
+                                    pose_sd_deg=pose_sd_deg, rest_tilt_deg=rest_tilt_deg))
         elif kind == 'clinic':
             for p in protocols or CLINIC_PROTOCOLS:
                 for trial in ((1, 2) if p != 'P4' else (1,)):
                     out.append(simulate(p, 'clinic', seed, model, rate, side=side,
                                         sensors=sensors, trial=trial,
-                                        pose_sd_deg=pose_sd_deg))
+                                        pose_sd_deg=pose_sd_deg,
+                                        rest_tilt_deg=rest_tilt_deg))
         else:
             out.append(simulate(LONG_PROTOCOL, 'clinic', seed, model, rate,
                                 duration=60.0 * long_minutes, side=side, sensors=sensors,
-                                pose_sd_deg=pose_sd_deg))
+                                pose_sd_deg=pose_sd_deg, rest_tilt_deg=rest_tilt_deg))
     return out

@@ -22,8 +22,20 @@ simulator's 0.05) and ``--lever-error M`` puts every lever arm of M3's joint-cen
 acceleration constraint M metres off in a random direction: the robustness the constraint
 needs.
 
+``--rest-tilt LO,HI`` lets the hand (with the forearm) rest LO-HI degrees from flat in a
+random direction (``simulate(rest_tilt_deg=...)``), ``--misalign LO,HI`` draws the IMUs'
+mounting misalignments within LO-HI degrees (default the simulator's 5-10), ``--methods``
+picks the rows (``M3-nc`` included), ``--m3 NAME=VALUE`` sets an ``M3Params`` field (e.g.
+``--m3 hand_tilt=flat --m3 pose_sd=0`` for the calibration that takes the pose as exact
+and the hand as flat). ``--short`` runs the short trials instead (the lab and clinic suites
+with the same imperfections): per session and finger the fingertip RMSE (the
+evaluation's, against the optical reference in the lab and the truth in the clinic) and per
+contact pair the distance error of Eq. (32), M2 against M3.
+
 Usage: ``python -m handtrack_ros.tools.m3_study [--seeds 0,1,2,3] [--minutes 20]
-[--window 300] [--cache DIR] [--pose-sd DEG] [--acc-bias M_S2] [--lever-error M]``
+[--window 300] [--cache DIR] [--pose-sd DEG] [--acc-bias M_S2] [--lever-error M]
+[--rest-tilt LO,HI] [--misalign LO,HI] [--methods B,M1,M2,M3,M3-nc] [--m3 NAME=VALUE]
+[--short]``
 """
 from __future__ import annotations
 
@@ -42,24 +54,63 @@ METHODS = ('B', 'M1', 'M2', 'M3')
 ROWS = METHODS + ('M3-nc',)
 
 
-def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0,
-             acc_bias: float | None = None) -> Session:
-    from ..io.npz import load_npz, save_npz
+def _sensors(acc_bias: float | None, misalign: tuple[float, float] | None):
     from ..sim.sensors import SensorParams
+    kw = {}
+    if acc_bias is not None:
+        kw['acc_bias_max'] = acc_bias
+    if misalign is not None:
+        kw['misalignment_deg'] = tuple(misalign)
+    return SensorParams(**kw) if kw else None
+
+
+def _tag(pose_sd: float, acc_bias: float | None, tilt: tuple[float, float] | None,
+         misalign: tuple[float, float] | None) -> str:
+    tag = f'_pose{pose_sd:g}' if pose_sd else ''
+    tag += f'_accb{acc_bias:g}' if acc_bias is not None else ''
+    tag += f'_tilt{tilt[0]:g}-{tilt[1]:g}' if tilt is not None and tilt[1] > 0 else ''
+    tag += f'_mis{misalign[0]:g}-{misalign[1]:g}' if misalign is not None else ''
+    return tag
+
+
+def _session(seed: int, minutes: float, cache: Path | None, pose_sd: float = 0.0,
+             acc_bias: float | None = None, tilt: tuple[float, float] | None = None,
+             misalign: tuple[float, float] | None = None) -> Session:
+    from ..io.npz import load_npz, save_npz
     from ..sim.virtual_hand import simulate
     if cache is not None:
-        tag = f'_pose{pose_sd:g}' if pose_sd else ''
-        tag += f'_accb{acc_bias:g}' if acc_bias is not None else ''
-        p = cache / f'long_{minutes:g}min_s{seed}{tag}.npz'
+        p = cache / f'long_{minutes:g}min_s{seed}{_tag(pose_sd, acc_bias, tilt, misalign)}.npz'
         if p.exists():
             return load_npz(p)
-    sensors = None if acc_bias is None else SensorParams(acc_bias_max=acc_bias)
     s = simulate('LONG', seed=seed, duration=minutes * 60.0, pose_sd_deg=pose_sd,
-                 sensors=sensors)
+                 sensors=_sensors(acc_bias, misalign),
+                 rest_tilt_deg=(0.0, 0.0) if tilt is None else tilt)
     if cache is not None:
         cache.mkdir(parents=True, exist_ok=True)
         save_npz(s, p)
     return s
+
+
+def _short_sessions(seed: int, cache: Path | None, pose_sd: float, acc_bias: float | None,
+                    tilt: tuple[float, float] | None,
+                    misalign: tuple[float, float] | None) -> list[Session]:
+    """The lab and clinic suites of one seed with the given imperfections (cached)."""
+    from ..io.npz import load_npz, save_npz
+    from ..sim.virtual_hand import simulate_suite
+    tag = _tag(pose_sd, acc_bias, tilt, misalign)
+    d = None if cache is None else cache / f'short_s{seed}{tag}'
+    if d is not None and d.is_dir() and any(d.glob('*.npz')):
+        return [load_npz(p) for p in sorted(d.glob('*.npz'))]
+    out = []
+    for kind in ('lab', 'clinic'):
+        out += simulate_suite(kind, (seed,), sensors=_sensors(acc_bias, misalign),
+                              pose_sd_deg=pose_sd,
+                              rest_tilt_deg=(0.0, 0.0) if tilt is None else tilt)
+    if d is not None:
+        d.mkdir(parents=True, exist_ok=True)
+        for s in out:
+            save_npz(s, d / f'{s.meta["name"]}.npz')
+    return out
 
 
 def _rms(x: np.ndarray) -> float:
@@ -67,17 +118,25 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x * x))) if x.size else float('nan')
 
 
-def study(session: Session, window: float, lever_error: float = 0.0) -> dict:
+def _run(session: Session, rows, m3: dict) -> dict:
     model = subject_from_dict(session.subject)
-    kw = dict(lever_arm_error=lever_error)
-    res = run_batch(session.imu, model, METHODS, ipa_window=session.initial_pose,
-                    m3_params=M3Params(**kw))
-    res['M3-nc'] = run_batch(session.imu, model, ('M3',), ipa_window=session.initial_pose,
-                             m3_params=M3Params(mounting_calibration=False, **kw))['M3']
+    methods = tuple(m for m in METHODS if m in rows)
+    res = run_batch(session.imu, model, methods, ipa_window=session.initial_pose,
+                    m3_params=M3Params(**m3))
+    if 'M3-nc' in rows:
+        res['M3-nc'] = run_batch(session.imu, model, ('M3',), ipa_window=session.initial_pose,
+                                 m3_params=M3Params(**{**m3, 'mounting_calibration': False})
+                                 )['M3']
+    return res
+
+
+def study(session: Session, window: float, lever_error: float = 0.0, rows=ROWS,
+          m3: dict | None = None) -> dict:
+    res = _run(session, rows, {**(m3 or {}), 'lever_arm_error': lever_error})
     t = session.imu.t
     truth = session.truth.fingertips
     out = {'windows': {}, 'rests': {}}
-    for m in ROWS:
+    for m in rows:
         r = res[m]
         ev = r.fingertips - truth
         ev[~np.asarray(r.aligned, dtype=bool)] = np.nan
@@ -99,6 +158,70 @@ def study(session: Session, window: float, lever_error: float = 0.0) -> dict:
     return out
 
 
+def short_study(session: Session, m3: dict | None = None) -> list[tuple[str, float, float]]:
+    """(row, M2, M3) per finger (fingertip RMSE of the evaluation) and per contact pair
+    (RMSE of the Eq. (32) distance error), metres."""
+    from ..evaluation.scoring import evaluate_results
+    model = subject_from_dict(session.subject)
+    res = _run(session, ('M2', 'M3'), m3 or {})
+    ev = evaluate_results(session, res, model, ['M2', 'M3'])
+    out = []
+    for f in ev.focus or ev.fingers:
+        a, b = ev.positions.get('M2', {}).get(f), ev.positions.get('M3', {}).get(f)
+        if a is not None and b is not None and a.ok and b.ok:
+            out.append((f'{f} position', a.rmse, b.rmse))
+    for d in ev.distances:
+        a, b = d.stats.get('M2'), d.stats.get('M3')
+        if a is not None and b is not None and a.ok and b.ok:
+            out.append((f'{d.kind} {d.pair} distance', a.rmse, b.rmse))
+    return out
+
+
+def _pair(text: str | None) -> tuple[float, float] | None:
+    if text is None:
+        return None
+    v = [float(x) for x in text.split(',')]
+    return (v[0], v[0]) if len(v) == 1 else (v[0], v[1])
+
+
+def _m3_kw(items: list[str]) -> dict:
+    import dataclasses
+    fields = {f.name: f for f in dataclasses.fields(M3Params)}
+    out = {}
+    for it in items:
+        k, _, v = it.partition('=')
+        if k not in fields:
+            raise SystemExit(f'--m3: unknown M3Params field {k!r}')
+        cur = getattr(M3Params(), k)
+        out[k] = (v.lower() in ('1', 'true', 'yes') if isinstance(cur, bool)
+                  else type(cur)(v) if isinstance(cur, (int, float)) else v)
+    return out
+
+
+def main_short(args, seeds, m3: dict) -> int:
+    worse = []
+    rows_all = []
+    for seed in seeds:
+        for s in _short_sessions(seed, args.cache, args.pose_sd, args.acc_bias,
+                                 _pair(args.rest_tilt), _pair(args.misalign)):
+            for row, a, b in short_study(s, m3):
+                name = f'{s.meta["name"]} {row}'
+                print(f'  {name:44s}  M2 {100 * a:5.2f}  M3 {100 * b:5.2f}  '
+                      f'M3-M2 {100 * (b - a):+5.2f} cm')
+                rows_all.append((a, b))
+                if b > a + 1e-3:
+                    worse.append(name)
+            sys.stdout.flush()
+    if rows_all:
+        a, b = np.array(rows_all).T
+        print(f'\n{len(rows_all)} rows; M3 worse than M2 by more than 0.1 cm in {len(worse)}; '
+              f'largest M3-M2 {100 * np.max(b - a):+.2f} cm; mean M2 {100 * a.mean():.2f}, '
+              f'M3 {100 * b.mean():.2f} cm')
+        for w in worse:
+            print(f'  worse: {w}')
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description='M3 drift study on long simulated sessions')
     ap.add_argument('--seeds', default='0,1,2,3')
@@ -114,27 +237,49 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--lever-error', type=float, default=0.0, metavar='M',
                     help='M3\'s lever arms to the joint centres off by M metres each, in '
                     'random directions (robustness; default 0)')
+    ap.add_argument('--rest-tilt', default=None, metavar='LO,HI',
+                    help='the hand rests LO-HI degrees from flat, random direction (default 0)')
+    ap.add_argument('--misalign', default=None, metavar='LO,HI',
+                    help='IMU mounting misalignment within LO-HI degrees (default: the '
+                    'simulator\'s 5-10)')
+    ap.add_argument('--methods', default=','.join(ROWS),
+                    help='rows to run, of B,M1,M2,M3,M3-nc (default all)')
+    ap.add_argument('--m3', action='append', default=[], metavar='NAME=VALUE',
+                    help='set an M3Params field (repeatable)')
+    ap.add_argument('--short', action='store_true',
+                    help='the lab and clinic short trials instead of the long session')
     args = ap.parse_args(argv)
     seeds = [int(s) for s in args.seeds.split(',') if s.strip()]
+    m3 = _m3_kw(args.m3)
+    rows = tuple(m for m in ROWS if m in args.methods.split(','))
+    if args.short:
+        print(f'short trials, M2 vs M3: initial pose within {args.pose_sd:g} deg; rest tilt '
+              f'{args.rest_tilt or 0} deg; accelerometer bias {args.acc_bias}; misalignment '
+              f'{args.misalign or "5,10"} deg; M3Params {m3}')
+        return main_short(args, seeds, m3)
     print(f'fingertip RMSE vs truth per {args.window:g} s window, cm (F1/F2/F3/F4/F5); '
           f'initial pose held within {args.pose_sd:g} deg'
           + (f'; accelerometer bias within +-{args.acc_bias:g} m/s^2 per axis'
              if args.acc_bias is not None else '')
           + (f'; M3 lever arms off by {100 * args.lever_error:g} cm'
-             if args.lever_error else ''))
+             if args.lever_error else '')
+          + (f'; rest tilt {args.rest_tilt} deg' if args.rest_tilt else '')
+          + (f'; misalignment {args.misalign} deg' if args.misalign else '')
+          + (f'; M3Params {m3}' if m3 else ''))
     drift = []
-    worst = {m: [] for m in ROWS}
+    worst = {m: [] for m in rows}
     for seed in seeds:
-        s = _session(seed, args.minutes, args.cache, args.pose_sd, args.acc_bias)
-        r = study(s, args.window, args.lever_error)
+        s = _session(seed, args.minutes, args.cache, args.pose_sd, args.acc_bias,
+                     _pair(args.rest_tilt), _pair(args.misalign))
+        r = study(s, args.window, args.lever_error, rows, m3)
         print(f'\nseed {seed} ({s.meta.get("name", "")}, {len(s.imu) / s.imu.rate / 60:.1f} min)')
-        nwin = len(r['windows']['M2'])
+        nwin = len(r['windows'][rows[0]])
         span = len(s.imu) / s.imu.rate
         head = '  '.join(f'{int(i * args.window / 60):>7d}-'
                          f'{int(min((i + 1) * args.window, span) / 60):<3d}min'
                          for i in range(nwin))
         print(f'  method  {head}')
-        for m in ROWS:
+        for m in rows:
             cells = '  '.join('/'.join(f'{100 * v:.1f}' for v in w) for w in r['windows'][m])
             print(f'  {m:6s}  {cells}')
             worst[m].append(np.array(r['windows'][m]))
@@ -144,11 +289,11 @@ def main(argv: list[str] | None = None) -> int:
                   + '  '.join(f'{m} {100 * v[0]:.2f}' for m, v in per.items()))
             drift.append((kind, {m: v[0] for m, v in per.items()}))
     print('\nover all seeds and windows, F1-F5: worst window / windows <= 1.0 cm / mean')
-    for m in ROWS:
+    for m in rows:
         w = np.concatenate(worst[m]) * 100
         print(f'  {m:6s}  {np.nanmax(w):.1f} cm / {np.sum(w <= 1.0)} of {w.size} / '
               f'{np.nanmean(w):.2f} cm')
-    if drift:
+    if drift and 'M2' in rows and 'M3' in rows:
         print('\nrests: M3 drifted no more than M2 (+0.1 mm tolerance) in '
               f'{sum(d["M3"] <= d["M2"] + 1e-4 for _, d in drift)} of {len(drift)} rests; '
               f'M3 - M2 ranges {100 * min(d["M3"] - d["M2"] for _, d in drift):+.2f} .. '

@@ -51,10 +51,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .model import JOINTS, SEG_INDEX, SEGMENTS, HandModel
+from .model import FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
 
-__all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration']
+__all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration', 'hand_up_estimate',
+           'pose_prior_correction', 'rotvec']
 
 NJ = len(JOINTS)
 EZ = np.array([0.0, 0.0, 1.0])
@@ -105,9 +106,22 @@ class M3Params:
     # IMU's rotation relative to its segment is taken such that, in the initial pose, the
     # segment has exactly its known orientation relative to the hand
     mounting_calibration: bool = True
-    # ... and the hand IMU's tilt from gravity when the hand lies flat (dorsum up) in it
-    hand_tilt_from_gravity: bool = True
-    flat_tolerance: float = 0.5    # rad, the hand counts as flat within this tilt
+    # ... and the hand IMU's tilt from gravity (see hand_up_estimate): 'fingers' (the
+    # hand's upward axis at the initial pose estimated from gravity on the hand IMU and the
+    # IMUs of the straight fingers F2-F5, weighted by the priors below: the hand need not
+    # lie flat), 'flat' (the hand lies flat, dorsum up, exactly), 'none' (no tilt part)
+    hand_tilt: str = 'fingers'
+    hand_tilt_from_gravity: bool = True    # False: as 'none' (kept for old configurations)
+    flat_tolerance: float = 0.5    # rad, largest tilt of the hand IMU's mounting taken
+    # Priors of the calibration (never take the initial pose as exact; see
+    # pose_prior_correction): how well the subject holds the initial pose, per finger joint
+    # angle (rad; the thumb CMC's angles pose_sd_cmc times that), the IMUs' mounting
+    # misalignment per axis (rad) and how far from flat the hand may rest (rad)
+    pose_sd: float = 0.05
+    pose_sd_cmc: float = 2.0
+    pose_sd_wrist: float = 4.0 / 3.0   # the wrist's flexion/deviation: this times pose_sd
+    mount_sd: float = 0.09
+    rest_tilt_sd: float = 0.17
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
@@ -132,10 +146,89 @@ def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> n
     return np.concatenate([[np.cos(half)], np.sin(half) * ax / s_])
 
 
+def rotvec(q: np.ndarray) -> np.ndarray:
+    """Rotation vectors (..., 3) of unit quaternions (..., 4) (angle in [0, pi])."""
+    q = np.where(q[..., :1] < 0, -q, q)
+    s_ = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
+    ang = 2.0 * np.arctan2(s_, q[..., :1])
+    return np.where(s_ > 1e-12, q[..., 1:] * ang / np.maximum(s_, 1e-300), 2.0 * q[..., 1:])
+
+
+def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray | None,
+                     up_hand: np.ndarray, mount_sd: float, pose_sd: float,
+                     rest_tilt_sd: float) -> np.ndarray:
+    """The hand's upward axis in its own frame at the initial pose (unit (3,)), from the
+    specific forces ``acc`` (17, 3) there: each IMU of the hand and of the straight fingers
+    F2-F5 sees the hand's up, ``expected_s ⊗ acc_s`` normalised, off by its own mounting
+    misalignment (``mount_sd`` per axis) and, for a finger segment k joints from the hand,
+    by the pose deviation of those k joints (``pose_sd`` each); the weighted mean of these
+    13 views with the prior ``up_hand`` (a flat hand, dorsum up) of weight
+    ``1 / rest_tilt_sd^2``. The misalignments, independent per IMU, average out (about
+    mount_sd / 3.6 for 13 IMUs); a hand resting tilted is seen as tilted."""
+    acc = np.asarray(acc, dtype=float)
+    n = np.linalg.norm(acc, axis=-1)
+    ok = np.isfinite(n) & (np.abs(n - 9.81) < 2.0)
+    if segments is not None:
+        ok &= np.asarray(segments, dtype=bool)
+    total = up_hand / max(rest_tilt_sd, 1e-6) ** 2
+    views = [(SEG_INDEX['hand'], 0)]
+    for f in FINGERS[1:]:
+        views += [(SEG_INDEX[sg], k + 1) for k, sg in enumerate(FINGER_SEGMENTS[f])]
+    for i, k in views:
+        if ok[i]:
+            v = qrotate(expected[i], acc[i] / n[i])
+            total = total + v / (mount_sd ** 2 + k * pose_sd ** 2)
+    return total / np.linalg.norm(total)
+
+
+def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_sd: float,
+                          cmc_factor: float = 2.0) -> np.ndarray:
+    """The finger calibrations c (17, 4) of a pose taken as exact, corrected by what the
+    priors say of the pose actually held (a new array).
+
+    ``c_s = M_s* ⊗ D_s*`` mixes the IMU's mounting misalignment M_s (a priori N(0,
+    mount_sd) per axis) with the segment's deviation from the nominal pose relative to the
+    hand, D_s, the sum of the deviations of the joints from the hand to it, each N(0,
+    pose_sd) about each of its degrees of freedom (the thumb CMC's ``cmc_factor`` times
+    that) and none about the others. Per finger and segment axis the posterior mean of the
+    chain's deviations d = (D_p, D_m, D_d) given r = rotvec(c) ≈ -(mu + d) is
+    ``d^ = -S (mount_sd^2 I + S)^-1 r`` with S their prior covariance, and the segment frame
+    becomes ``qa ⊗ c ⊗ exp(d^)``. About an axis no joint of the chain moves (the phalanges'
+    axial rotation, a PIP's abduction) the pose is exact and c stays; about a flexion axis
+    the calibration takes the share ``mount_sd^2 / (mount_sd^2 + k pose_sd^2)`` of it as
+    mounting. With pose_sd = 0 this is c itself."""
+    out = c.copy()
+    if pose_sd <= 0.0:
+        return out
+    L = np.tril(np.ones((3, 3)))
+    for f in FINGERS:
+        segs = np.array([SEG_INDEX[sg] for sg in FINGER_SEGMENTS[f]])
+        use = np.asarray(ok, dtype=bool)[segs]
+        if not use.any():
+            continue
+        joints = [next(j for j in JOINTS if j.child == sg) for sg in FINGER_SEGMENTS[f]]
+        r = rotvec(c[segs])
+        d = np.zeros((3, 3))
+        for a, name in enumerate('xyz'):
+            sd = np.array([pose_sd * (cmc_factor if j.name == 'F1_cmc' else 1.0)
+                           if name in j.axes else 0.0 for j in joints])
+            S = L @ np.diag(sd ** 2) @ L.T
+            C = mount_sd ** 2 * np.eye(3) + S
+            u = np.flatnonzero(use)
+            d[u, a] = -S[np.ix_(u, u)] @ np.linalg.solve(C[np.ix_(u, u)], r[u, a])
+        ang = np.linalg.norm(d, axis=-1)
+        axis = np.where(ang[:, None] > 1e-15, d / np.maximum(ang, 1e-300)[:, None], EZ)
+        corr = qfrom_axis_angle(axis, ang)
+        out[segs[use]] = qmul(c[segs[use]], corr[use])
+    return out
+
+
 def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
                          segments: np.ndarray | None = None, acc: np.ndarray | None = None,
                          up_hand: np.ndarray | None = None,
-                         flat_tolerance: float = 0.5) -> np.ndarray:
+                         flat_tolerance: float = 0.5, hand_tilt: str = 'flat',
+                         pose_sd: float = 0.0, mount_sd: float = 0.09,
+                         rest_tilt_sd: float = 0.17, cmc_factor: float = 2.0) -> np.ndarray:
     """Body-frame corrections c (17, 4) from the aligned orientations qa (17, 4) at the
     initial pose: ``qa_j ⊗ c_j = qa_hand ⊗ expected_j`` for the finger segments, identity
     for the forearm, the hand and segments without data.
@@ -150,13 +243,21 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
     With ``acc`` (17, 3), the specific force at the initial pose, and ``up_hand``, the
     hand's upward axis in its own frame when it lies flat (dorsum up: +x for a left, -x for
     a right hand), the hand IMU's tilt is taken from gravity as well (its heading
-    misalignment stays unknown), and the fingers are calibrated against that hand."""
+    misalignment stays unknown), and the fingers are calibrated against that hand:
+    ``hand_tilt`` 'flat' takes the hand as lying exactly flat, 'fingers' estimates its
+    upward axis (:func:`hand_up_estimate`). ``pose_sd`` > 0 does not take the pose as
+    exact (:func:`pose_prior_correction`)."""
     c = np.zeros((NSEG_ALL, 4))
     c[:, 0] = 1.0
     hand = SEG_INDEX['hand']
-    if acc is not None and up_hand is not None:
-        c[hand] = _tilt_correction(np.asarray(acc[hand], dtype=float), up_hand,
-                                   flat_tolerance)
+    if acc is not None and up_hand is not None and hand_tilt != 'none':
+        up = up_hand
+        if hand_tilt == 'fingers':
+            up = hand_up_estimate(acc, expected, segments, up_hand, mount_sd, pose_sd,
+                                  rest_tilt_sd)
+        elif hand_tilt != 'flat':
+            raise ValueError(f"hand_tilt must be 'fingers', 'flat' or 'none', got {hand_tilt!r}")
+        c[hand] = _tilt_correction(np.asarray(acc[hand], dtype=float), up, flat_tolerance)
     ref = qmul(qmul(qa[hand], c[hand]), expected)
     cal = qmul(qconj(qa), ref)
     ok = np.isfinite(cal).all(-1) & FINGER_SEGMENTS_MASK
@@ -164,7 +265,7 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
         ok &= np.asarray(segments, dtype=bool) & bool(np.asarray(segments)[hand])
     cal = cal / np.linalg.norm(np.where(ok[:, None], cal, 1.0), axis=-1, keepdims=True)
     c[ok] = np.where(cal[ok, :1] < 0, -cal[ok], cal[ok])
-    return c
+    return pose_prior_correction(c, ok, pose_sd, mount_sd, cmc_factor)
 
 
 class HeadingCorrector:
@@ -250,6 +351,9 @@ class HeadingCorrector:
         self.mount0 = np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1))
         self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
         self.mount = self.mount0.copy()
+        self.wrist_turn = None
+        self._out = self.mount
+        self._first = False
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
         # a streaming window's measured samples: orientations, rates, specific forces, the
         # rates d samples before, validity
@@ -275,6 +379,9 @@ class HeadingCorrector:
         self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
                        else np.asarray(mount, dtype=float))
         self.mount = self.mount0
+        self.wrist_turn = self._wrist_prior(wcs)
+        self._out = self._with_wrist(self.mount)
+        self._first = True
         # lever arms (segment frames) seen from the IMUs
         self.r_par_imu = qrotate(self.mount0[PARENT], self.r_par)
         self.r_chi_imu = qrotate(self.mount0[CHILD], self.r_chi)
@@ -321,6 +428,41 @@ class HeadingCorrector:
         """``c = c0 ⊗ rot(n, -beta)`` per segment (a new array: what was handed out for
         earlier samples stays as it was)."""
         self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -self.beta))
+        self._out = self._with_wrist(self.mount)
+
+    def _wrist_prior(self, wcs: np.ndarray) -> np.ndarray | None:
+        """The wrist's angles in the initial pose, not taken as zero: the solver aligns
+        the forearm with the hand there (Section 2.4.2), which puts the wrist's deviation
+        from neutral (a priori N(0, pose_sd_wrist * pose_sd) in flexion and deviation)
+        into the forearm IMU's mounting (a priori N(0, mount_sd) per axis). With mu the
+        rotation vector of ``wcs*`` (the forearm IMU relative to the calibrated hand) the
+        posterior mean of the wrist angles is ``w = -k mu`` on the wrist's axes (hand z, x),
+        ``k = sd_w^2 / (sd_w^2 + mount_sd^2)``; only mu's tilt part carries information (the
+        heading part is zero after the alignment). Returns the body rotation X of the
+        forearm's output frame that makes the solver see the wrist at W = exp(w) in the
+        initial pose from the next sample on (``wcs ⊗ W* ⊗ wcs*``), None when off."""
+        p = self.p
+        sd_w = p.pose_sd * p.pose_sd_wrist
+        if sd_w <= 0.0 or not np.isfinite(wcs).all():
+            return None
+        mu = rotvec(qconj(np.asarray(wcs, dtype=float)))
+        k = sd_w ** 2 / (sd_w ** 2 + p.mount_sd ** 2)
+        w = -k * np.array([mu[0], 0.0, mu[2]])
+        ang = float(np.linalg.norm(w))
+        if ang < 1e-12:
+            return None
+        W = qfrom_axis_angle(w / ang, ang)
+        return qmul(qmul(wcs, qconj(W)), qconj(wcs))
+
+    def _with_wrist(self, mount: np.ndarray) -> np.ndarray:
+        """The mounting handed out for the output (the forearm's turned by the wrist
+        prior); ``mount`` itself when there is none."""
+        if self.wrist_turn is None:
+            return mount
+        out = mount.copy()
+        f = SEG_INDEX['forearm']
+        out[f] = qmul(mount[f], self.wrist_turn)
+        return out
 
     def _pairs(self, qa: np.ndarray, wcs: np.ndarray, mounted: bool = False):
         """(parent, child) segment orientations per joint of IMU orientations qa (of
@@ -511,10 +653,13 @@ class HeadingCorrector:
         correction, so measured samples are buffered and taken ``sub`` at a time (the same
         vectorised code and blocks as batch, a fraction of the cost)."""
         out = self.delta.copy()
-        self.sample_mount = self.mount
         prev = self._push(gyr, valid)
         if not self.active:
+            self.sample_mount = self.mount
             return out
+        # the initial-pose sample itself keeps the forearm as aligned (see _wrist_prior)
+        self.sample_mount = self.mount if self._first else self._out
+        self._first = False
         i = self._n
         if i % self.d == 0:
             j = i // self.d                         # measured sample in the window
@@ -560,11 +705,14 @@ class HeadingCorrector:
         out = np.zeros((n - start, NJ))
         if mounts is not None:
             mounts.append((0, self.mount))
+            if self._out is not self.mount and n - start > 1:
+                mounts.append((1, self._out))     # see update: the first sample keeps it
+        self._first = False
         for a in range(start, n, self.span):
             b = min(n, a + self.span)
             out[a - start:b - start] = self.delta
-            if mounts is not None and mounts[-1][1] is not self.mount:
-                mounts.append((a - start, self.mount))
+            if mounts is not None and a > start and mounts[-1][1] is not self._out:
+                mounts.append((a - start, self._out))
             if b - a == self.span:
                 sel = slice(a, b, d)
                 self._measure_window(qa[sel], gyr[sel], acc[sel], prev[sel], valid[sel])

@@ -322,8 +322,9 @@ class FusionStage:
             if p.mounting_calibration:
                 up = (self.model.sign * np.array([1.0, 0.0, 0.0])
                       if p.hand_tilt_from_gravity else None)
-                self.mount = mounting_calibration(qa, self.expected, ev.segments, acc, up,
-                                                  p.flat_tolerance)
+                self.mount = mounting_calibration(
+                    qa, self.expected, ev.segments, acc, up, p.flat_tolerance, p.hand_tilt,
+                    p.pose_sd, p.mount_sd, p.rest_tilt_sd, p.pose_sd_cmc)
             else:
                 self.mount = np.tile(IDENTITY, (NSEG, 1))
             self._mount_right = _right_matrices(self.mount)

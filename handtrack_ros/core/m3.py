@@ -443,7 +443,7 @@ class HeadingCorrector:
         initial pose from the next sample on (``wcs ⊗ W* ⊗ wcs*``), None when off."""
         p = self.p
         sd_w = p.pose_sd * p.pose_sd_wrist
-        if sd_w <= 0.0 or not np.isfinite(wcs).all():
+        if sd_w <= 0.0 or not p.mounting_calibration or not np.isfinite(wcs).all():
             return None
         mu = rotvec(qconj(np.asarray(wcs, dtype=float)))
         k = sd_w ** 2 / (sd_w ** 2 + p.mount_sd ** 2)

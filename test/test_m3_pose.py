@@ -137,3 +137,26 @@ def test_imperfect_pose_session_tilt_and_batch_equals_streaming():
     assert _angle(tr.fusion.m3.n_seg[HAND], up_true) < min(4.0, 0.5 * flat_err)
     # the wrist prior turned the forearm's output frame from the sample after the pose
     assert tr.fusion.m3.wrist_turn is not None
+
+
+def test_simulated_rest_tilt():
+    """rest_tilt_deg: the hand (with the forearm) rests that far from flat, initial pose
+    included (the hand's dorsal axis that far from the vertical), recorded in the meta;
+    the joint angles and the other random streams are unchanged; bad values raise."""
+    import pytest
+    from handtrack_ros.sim.virtual_hand import SimulationError, simulate
+    flat = simulate('A-F2', seed=4)
+    tilted = simulate('A-F2', seed=4, rest_tilt_deg=7.0)
+    model = load_subject()
+    k = int(np.flatnonzero(flat.imu.t <= flat.initial_pose[1])[-1])
+    for s, want in ((flat, 0.0), (tilted, 7.0)):
+        g = qmul(s.truth.wcs_quat[k], s.truth.seg_quat[k, HAND])
+        up = qrotate(g, model.sign * np.array([1.0, 0.0, 0.0]))
+        assert abs(_angle(up, np.array([0.0, 0.0, 1.0])) - want) < 0.02   # pitch, then roll
+    assert np.hypot(*tilted.meta['rest_tilt_deg']) == pytest.approx(7.0, abs=2e-3)
+    np.testing.assert_array_equal(flat.truth.joint_angles, tilted.truth.joint_angles)
+    assert flat.meta['imu_misalignment_wxyz'] == tilted.meta['imu_misalignment_wxyz']
+    assert flat.meta['gyr_bias_rad_s'] == tilted.meta['gyr_bias_rad_s']
+    for bad in (-1.0, float('nan'), 50.0, (8.0, 5.0)):
+        with pytest.raises(SimulationError):
+            simulate('A-F2', seed=4, rest_tilt_deg=bad)

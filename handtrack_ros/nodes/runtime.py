@@ -15,6 +15,7 @@ import os
 import re
 from pathlib import Path
 import sys
+import time
 from typing import Any, Callable, Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -30,7 +31,8 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
 __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', 'latched_qos',
            'diag_status', 'diag_array', 'StartupError', 'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
            'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
-           'check_output_file', 'declare_frame_prefix']
+           'check_output_file', 'declare_frame_prefix', 'ProcessTuning',
+           'declare_process_tuning', 'set_process_realtime', 'GcMonitor']
 
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
@@ -75,6 +77,7 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
               file=sys.stderr, flush=True)
         return 1
     node = None
+    sup = None
     code = 0
     try:
         try:
@@ -89,12 +92,19 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         sup = getattr(node, 'supervisor', None)
         # a callback that escapes the guards (a service, say) is counted as stage 'executor'
         k_executor = sup.stage_index('executor') if sup is not None else -1
-        # everything allocated at start-up (modules, rclpy, the node) is long-lived: keep
-        # it out of the collector's full passes, which otherwise stall a frame for ms
-        gc.freeze()
+        tuning = getattr(sup, 'process', None)
+        if tuning is not None:
+            tuning.apply(node.get_logger())
+        else:
+            # everything allocated at start-up (modules, rclpy, the node) is long-lived:
+            # keep it out of the collector's full passes, which otherwise stall a frame
+            gc.freeze()
+        idle_gc = tuning.idle_collector() if tuning is not None else None
         while rclpy.ok():
             try:
                 ex.spin_once(timeout_sec=poll)
+                if idle_gc is not None:
+                    idle_gc()
             except (KeyboardInterrupt, ExternalShutdownException):
                 raise
             except Exception as exc:              # noqa: B902 - a callback without a guard
@@ -113,6 +123,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if node is not None and getattr(sup, 'process', None) is not None and code == 0:
+            node.get_logger().info('process at exit: ' + ', '.join(
+                f'{k} {v}' for k, v in sup.process.values().items()))
         if node is not None:
             if on_shutdown is not None:
                 on_shutdown(node)
@@ -250,6 +263,160 @@ def set_realtime(priority: int, log=None) -> str:
                         f'scheduling')
         return 'other'
     return f'fifo:{int(priority)}'
+
+
+def _thread_ids() -> list[int]:
+    try:
+        return [int(t) for t in os.listdir('/proc/self/task')]
+    except OSError:                           # not Linux: the calling thread only
+        return [0]
+
+
+def set_process_realtime(priority: int, log=None) -> str:
+    """Every thread of this process (the executor's, the reader thread, the DDS threads;
+    threads they start later inherit it) under SCHED_FIFO at ``priority`` (1-99; 0 leaves
+    them alone). Returns 'fifo:N' or 'other'; a refusal (no CAP_SYS_NICE and no rtprio
+    limit in /etc/security/limits.conf) is logged once and the process runs on under
+    normal scheduling."""
+    if priority <= 0:
+        return 'other'
+    try:
+        for tid in _thread_ids():
+            try:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+            except ProcessLookupError:        # a thread that ended meanwhile
+                pass
+    except (PermissionError, OSError, AttributeError) as exc:
+        if log is not None:
+            log.warning(f'process.realtime_priority {priority}: not allowed ({exc}); '
+                        'normal scheduling')
+        return 'other'
+    return f'fifo:{int(priority)}'
+
+
+def set_process_affinity(cpus: str, log=None) -> str:
+    """Every thread of this process on the CPUs of ``cpus`` ('1', '0,1', '0-1'; '' leaves
+    them alone). Returns the CPU list in force ('all' when untouched or refused)."""
+    if not cpus.strip():
+        return 'all'
+    try:
+        want = set()
+        for part in cpus.split(','):
+            lo, _, hi = part.strip().partition('-')
+            want.update(range(int(lo), int(hi or lo) + 1))
+        for tid in _thread_ids():
+            try:
+                os.sched_setaffinity(tid, want)
+            except ProcessLookupError:
+                pass
+    except (ValueError, OSError, AttributeError) as exc:
+        if log is not None:
+            log.warning(f'process.cpu_affinity {cpus!r}: not applied ({exc}); all CPUs')
+        return 'all'
+    return ','.join(str(c) for c in sorted(want))
+
+
+class GcMonitor:
+    """Counts the cyclic collector's passes of this process and their pauses
+    (``gc.callbacks``: two calls per pass, a clock read each)."""
+
+    def __init__(self) -> None:
+        self.collections = 0
+        self.pause_max_ms = 0.0
+        self.pause_total_ms = 0.0
+        self._t0 = 0
+        self._clock = time.perf_counter_ns
+
+    def __call__(self, phase: str, info: dict) -> None:
+        if phase == 'start':
+            self._t0 = self._clock()
+            return
+        ms = (self._clock() - self._t0) * 1e-6
+        self.collections += 1
+        self.pause_total_ms += ms
+        if ms > self.pause_max_ms:
+            self.pause_max_ms = ms
+
+
+GC_MODES = ('freeze', 'idle', 'default')
+
+
+class ProcessTuning:
+    """The ``process.*`` parameters of a node (declared by its :class:`~.supervisor.
+    Supervisor`, applied by :func:`run_node` once the node is built) and what they put
+    in force, reported in ``<node>: supervisor``:
+
+    * ``process.gc``: ``freeze`` (default) - the start-up objects are frozen out of the
+      collector's passes (``gc.freeze()``), automatic collection stays on; ``idle`` -
+      frozen, automatic collection off, one full pass every ``process.gc_period`` s from
+      the executor loop (the only pauses are those, at a known rate); ``default`` -
+      Python's own behaviour;
+    * ``process.realtime_priority``: SCHED_FIFO for every thread of the process (0: off;
+      :func:`set_process_realtime`, falls back to normal scheduling when refused);
+    * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`).
+    """
+
+    def __init__(self, gc_mode: str, gc_period: float, realtime_priority: int,
+                 cpu_affinity: str) -> None:
+        self.gc_mode = gc_mode
+        self.gc_period = gc_period
+        self.realtime_priority = realtime_priority
+        self.cpu_affinity = cpu_affinity
+        self.scheduling = 'other'
+        self.cpus = 'all'
+        self.gc_stats = GcMonitor()
+
+    def apply(self, log=None) -> None:
+        if self.gc_mode != 'default':
+            gc.freeze()
+        if self.gc_mode == 'idle':
+            gc.disable()
+        gc.callbacks.append(self.gc_stats)
+        self.scheduling = set_process_realtime(self.realtime_priority, log)
+        self.cpus = set_process_affinity(self.cpu_affinity, log)
+        if log is not None:
+            log.info(f'process: gc {self.gc_mode}, scheduling {self.scheduling}, '
+                     f'cpus {self.cpus}')
+
+    def idle_collector(self) -> Callable[[], None] | None:
+        """For ``idle``: a call for the executor loop that runs a full pass when
+        ``gc_period`` has passed since the last one (else None)."""
+        if self.gc_mode != 'idle':
+            return None
+        clock = time.monotonic
+        period = self.gc_period
+        state = [clock() + period]
+
+        def collect() -> None:
+            now = clock()
+            if now >= state[0]:
+                state[0] = now + period
+                gc.collect()
+        return collect
+
+    def values(self) -> dict[str, Any]:
+        g = self.gc_stats
+        return {'process.gc': self.gc_mode, 'process.scheduling': self.scheduling,
+                'process.cpus': self.cpus, 'gc_collections_total': g.collections,
+                'gc_pause_ms_max': round(g.pause_max_ms, 3),
+                'gc_pause_ms_total': round(g.pause_total_ms, 1)}
+
+
+def declare_process_tuning(node: Node) -> ProcessTuning:
+    """The ``process.*`` parameters (read-only), see :class:`ProcessTuning`."""
+    mode = declare(node, 'process.gc', 'freeze', "Python's cyclic garbage collector: freeze "
+                   '(start-up objects frozen, automatic passes), idle (frozen, one pass '
+                   'every process.gc_period s from the executor loop) or default',
+                   read_only=True, choices=GC_MODES).lower()
+    period = declare(node, 'process.gc_period', 1.0, 'Seconds between the collector passes '
+                     'of process.gc idle', read_only=True, lo=0.01, hi=3600.0)
+    prio = declare(node, 'process.realtime_priority', 0, 'SCHED_FIFO priority of every '
+                   'thread of the process, 1-99 (0: normal scheduling). Needs CAP_SYS_NICE '
+                   'or an rtprio limit; refused: a warning and normal scheduling',
+                   read_only=True, lo=0, hi=99)
+    cpus = declare(node, 'process.cpu_affinity', '', "CPUs of the process, e.g. '1' or "
+                   "'0-1' ('': all)", read_only=True)
+    return ProcessTuning(mode, float(period), int(prio), cpus)
 
 
 class StartupError(RuntimeError):

@@ -38,8 +38,8 @@ from typing import Callable
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 
-from .runtime import (declare, diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN,
-                      EXIT_FAULT)
+from .runtime import (declare, declare_process_tuning, diag_array, DIAG_ERROR, DIAG_OK,
+                      diag_status, DIAG_WARN, EXIT_FAULT)
 
 __all__ = ['Supervisor', 'EXIT_FAULT', 'ERROR_HOLD_S', 'FAIL_EXIT_MIN_CALLS']
 
@@ -74,6 +74,8 @@ class Supervisor:
                                     'cannot be (re)opened for this long stops the node '
                                     '(exit code 2), s; 0: retry for ever', read_only=True,
                                     lo=0.0, hi=1e6) if port else 0.0
+        # process.* (garbage collector, scheduling): applied by run_node, reported here
+        self.process = declare_process_tuning(node)
         self.inputs = 0                       # calls of the data guards
         self.progress = progress or (lambda: self.inputs)
         self.stages: list[str] = []
@@ -204,6 +206,7 @@ class Supervisor:
                   'data_age_s': age}
         for s, n in zip(self.stages, self.errors):
             values[f'exceptions.{s}'] = n
+        values.update(self.process.values())
         level, text = DIAG_OK, 'ok'
         if age >= self.no_data_warn:
             level = DIAG_ERROR if age >= self.no_data_error else DIAG_WARN

@@ -20,6 +20,7 @@ the first run that has it and prints where its time goes. Not a test: it prints 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 from pathlib import Path
 import pstats
@@ -32,7 +33,6 @@ import numpy as np
 from .live_chain import (ChainRecorder, LiveChain, load_send_log, map_stamps,
                          save_session_npz)
 from .synthetic import synthetic_session
-from ..nodes.runtime import set_realtime
 
 __all__ = ['main', 'run_one']
 
@@ -55,33 +55,63 @@ def _node_argv(module: str, params: dict, profile: Path | None) -> list[str]:
     return argv
 
 
+def _set_fifo(pid: int, priority: int) -> None:
+    """Every thread of process ``pid`` under SCHED_FIFO at ``priority`` (0: SCHED_OTHER)."""
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    for tid in os.listdir(f'/proc/{pid}/task'):
+        try:
+            os.sched_setscheduler(int(tid), policy, os.sched_param(max(priority, 0)))
+        except ProcessLookupError:
+            pass
+
+
 def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
-            profile: str | None = None, executor_note: str = '', rest: float = 4.0,
-            realtime: int = 0) -> dict:
+            profile: str | None = None, rest: float = 4.0, realtime: int = 0,
+            params: dict[str, dict] | None = None, env: dict[str, str] | None = None,
+            tag: str = '') -> dict:
     """One measurement; returns the row of the table (and the profile path, if any).
 
     ``rest``: seconds of still initial pose at the start of the session; with the default
     (longer than the 3 s the detector needs) the chain aligns and the solver does its full
-    work for the rest of the run. ``realtime``: SCHED_FIFO priority of the composed node's
-    reader thread and of this process's receiving thread (0: normal scheduling)."""
+    work for the rest of the run. ``realtime``: SCHED_FIFO priority of the whole chain
+    (every node's ``process.realtime_priority``, the virtual device and this process's
+    threads; 0: normal scheduling). ``params``: extra node parameters per node key
+    (driver, fusion, solver, composed, or nodes for every node); ``env``: extra
+    environment of the chain's processes and of the recorder (e.g. Fast DDS transports).
+    """
+    params = params or {}
+    saved_env = {k: os.environ.get(k) for k in (env or {})}
+    os.environ.update(env or {})
+    try:
+        return _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime,
+                        params, env or {}, tag)
+    finally:
+        for k, v in saved_env.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, params, env,
+             tag) -> dict:
     mag_every = max(1, int(round(rate / 100.0)))
     session = synthetic_session(duration, rate, rest=rest, seed=1, mag_every=mag_every,
                                 noise=True)
     npz = save_session_npz(session.imu, workdir / f'session_{int(rate)}.npz')
-    link = workdir / f'tty_{mode}_{int(rate)}'
-    send_log = workdir / f'send_{mode}_{int(rate)}.npz'
+    key = f'{mode}_{int(rate)}{tag}'
+    link = workdir / f'tty_{key}'
+    send_log = workdir / f'send_{key}.npz'
     prof_path = None
     rec = None
     row = {'mode': mode, 'rate': rate}
-    timing = workdir / f'timing_{mode}{"_rt" if realtime else ""}_{int(rate)}.npy'
-    if realtime:
-        row['mode'] = f'{mode}/rt'
-    with LiveChain(domain, workdir / f'logs_{mode}_{int(rate)}') as chain:
+    timing = workdir / f'timing_{key}.npy'
+    with LiveChain(domain, workdir / f'logs_{key}') as chain:
+        chain.env.update(env)
         try:
             rec = ChainRecorder(domain, fes_only=True)
-            sched = os.sched_getparam(0).sched_priority, os.sched_getscheduler(0)
             if realtime:
-                set_realtime(realtime)
+                _set_fifo(os.getpid(), realtime)
             if mode == 'separate':
                 nodes = [('driver', {'port': str(link), 'reconnect_interval': 0.05,
                                      'expected_rate': rate}),
@@ -91,13 +121,16 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
             else:
                 nodes = [('composed', {'port': str(link), 'reconnect_interval': 0.05,
                                        'rate': rate, 'mag_rate': rate / mag_every,
-                                       'method': 'M2', 'realtime_priority': realtime,
-                                       'timing_log': str(timing)})]
-            for key, params in nodes:
+                                       'method': 'M2', 'timing_log': str(timing)})]
+            for node, node_params in nodes:
                 pp = None
-                if profile == key:
-                    pp = prof_path = workdir / f'{key}_{mode}_{int(rate)}.prof'
-                chain.start(NODE_NAMES[key], _node_argv(MODULES[key], params, pp))
+                if profile == node:
+                    pp = prof_path = workdir / f'{node}_{key}.prof'
+                node_params = {**node_params, **params.get('nodes', {}),
+                               **params.get(node, {})}
+                if realtime:
+                    node_params['process.realtime_priority'] = realtime
+                chain.start(NODE_NAMES[node], _node_argv(MODULES[node], node_params, pp))
             topics = {'fingertips': (1, 1)}
             if mode == 'separate':
                 topics.update({'forearm/imu/data_raw': (1, 1), 'segment_orientations': (1, 1),
@@ -107,8 +140,10 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
                 return row
             # a 0.5 s second lap, so that the port closing at the end of playback cannot
             # take the last session frames with it
-            chain.start_device(npz, link, send_log,
-                               ['--loop', '--run-time', str(duration + 0.5)])
+            dev = chain.start_device(npz, link, send_log,
+                                     ['--loop', '--run-time', str(duration + 0.5)])
+            if realtime:
+                _set_fifo(dev.pid, realtime)
             rec.spin_for(1.5)
             chain.cpu_mark()
             # CPU over the session's middle, while the device still plays (it stops at
@@ -122,9 +157,10 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
             if 'cpu' not in row:
                 row['cpu'] = chain.cpu_share()
             rec.spin_for(1.0)
+            row['load'] = os.getloadavg()[0]
         finally:
             if realtime:
-                os.sched_setscheduler(0, sched[1], os.sched_param(sched[0]))
+                _set_fifo(os.getpid(), 0)
             if rec is not None:
                 rec.close()
     log = load_send_log(send_log)
@@ -141,7 +177,7 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     row['sent'] = sent
     row['delivered'] = len(np.unique(idx))
     lat = (recv - log['send_mono_ns'][idx]) * 1e-6
-    np.savez(workdir / f'latency_{mode}_{int(rate)}.npz', frame=idx, stamp_ns=st, latency_ms=lat,
+    np.savez(workdir / f'latency_{key}.npz', frame=idx, stamp_ns=st, latency_ms=lat,
              send_mono_ns=log['send_mono_ns'][idx], recv_ns=recv)
     row['p50'] = float(np.percentile(lat, 50))
     row['p99'] = float(np.percentile(lat, 99))
@@ -170,22 +206,109 @@ def _latency_parts(tm: np.ndarray, stamps, recv, sent) -> dict:
 
 
 def _fmt_row(r: dict) -> str:
+    head = f"{r.get('variant', ''):10s} {r['mode']:9s} {r['rate']:7.0f}"
     if 'error' in r:
-        return f"{r['mode']:11s} {r['rate']:7.0f}  {r['error']}"
+        return f"{head}  {r['error']}"
     cpu = ', '.join(f'{k} {v:.0f}%' for k, v in sorted(r['cpu'].items()))
     loss = r['sent'] - r['delivered']
-    return (f"{r['mode']:11s} {r['rate']:7.0f} {r['delivered']:6d}/{r['sent']:<6d} "
-            f"{loss:6d} {r['p50']:8.2f} {r['p99']:8.2f} {r['max']:8.1f} {r['valid']:6.2f}   "
+    return (f"{head} {r['delivered']:6d}/{r['sent']:<6d} "
+            f"{loss:6d} {r['p50']:8.2f} {r['p99']:8.2f} {r['max']:8.1f} {r['valid']:6.2f} "
+            f"{r.get('load', float('nan')):5.2f}   "
             f"{cpu}" + ('' if 'parts' not in r else '\n' + ' ' * 13 + 'p50 / p99 ms: ' +
                         ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in
                                   r['parts'].items())))
 
 
+# (mode, rate) -> (p99 limit ms, frames lost allowed or None): the targets of issue 15
+TARGETS = {('separate', 100.0): (10.0, None), ('separate', 250.0): (20.0, 0),
+           ('composed', 1000.0): (3.0, 0)}
+
+
+def meets_target(r: dict) -> bool | None:
+    """Whether a run meets its configuration's target (None: no target)."""
+    t = TARGETS.get((r['mode'], float(r['rate'])))
+    if t is None:
+        return None
+    if 'error' in r:
+        return False
+    p99, lost = t
+    return r['p99'] <= p99 and (lost is None or r['sent'] - r['delivered'] <= lost)
+
+
+def summarise(rows: list[dict]) -> list[str]:
+    """min / median / max of p50, p99 and lost frames per variant and configuration, and
+    in how many runs the target was met."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault((r.get('variant', ''), r['mode'], r['rate']), []).append(r)
+    out = [f"{'variant':10s} {'mode':9s} {'rate Hz':>7s} {'runs':>4s}  "
+           f"{'p50 ms min/med/max':>20s}  {'p99 ms min/med/max':>20s}  "
+           f"{'lost min/med/max':>18s}  {'load':>9s}  target"]
+    for (variant, mode, rate), rs in groups.items():
+        ok = [r for r in rs if 'error' not in r]
+
+        def mmm(vals, fmt):
+            if not vals:
+                return '-'
+            return '/'.join(fmt.format(v) for v in (min(vals), float(np.median(vals)),
+                                                    max(vals)))
+        met = [meets_target(r) for r in rs]
+        target = ('-' if met[0] is None else f'{sum(bool(m) for m in met)} of {len(rs)}')
+        loads = [r['load'] for r in ok if 'load' in r]
+        out.append(f'{variant:10s} {mode:9s} {rate:7.0f} {len(rs):4d}  '
+                   f"{mmm([r['p50'] for r in ok], '{:.2f}'):>20s}  "
+                   f"{mmm([r['p99'] for r in ok], '{:.2f}'):>20s}  "
+                   f"{mmm([r['sent'] - r['delivered'] for r in ok], '{:.0f}'):>18s}  "
+                   f"{mmm(loads, '{:.1f}') if loads else '-':>9s}  {target}"
+                   + (f'  ({len(rs) - len(ok)} failed)' if len(ok) < len(rs) else ''))
+    return out
+
+
+def parse_variant(text: str) -> tuple[str, dict]:
+    """``NAME=ITEM,ITEM...`` with ITEM ``rt=PRIO``, ``env:KEY=VALUE`` or
+    ``NODE.param:=value`` (NODE: driver, fusion, solver, composed or nodes)."""
+    name, _, spec = text.partition('=')
+    v = {'name': name, 'realtime': 0, 'env': {}, 'params': {}}
+    for item in filter(None, (i.strip() for i in spec.split(','))):
+        if item.startswith('rt='):
+            v['realtime'] = int(item[3:])
+        elif item.startswith('env:') and '=' in item:
+            k, _, val = item[4:].partition('=')
+            v['env'][k] = val
+        elif ':=' in item and item.split('.', 1)[0] in (*MODULES, 'nodes'):
+            lhs, _, val = item.partition(':=')
+            node, _, param = lhs.partition('.')
+            v['params'].setdefault(node, {})[param] = val
+        else:
+            raise argparse.ArgumentTypeError(f'variant item {item!r}: expected rt=PRIO, '
+                                             'env:KEY=VALUE or NODE.param:=value')
+    return name, v
+
+
+def _configs(opt) -> list[tuple[str, float]]:
+    if opt.modes or opt.rates:
+        return [(m, float(r)) for m in (opt.modes or ['separate', 'composed'])
+                for r in (opt.rates or [100.0, 250.0, 1000.0])]
+    out = []
+    for c in opt.configs:
+        mode, _, rate = c.partition(':')
+        if mode not in ('separate', 'composed'):
+            raise SystemExit(f'--configs {c!r}: expected separate:RATE or composed:RATE')
+        out.append((mode, float(rate)))
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='handtrack-bench-live', description=__doc__.split('\n')[0])
-    ap.add_argument('--rates', type=float, nargs='+', default=[100.0, 250.0, 1000.0])
-    ap.add_argument('--modes', nargs='+', default=['separate', 'composed'],
-                    choices=['separate', 'composed'])
+    ap.add_argument('--configs', nargs='+', default=['separate:100', 'separate:250',
+                                                     'separate:1000', 'composed:1000'],
+                    help='MODE:RATE to measure (default: separate 100, 250, 1000 Hz and '
+                    'composed 1000 Hz)')
+    ap.add_argument('--rates', type=float, nargs='+', default=None,
+                    help='with --modes: every mode at every rate instead of --configs')
+    ap.add_argument('--modes', nargs='+', default=None, choices=['separate', 'composed'])
+    ap.add_argument('--runs', type=int, default=5,
+                    help='runs of each configuration (default 5), interleaved')
     ap.add_argument('--duration', type=float, default=10.0,
                     help='seconds of session per run (default 10)')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
@@ -194,37 +317,78 @@ def main(argv: list[str] | None = None) -> int:
                     help='still initial pose at the start, s (default 4: the chain aligns '
                     'after 3 s; below 3 s the solver never aligns and idles)')
     ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
-                    help='also run the composed mode with its reader thread (and the '
-                    'receiving thread here) under SCHED_FIFO at PRIO (needs CAP_SYS_NICE)')
+                    help='run the whole chain (every node, the virtual device, the '
+                    'recorder) under SCHED_FIFO at PRIO (needs CAP_SYS_NICE)')
+    ap.add_argument('--param', action='append', default=[], metavar='NODE.NAME:=VALUE',
+                    help='extra node parameter (NODE: driver, fusion, solver, composed or '
+                    'nodes for every node); repeatable')
+    ap.add_argument('--env', action='append', default=[], metavar='KEY=VALUE',
+                    help='extra environment of the chain and the recorder; repeatable')
+    ap.add_argument('--variant', action='append', default=[], metavar='NAME=SPEC',
+                    help='compare variants run by run: SPEC is a comma list of rt=PRIO, '
+                    'env:KEY=VALUE, NODE.param:=value (empty: as given by the other '
+                    'options); repeatable')
     ap.add_argument('--profile', choices=tuple(MODULES), default=None,
                     help='run this node under cProfile (first run that has it)')
     ap.add_argument('--workdir', default=None, help='keep logs and send logs here')
     opt = ap.parse_args(argv)
+    configs = _configs(opt)
+    base = {'name': '', 'realtime': opt.realtime, 'env': {}, 'params': {}}
+    base_spec = ','.join([f'env:{e}' for e in opt.env] + opt.param)
+    base.update({k: v for k, v in parse_variant('=' + base_spec)[1].items() if k != 'name'
+                 and k != 'realtime'})
+    variants = []
+    for text in opt.variant or ['=']:
+        name, v = parse_variant(text)
+        merged = {'name': name, 'realtime': v['realtime'] or base['realtime'],
+                  'env': {**base['env'], **v['env']}, 'params': {}}
+        for node in set(base['params']) | set(v['params']):
+            merged['params'][node] = {**base['params'].get(node, {}),
+                                      **v['params'].get(node, {})}
+        variants.append(merged)
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_live_'))
     work.mkdir(parents=True, exist_ok=True)
-    print(f'handtrack-bench-live: 17 IMUs, {opt.duration:g} s per run, '
+    print(f'handtrack-bench-live: 17 IMUs, {opt.duration:g} s per run, {opt.runs} runs, '
           f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}')
-    print(f"{'mode':11s} {'rate Hz':>7s} {'delivered/sent':>13s} {'lost':>6s} "
-          f"{'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'valid':>6s}   CPU (% of one core)")
+    print('uptime:', _uptime(), flush=True)
+    print(f"{'variant':10s} {'mode':9s} {'rate Hz':>7s} {'delivered/sent':>13s} {'lost':>6s} "
+          f"{'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'valid':>6s} {'load':>5s}   "
+          'CPU (% of one core)')
     rows = []
     profiled = None
-    for mode in opt.modes:
-        for rate in opt.rates:
-            prof = opt.profile if profiled is None and (
-                (mode == 'composed') == (opt.profile == 'composed')) else None
-            runs = [0] + ([opt.realtime] if opt.realtime and mode == 'composed' else [])
-            for rt in runs:
+    for run in range(opt.runs):
+        for v in variants:
+            for mode, rate in configs:
+                prof = opt.profile if profiled is None and (
+                    (mode == 'composed') == (opt.profile == 'composed')) else None
                 r = run_one(mode, rate, opt.duration, opt.domain, work, prof, rest=opt.rest,
-                            realtime=rt)
+                            realtime=v['realtime'], params=v['params'], env=v['env'],
+                            tag=f'_{v["name"] or "run"}{run}')
+                r['variant'] = v['name']
+                r['run'] = run
                 if r.get('profile'):
                     profiled = r['profile']
-                    prof = None
                 rows.append(r)
                 print(_fmt_row(r), flush=True)
+    print('uptime:', _uptime())
+    print(f'\nsummary over {opt.runs} runs (target: separate 100 Hz p99 <= 10 ms; separate '
+          '250 Hz p99 <= 20 ms and 0 lost; composed 1 kHz p99 <= 3 ms and 0 lost):')
+    print('\n'.join(summarise(rows)))
+    with open(work / 'results.json', 'w', encoding='utf-8') as fh:
+        json.dump([{k: v for k, v in r.items() if k not in ('profile',)} for r in rows], fh,
+                  default=str, indent=1)
     if profiled is not None and Path(profiled).exists():
         print(f'\ncProfile of {opt.profile} ({profiled}), top 25 by internal time:')
         pstats.Stats(str(profiled)).sort_stats('tottime').print_stats(25)
     return 0
+
+
+def _uptime() -> str:
+    try:
+        with open('/proc/loadavg', encoding='ascii') as fh:
+            return 'load average ' + ', '.join(fh.read().split()[:3])
+    except OSError:
+        return 'unknown'
 
 
 if __name__ == '__main__':

@@ -14,6 +14,16 @@ first one the chain saw, up to the end of the session), end-to-end latency p50 /
 stamp is mapped back to the frame via the send log), and CPU per process in % of one core
 (from /proc/<pid>/stat).
 
+Each configuration (``--configs``, default separate 100, 250 and 1000 Hz and composed
+1000 Hz) runs ``--runs`` times (default 5), interleaved, and a summary gives min / median /
+max of p50, p99 and lost frames and in how many runs the target was met. Before each run
+a bare pseudo-terminal is timed at the run's rate (``--floor``, :func:`pty_floor`): the
+machine's own write -> read latency, printed beside the 1-minute load average, so that a
+tail can be told from a loaded machine. ``--variant NAME=SPEC`` (repeatable) compares
+settings run by run in the same minutes: node parameters (``fusion.sensor_qos:=
+best_effort``, ``nodes.process.gc:=idle``), environment (``env:FASTDDS_BUILTIN_TRANSPORTS=
+SHM``) or SCHED_FIFO for the whole chain (``rt=50``; also ``--realtime``).
+
 ``--profile NODE`` runs that node (driver, fusion, solver or composed) under cProfile in
 the first run that has it and prints where its time goes. Not a test: it prints a table.
 """
@@ -26,7 +36,9 @@ from pathlib import Path
 import pstats
 import sys
 import tempfile
+import threading
 import time
+import tty
 
 import numpy as np
 
@@ -63,6 +75,61 @@ def _set_fifo(pid: int, priority: int) -> None:
             os.sched_setscheduler(int(tid), policy, os.sched_param(max(priority, 0)))
         except ProcessLookupError:
             pass
+
+
+def pty_floor(rate: float = 1000.0, seconds: float = 2.0, frame_bytes: int = 400,
+              priority: int = 0) -> dict[str, float]:
+    """Latency of a bare pseudo-terminal at the moment: a thread writes ``frame_bytes``
+    every 1/rate s (paced by sleep, as the virtual device), another reads; write -> read
+    p50 / p99 / max in ms. No ROS and no decoding: what the machine alone adds to the
+    chain's first step (the kernel hands pty data on in a worker thread of normal
+    priority, so a loaded machine delays it whatever our scheduling)."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    n = int(rate * seconds)
+    sent = np.zeros(n, dtype=np.int64)
+    recv = np.zeros(n, dtype=np.int64)
+
+    def reader() -> None:
+        if priority:
+            _set_fifo_thread(priority)
+        got = done = 0
+        while done < n:
+            chunk = os.read(slave, 65536)
+            t = time.perf_counter_ns()
+            got += len(chunk)
+            k = min(got // frame_bytes, n)
+            recv[done:k] = t
+            done = k
+    th = threading.Thread(target=reader, daemon=True)
+    th.start()
+    buf = b'\x55' * frame_bytes
+    t0 = time.perf_counter()
+    try:
+        if priority:
+            _set_fifo_thread(priority)
+        for k in range(n):
+            wait = t0 + k / rate - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            sent[k] = time.perf_counter_ns()
+            os.write(master, buf)
+        th.join(timeout=5.0)
+    finally:
+        if priority:
+            _set_fifo_thread(0)
+        os.close(master)
+        os.close(slave)
+    lat = (recv - sent)[recv > 0] * 1e-6
+    if len(lat) == 0:
+        return {'floor_p50': float('nan'), 'floor_p99': float('nan')}
+    return {'floor_p50': float(np.percentile(lat, 50)),
+            'floor_p99': float(np.percentile(lat, 99)), 'floor_max': float(lat.max())}
+
+
+def _set_fifo_thread(priority: int) -> None:
+    policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
+    os.sched_setscheduler(0, policy, os.sched_param(max(priority, 0)))
 
 
 def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
@@ -213,7 +280,7 @@ def _fmt_row(r: dict) -> str:
     loss = r['sent'] - r['delivered']
     return (f"{head} {r['delivered']:6d}/{r['sent']:<6d} "
             f"{loss:6d} {r['p50']:8.2f} {r['p99']:8.2f} {r['max']:8.1f} {r['valid']:6.2f} "
-            f"{r.get('load', float('nan')):5.2f}   "
+            f"{r.get('load', float('nan')):5.2f} {r.get('floor_p99', float('nan')):6.2f}   "
             f"{cpu}" + ('' if 'parts' not in r else '\n' + ' ' * 13 + 'p50 / p99 ms: ' +
                         ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in
                                   r['parts'].items())))
@@ -243,7 +310,7 @@ def summarise(rows: list[dict]) -> list[str]:
         groups.setdefault((r.get('variant', ''), r['mode'], r['rate']), []).append(r)
     out = [f"{'variant':10s} {'mode':9s} {'rate Hz':>7s} {'runs':>4s}  "
            f"{'p50 ms min/med/max':>20s}  {'p99 ms min/med/max':>20s}  "
-           f"{'lost min/med/max':>18s}  {'load':>9s}  target"]
+           f"{'lost min/med/max':>18s}  {'load':>12s}  {'pty p99 ms':>16s}  target"]
     for (variant, mode, rate), rs in groups.items():
         ok = [r for r in rs if 'error' not in r]
 
@@ -255,11 +322,12 @@ def summarise(rows: list[dict]) -> list[str]:
         met = [meets_target(r) for r in rs]
         target = ('-' if met[0] is None else f'{sum(bool(m) for m in met)} of {len(rs)}')
         loads = [r['load'] for r in ok if 'load' in r]
+        floors = [r['floor_p99'] for r in rs if 'floor_p99' in r]
         out.append(f'{variant:10s} {mode:9s} {rate:7.0f} {len(rs):4d}  '
                    f"{mmm([r['p50'] for r in ok], '{:.2f}'):>20s}  "
                    f"{mmm([r['p99'] for r in ok], '{:.2f}'):>20s}  "
                    f"{mmm([r['sent'] - r['delivered'] for r in ok], '{:.0f}'):>18s}  "
-                   f"{mmm(loads, '{:.1f}') if loads else '-':>9s}  {target}"
+                   f"{mmm(loads, '{:.1f}'):>12s}  {mmm(floors, '{:.1f}'):>16s}  {target}"
                    + (f'  ({len(rs) - len(ok)} failed)' if len(ok) < len(rs) else ''))
     return out
 
@@ -328,6 +396,9 @@ def main(argv: list[str] | None = None) -> int:
                     help='compare variants run by run: SPEC is a comma list of rt=PRIO, '
                     'env:KEY=VALUE, NODE.param:=value (empty: as given by the other '
                     'options); repeatable')
+    ap.add_argument('--floor', type=float, default=2.0, metavar='S',
+                    help='before each run, S seconds of a bare pty at the run\'s rate: the '
+                    'machine\'s own write -> read latency (0: off; default 2)')
     ap.add_argument('--profile', choices=tuple(MODULES), default=None,
                     help='run this node under cProfile (first run that has it)')
     ap.add_argument('--workdir', default=None, help='keep logs and send logs here')
@@ -352,7 +423,8 @@ def main(argv: list[str] | None = None) -> int:
           f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}')
     print('uptime:', _uptime(), flush=True)
     print(f"{'variant':10s} {'mode':9s} {'rate Hz':>7s} {'delivered/sent':>13s} {'lost':>6s} "
-          f"{'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'valid':>6s} {'load':>5s}   "
+          f"{'p50 ms':>8s} {'p99 ms':>8s} {'max ms':>8s} {'valid':>6s} {'load':>5s} "
+          f"{'pty99':>6s}   "
           'CPU (% of one core)')
     rows = []
     profiled = None
@@ -361,9 +433,12 @@ def main(argv: list[str] | None = None) -> int:
             for mode, rate in configs:
                 prof = opt.profile if profiled is None and (
                     (mode == 'composed') == (opt.profile == 'composed')) else None
+                floor = (pty_floor(rate, opt.floor, priority=v['realtime'])
+                         if opt.floor > 0 else {})
                 r = run_one(mode, rate, opt.duration, opt.domain, work, prof, rest=opt.rest,
                             realtime=v['realtime'], params=v['params'], env=v['env'],
                             tag=f'_{v["name"] or "run"}{run}')
+                r.update(floor)
                 r['variant'] = v['name']
                 r['run'] = run
                 if r.get('profile'):

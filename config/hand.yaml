@@ -14,6 +14,12 @@
     diagnostics_period: 1.0
     # tracking method B | M1 | M2 | M3 (hand_solver, hand_composed; changeable while running)
     method: M2
+    # process.* (every node, docs/nodes.md): realtime_priority 1-99 runs every thread of the
+    # node under SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit for the clinic account;
+    # refused: a warning and normal scheduling); gc freeze | idle | default
+    process:
+      realtime_priority: 0
+      gc: freeze
 /**/imu_driver:
   ros__parameters:
     port: '/dev/ttyUSB0'

@@ -48,11 +48,13 @@ def test_gc_idle_is_applied_and_reported(tmp_path):
     assert float(values['gc_pause_ms_max']) > 0.0
 
 
-def test_default_mode_is_freeze_and_bad_mode_refused(tmp_path):
+def test_shared_file_mode_is_freeze_and_bad_mode_refused(tmp_path):
     with LiveChain(DOMAIN, tmp_path / 'logs') as chain:
         rec = ChainRecorder(DOMAIN, raw=False, raw_stamps=False)
         try:
-            chain.start_node('hand_solver', SOLVER, {'diagnostics_period': 0.5})
+            # the shared parameter file sets process.* in its '/**' section
+            chain.start_node('hand_solver', SOLVER, {'diagnostics_period': 0.5},
+                             params_file=ROOT / 'config' / 'hand.yaml')
             values = _supervisor_values(rec, 'hand_solver', lambda v: True)
         finally:
             rec.close()

@@ -1,5 +1,5 @@
 """The ``process.*`` parameters every node declares (runtime.ProcessTuning): the collector
-mode is accepted, put in force and reported in ``<node>: supervisor``; a bad value stops
+and spin modes are accepted, put in force and reported in ``<node>: supervisor``; a bad value stops
 the node with a one-line message; process-wide SCHED_FIFO reaches every thread or falls
 back to normal scheduling with a warning."""
 import os
@@ -35,6 +35,7 @@ def test_gc_idle_is_applied_and_reported(tmp_path):
         try:
             chain.start_node('hand_solver', SOLVER, {'process.gc': 'idle',
                                                      'process.gc_period': 0.1,
+                                                     'process.spin': 'batch',
                                                      'diagnostics_period': 0.5})
             values = _supervisor_values(
                 rec, 'hand_solver', lambda v: int(v.get('gc_collections_total', 0)) >= 5)
@@ -42,6 +43,8 @@ def test_gc_idle_is_applied_and_reported(tmp_path):
             rec.close()
         log = chain.log('hand_solver')
     assert values.get('process.gc') == 'idle', (values, log)
+    # the executor's own loop serves the timers (the diagnostics arrive) and the passes
+    assert values.get('process.spin') == 'batch', values
     # automatic passes are off: the ones counted are the executor loop's, ten a second
     assert int(values['gc_collections_total']) >= 5, (values, log)
     assert values['process.scheduling'] == 'other'

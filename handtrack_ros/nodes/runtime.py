@@ -100,9 +100,12 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             # keep it out of the collector's full passes, which otherwise stall a frame
             gc.freeze()
         idle_gc = tuning.idle_collector() if tuning is not None else None
+        if tuning is not None and executor != 'events':
+            tuning.spin = 'event'                 # batch needs the EventsExecutor
+        spin = _spinner(ex, executor, poll, tuning.spin if tuning is not None else 'event')
         while rclpy.ok():
             try:
-                ex.spin_once(timeout_sec=poll)
+                spin()
                 if idle_gc is not None:
                     idle_gc()
             except (KeyboardInterrupt, ExternalShutdownException):
@@ -132,6 +135,18 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _spinner(ex, kind: str, poll: float, mode: str) -> Callable[[], None]:
+    """One turn of run_node's loop: ``event`` - ``spin_once`` (one event, then back to
+    Python); ``batch`` (EventsExecutor only) - every event of ``poll`` seconds inside the
+    executor's C++ loop (``spin_until_future_complete`` on a future that never completes),
+    without a Python round trip and two ``rclpy.ok()`` per message."""
+    if mode == 'batch' and kind == 'events':
+        from rclpy.task import Future
+        never = Future()
+        return lambda: ex.spin_until_future_complete(never, timeout_sec=poll)
+    return lambda: ex.spin_once(timeout_sec=poll)
 
 
 def startup_error_text(exc: BaseException) -> str:
@@ -353,11 +368,15 @@ class ProcessTuning:
       Python's own behaviour;
     * ``process.realtime_priority``: SCHED_FIFO for every thread of the process (0: off;
       :func:`set_process_realtime`, falls back to normal scheduling when refused);
-    * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`).
+    * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`);
+    * ``process.spin``: ``event`` - the executor loop returns to Python after each event;
+      ``batch`` - it handles every event of one poll interval in the EventsExecutor's own
+      loop (:func:`_spinner`).
     """
 
     def __init__(self, gc_mode: str, gc_period: float, realtime_priority: int,
-                 cpu_affinity: str) -> None:
+                 cpu_affinity: str, spin: str = 'event') -> None:
+        self.spin = spin
         self.gc_mode = gc_mode
         self.gc_period = gc_period
         self.realtime_priority = realtime_priority
@@ -375,8 +394,8 @@ class ProcessTuning:
         self.scheduling = set_process_realtime(self.realtime_priority, log)
         self.cpus = set_process_affinity(self.cpu_affinity, log)
         if log is not None:
-            log.info(f'process: gc {self.gc_mode}, scheduling {self.scheduling}, '
-                     f'cpus {self.cpus}')
+            log.info(f'process: gc {self.gc_mode}, spin {self.spin}, scheduling '
+                     f'{self.scheduling}, cpus {self.cpus}')
 
     def idle_collector(self) -> Callable[[], None] | None:
         """For ``idle``: a call for the executor loop that runs a full pass when
@@ -396,7 +415,8 @@ class ProcessTuning:
 
     def values(self) -> dict[str, Any]:
         g = self.gc_stats
-        return {'process.gc': self.gc_mode, 'process.scheduling': self.scheduling,
+        return {'process.gc': self.gc_mode, 'process.spin': self.spin,
+                'process.scheduling': self.scheduling,
                 'process.cpus': self.cpus, 'gc_collections_total': g.collections,
                 'gc_pause_ms_max': round(g.pause_max_ms, 3),
                 'gc_pause_ms_total': round(g.pause_total_ms, 1)}
@@ -416,7 +436,11 @@ def declare_process_tuning(node: Node) -> ProcessTuning:
                    read_only=True, lo=0, hi=99)
     cpus = declare(node, 'process.cpu_affinity', '', "CPUs of the process, e.g. '1' or "
                    "'0-1' ('': all)", read_only=True)
-    return ProcessTuning(mode, float(period), int(prio), cpus)
+    spin = declare(node, 'process.spin', 'event', 'Executor loop: event (back to Python '
+                   'after each event) or batch (all events of a poll interval in the '
+                   "EventsExecutor's own loop; nodes with another executor: event)",
+                   read_only=True, choices=('event', 'batch')).lower()
+    return ProcessTuning(mode, float(period), int(prio), cpus, spin)
 
 
 class StartupError(RuntimeError):

@@ -35,7 +35,7 @@ def test_gc_idle_is_applied_and_reported(tmp_path):
         try:
             chain.start_node('hand_solver', SOLVER, {'process.gc': 'idle',
                                                      'process.gc_period': 0.1,
-                                                     'process.spin': 'batch',
+                                                     'process.spin': 'event',
                                                      'diagnostics_period': 0.5})
             values = _supervisor_values(
                 rec, 'hand_solver', lambda v: int(v.get('gc_collections_total', 0)) >= 5)
@@ -43,8 +43,8 @@ def test_gc_idle_is_applied_and_reported(tmp_path):
             rec.close()
         log = chain.log('hand_solver')
     assert values.get('process.gc') == 'idle', (values, log)
-    # the executor's own loop serves the timers (the diagnostics arrive) and the passes
-    assert values.get('process.spin') == 'batch', values
+    # back to Python after each event: the loop's collector passes still run
+    assert values.get('process.spin') == 'event', values
     # automatic passes are off: the ones counted are the executor loop's, ten a second
     assert int(values['gc_collections_total']) >= 5, (values, log)
     assert values['process.scheduling'] == 'other'
@@ -62,6 +62,7 @@ def test_shared_file_mode_is_freeze_and_bad_mode_refused(tmp_path):
         finally:
             rec.close()
     assert values.get('process.gc') == 'freeze', values
+    assert values.get('process.spin') == 'batch', values
     bad = subprocess.run([sys.executable, '-m', SOLVER, '--ros-args', '-r', '__ns:=/hand',
                           '-p', 'process.gc:=sometimes'], cwd=ROOT, env=env(DOMAIN),
                          capture_output=True, text=True, timeout=60)

@@ -93,6 +93,8 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
         # a callback that escapes the guards (a service, say) is counted as stage 'executor'
         k_executor = sup.stage_index('executor') if sup is not None else -1
         tuning = getattr(sup, 'process', None)
+        if tuning is not None and executor != 'events':
+            tuning.spin = 'event'                 # batch needs the EventsExecutor
         if tuning is not None:
             tuning.apply(node.get_logger())
         else:
@@ -100,8 +102,6 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             # keep it out of the collector's full passes, which otherwise stall a frame
             gc.freeze()
         idle_gc = tuning.idle_collector() if tuning is not None else None
-        if tuning is not None and executor != 'events':
-            tuning.spin = 'event'                 # batch needs the EventsExecutor
         spin = _spinner(ex, executor, poll, tuning.spin if tuning is not None else 'event')
         while rclpy.ok():
             try:
@@ -369,13 +369,13 @@ class ProcessTuning:
     * ``process.realtime_priority``: SCHED_FIFO for every thread of the process (0: off;
       :func:`set_process_realtime`, falls back to normal scheduling when refused);
     * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`);
-    * ``process.spin``: ``event`` - the executor loop returns to Python after each event;
-      ``batch`` - it handles every event of one poll interval in the EventsExecutor's own
-      loop (:func:`_spinner`).
+    * ``process.spin``: ``batch`` (default) - the executor handles every event of one poll
+      interval in the EventsExecutor's own loop; ``event`` - it returns to Python after
+      each event (:func:`_spinner`).
     """
 
     def __init__(self, gc_mode: str, gc_period: float, realtime_priority: int,
-                 cpu_affinity: str, spin: str = 'event') -> None:
+                 cpu_affinity: str, spin: str = 'batch') -> None:
         self.spin = spin
         self.gc_mode = gc_mode
         self.gc_period = gc_period
@@ -436,10 +436,10 @@ def declare_process_tuning(node: Node) -> ProcessTuning:
                    read_only=True, lo=0, hi=99)
     cpus = declare(node, 'process.cpu_affinity', '', "CPUs of the process, e.g. '1' or "
                    "'0-1' ('': all)", read_only=True)
-    spin = declare(node, 'process.spin', 'event', 'Executor loop: event (back to Python '
-                   'after each event) or batch (all events of a poll interval in the '
-                   "EventsExecutor's own loop; nodes with another executor: event)",
-                   read_only=True, choices=('event', 'batch')).lower()
+    spin = declare(node, 'process.spin', 'batch', 'Executor loop: batch (all events of a '
+                   "poll interval in the EventsExecutor's own loop; nodes with another "
+                   'executor: event) or event (back to Python after each event)',
+                   read_only=True, choices=('batch', 'event')).lower()
     return ProcessTuning(mode, float(period), int(prio), cpus, spin)
 
 

@@ -2,6 +2,9 @@
 /diagnostics, and the bag player's playback, method switch and reference."""
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -173,3 +176,36 @@ def test_page_moves_only_live_fingers_beyond_the_deadband():
         assert tuple(sc.handles['f2d'].color) == COLOURS['finger']
     finally:
         page.stop()
+
+
+def test_lower_priority_renices_every_thread():
+    """hand_viewer's ``nice``: threads started before (DDS's) are lowered too, and threads
+    started after inherit it (Linux nice is per thread). In a child process, so that the
+    test runner keeps its own priority."""
+    code = '''if True:
+        import os, threading
+        from handtrack_ros.nodes.viewer import lower_priority
+        base = os.getpriority(os.PRIO_PROCESS, 0)
+        stop = threading.Event()
+        tids = []
+        def worker():
+            tids.append(threading.get_native_id())
+            stop.wait()
+        early = threading.Thread(target=worker)
+        early.start()
+        while not tids:
+            pass
+        now = lower_priority(4)
+        late = threading.Thread(target=worker)
+        late.start()
+        while len(tids) < 2:
+            pass
+        seen = [os.getpriority(os.PRIO_PROCESS, t) for t in tids]
+        stop.set()
+        print(base, now, *seen)
+    '''
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=60, check=True).stdout.split()
+    base, now, early, late = (int(x) for x in out)
+    want = min(19, base + 4)
+    assert (now, early, late) == (want, want, want), out

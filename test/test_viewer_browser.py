@@ -16,6 +16,7 @@ Screenshots are kept in the test's tmp dir.
 """
 from __future__ import annotations
 
+import os
 import threading
 
 import numpy as np
@@ -180,6 +181,11 @@ def test_viewer_page_in_chromium(tmp_path, browser):
         url = f'http://127.0.0.1:{port}'
         assert wait_for(lambda: viewer.poll() is None and _up(url), 40.0), \
             (tmp_path / 'viewer.log').read_text()
+        # the viewer lowered every one of its threads (nice 10 by default): the chain first
+        want = min(19, os.getpriority(os.PRIO_PROCESS, 0) + 10)
+        nices = [os.getpriority(os.PRIO_PROCESS, int(t))
+                 for t in os.listdir(f'/proc/{viewer.pid}/task')]
+        assert len(nices) > 3 and min(nices) == want, nices
         page.goto(url + '/?fixedDpr=1')     # no adaptive resolution: stable pictures
         # live data and diagnostics shown
         assert wait_for(lambda: 'ms old' in _body(page) and 'F4 absent' in _body(page)

@@ -12,10 +12,15 @@ chain (a best effort reader is not waited for). Also subscribes ``/diagnostics``
 calls ``start_alignment`` (std_srvs/Trigger). The view reports itself on /diagnostics as
 ``hand_viewer: view`` (``view_rate_hz``, ``frames_drawn``, ``messages_total``: new
 fingertips / joint_states messages found at the refreshes).
+
+The viewer is no part of the control loop: at start it lowers the scheduling priority of
+all its threads (``nice``, default 10; DDS's receive threads included, which still wake
+for every message), so that on a busy machine it waits for the chain, never the reverse.
 """
 from __future__ import annotations
 
 from collections import deque
+import os
 import time
 
 from diagnostic_msgs.msg import DiagnosticArray
@@ -39,7 +44,7 @@ from .rawmsg import parse_pose_array, RawFormatError
 from .runtime import (declare, diag_array, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
                       run_node, StartupError)
 
-__all__ = ['HandViewerNode', 'main', 'joint_angles', 'tip_validity']
+__all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_priority', 'tip_validity']
 
 SOLVERS = ('hand_solver', 'hand_composed')
 
@@ -49,6 +54,24 @@ def latest_qos() -> QoSProfile:
     them, and keeps only the newest message."""
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.BEST_EFFORT)
+
+
+def lower_priority(increment: int) -> int:
+    """Add ``increment`` to the nice value of every thread of this process (Linux nice is
+    per thread: threads started before, such as DDS's, keep theirs unless reniced; threads
+    started after inherit their creator's). Returns the main thread's nice value now."""
+    if increment > 0:
+        try:
+            tids = [int(t) for t in os.listdir('/proc/self/task')]
+        except OSError:
+            tids = [0]
+        for tid in tids:
+            try:
+                now = os.getpriority(os.PRIO_PROCESS, tid)
+                os.setpriority(os.PRIO_PROCESS, tid, min(19, now + increment))
+            except OSError:          # the thread ended meanwhile
+                continue
+    return os.getpriority(os.PRIO_PROCESS, 0)
 
 
 def tip_validity(vals: np.ndarray) -> np.ndarray:
@@ -88,6 +111,9 @@ class HandViewerNode(Node):
                                    'is up)', read_only=True)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.nice = lower_priority(declare(
+            self, 'nice', 10, 'Added to the nice value of every thread of the viewer (0: '
+            'leave the priority alone): the chain goes first', read_only=True, lo=0, hi=19))
         try:
             model = load_subject(subject_file or None)
         except SubjectError as exc:
@@ -127,7 +153,8 @@ class HandViewerNode(Node):
         self.create_timer(1.0 / self.frame_rate, self._on_frame)
         self.create_timer(diag_period, self._on_own_diag)
         self.get_logger().info(f'hand_viewer: http://{host}:{self.page.port} '
-                               f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz)')
+                               f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz, '
+                               f'nice {self.nice})')
 
     # ---------------------------------------------------------------- input
     @staticmethod
@@ -270,7 +297,7 @@ class HandViewerNode(Node):
             f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
              'messages_total': self.messages,
-             'frame_rate': self.frame_rate})]))
+             'frame_rate': self.frame_rate, 'nice': self.nice})]))
 
     def destroy_node(self) -> None:
         page = getattr(self, 'page', None)

@@ -9,9 +9,22 @@ per run: the chain's fingertip latency p50 / p99 (serial frame written -> finger
 received, bench_live's measurement), and with the viewer its view update rate (frames
 drawn per second) and the CPU of the viewer process and of chromium in % of one core, over
 the part of the run where fingertips arrive (the viewer's own ``hand_viewer: view``
-diagnostics and /proc/<pid>/stat). A summary gives min / median / max over the repeats.
-Headless chromium renders WebGL in software (SwiftShader): its CPU here is what a clinic
-PC with a GPU spends on its GPU. Not a test: it prints a table.
+diagnostics and /proc/<pid>/stat), with the load average beside each run. A summary gives
+min / median / max over the repeats and, per variant, the difference of its median p99
+from the no-viewer median of the same invocation, against the noise: the spread (max - min)
+of the no-viewer p99 over its repeats. "Within noise" means the variant's median p99 lies
+inside the no-viewer min..max.
+
+Priorities, as on a clinic PC: the viewer lowers its own (``-p nice:=``, default 10;
+``--viewer-nice``); chromium is the clinician's browser, not the chain's: it is started at
+``--browser-nice`` (default 10) and without CAP_SYS_NICE (``setpriv``), as an ordinary
+user's browser is (run as root, chromium raises its GPU and compositor threads to nice -8,
+above the chain; ``--browser-as-root`` keeps that). ``--chain-nice N`` runs the chain (and
+this process, the FES controller's stand-in, and the virtual device) at nice N, as a
+clinic PC would run the chain's service (e.g. ``Nice=-10``): the viewer and chromium are
+started from this process, so their nice values are then N + theirs. Headless chromium
+renders WebGL in software (SwiftShader): its CPU here is what a clinic PC with a GPU spends
+on its GPU. Not a test: it prints a table.
 """
 from __future__ import annotations
 
@@ -39,7 +52,8 @@ class ViewProbe:
     the viewer's reports, (time, frames drawn, messages received, viewer CPU seconds,
     chromium CPU seconds)."""
 
-    def __init__(self, domain: int, port: int, log: Path, frame_rate: float) -> None:
+    def __init__(self, domain: int, port: int, log: Path, frame_rate: float,
+                 nice: int | None = None) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
@@ -49,7 +63,8 @@ class ViewProbe:
         self.proc = subprocess.Popen(
             [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
              f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
-             '-p', 'diagnostics_period:=0.5'],
+             '-p', 'diagnostics_period:=0.5']
+            + ([] if nice is None else ['-p', f'nice:={nice}']),
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
         self.samples: list[tuple[float, int, int, float, float]] = []
@@ -159,13 +174,27 @@ def browser_cpu_seconds(exclude: set[int]) -> float:
     return total
 
 
+CHROMIUM = '/usr/bin/chromium'
+
+
+def browser_launcher(work: Path, nice: int, as_root: bool) -> Path:
+    """A script that starts chromium at ``nice`` and, unless ``as_root``, without
+    CAP_SYS_NICE (so that it cannot raise any of its threads above that, like a user's
+    browser)."""
+    path = work / f'chromium_nice{nice}{"_root" if as_root else ""}.sh'
+    drop = '' if as_root else 'setpriv --bounding-set -sys_nice --inh-caps -sys_nice '
+    path.write_text(f'#!/bin/sh\nexec {drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    path.chmod(0o755)
+    return path
+
+
 class Browser:
     """A headless Debian chromium with the page open (playwright)."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, launcher: Path | str = CHROMIUM) -> None:
         from playwright.sync_api import sync_playwright
         self._pw = sync_playwright().start()
-        self.browser = self._pw.chromium.launch(executable_path='/usr/bin/chromium',
+        self.browser = self._pw.chromium.launch(executable_path=str(launcher),
                                                 args=['--no-sandbox'])
         self.page = self.browser.new_page(viewport={'width': 1000, 'height': 700})
         self.page.goto(url + '/?fixedDpr=1')
@@ -188,17 +217,19 @@ VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
 
 
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
-        browser: bool, frame_rate: float) -> dict:
+        browser: bool, frame_rate: float, viewer_nice: int | None = None,
+        launcher: Path | str = CHROMIUM) -> dict:
     probe = page = None
     try:
         if viewer:
             probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
-                              frame_rate)
+                              frame_rate, viewer_nice)
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
-                page = Browser(probe.url)
+                page = Browser(probe.url, launcher)
         row = run_one(mode, rate, duration, domain, work)
+        row['load'] = os.getloadavg()[0]
         if probe is not None:
             row['view'] = probe.active()
         return row
@@ -219,63 +250,118 @@ def _fmt(r: dict, variant: str) -> str:
         out += ('   (no view figures)' if v is None else
                 f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  {v['browser_cpu']:6.1f} %"
                 f"  ({v['msg_hz']:.0f} msg/s in, {v['window']:.0f} s)")
-    return out
+    return out + f"   load {r['load']:.2f}"
 
 
-def _mmm(xs: list[float]) -> str:
+def _mmm(xs: list[float], fmt: str = '.1f') -> str:
     if not xs:
         return '-'
-    return f'{min(xs):.2f} / {float(np.median(xs)):.2f} / {max(xs):.2f}'
+    return (f'{min(xs):{fmt}} / {float(np.median(xs)):{fmt}} / {max(xs):{fmt}}')
+
+
+def noise_verdict(base: list[float], other: list[float]) -> tuple[float, float, bool]:
+    """(difference of the medians, spread max - min of ``base``, whether the median of
+    ``other`` lies inside base's min..max): the no-viewer p99 over the repeats of the same
+    invocation is the noise."""
+    diff = float(np.median(other) - np.median(base))
+    spread = float(max(base) - min(base))
+    inside = min(base) <= float(np.median(other)) <= max(base)
+    return diff, spread, inside
+
+
+def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
+    """The min / median / max table, one line per case and variant, with the p99 against
+    the same case's no-viewer runs."""
+    out = [f"{'case':14s} {'variant':7s} {'n':>2s} {'p50 ms':>17s} {'p99 ms':>19s} "
+           f"{'p99 vs none (noise)':>26s} {'view Hz':>17s} {'viewer CPU %':>17s} "
+           f"{'chromium CPU %':>17s} {'load':>14s}"]
+    for (mode, rate_f, variant), s in summary.items():
+        base = summary.get((mode, rate_f, 'none'), {}).get('p99', [])
+        vs = ''
+        if variant != 'none' and len(base) >= 2 and s['p99']:
+            diff, spread, inside = noise_verdict(base, s['p99'])
+            vs = f"{diff:+.1f} ({spread:.1f}) {'within' if inside else 'OUTSIDE'}"
+        elif variant == 'none' and len(s['p99']) >= 2:
+            vs = f"(spread {max(s['p99']) - min(s['p99']):.1f})"
+        out.append(f"{mode + ' ' + format(rate_f, '.0f'):14s} {variant:7s} "
+                   f"{len(s['p99']):2d} {_mmm(s['p50']):>17s} {_mmm(s['p99']):>19s} "
+                   f"{vs:>26s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
+                   f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s['load'], '.2f'):>14s}")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='handtrack-bench-view', description=__doc__.split('\n')[0])
     ap.add_argument('--cases', nargs='+', default=['separate:100', 'composed:1000'],
                     help='MODE:RATE pairs (default separate:100 composed:1000)')
-    ap.add_argument('--repeat', type=int, default=3)
+    ap.add_argument('--repeat', type=int, default=5)
     ap.add_argument('--duration', type=float, default=10.0, help='s of session per run')
     ap.add_argument('--frame-rate', type=float, default=30.0, help="the viewer's frame rate")
     ap.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS),
                     help='none: no viewer; viewer: hand_viewer, no page open; page: hand_viewer '
                     'and its page open in chromium (default: all three)')
+    ap.add_argument('--viewer-nice', type=int, default=None,
+                    help="the viewer's nice parameter (default: the node's default, 10)")
+    ap.add_argument('--browser-nice', type=int, default=10,
+                    help='nice value chromium is started at (default 10)')
+    ap.add_argument('--browser-as-root', action='store_true',
+                    help='leave chromium its CAP_SYS_NICE (as root it raises its GPU and '
+                    'compositor threads to nice -8)')
+    ap.add_argument('--chain-nice', type=int, default=0,
+                    help='nice value of the chain, the device and this process (negative '
+                    'needs CAP_SYS_NICE; default 0)')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
                                                                      '37')))
     ap.add_argument('--workdir', default=None)
     opt = ap.parse_args(argv)
+    if opt.chain_nice:
+        os.setpriority(os.PRIO_PROCESS, 0, opt.chain_nice)   # inherited by all started here
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_view_'))
     work.mkdir(parents=True, exist_ok=True)
-    print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, viewer '
-          f'at {opt.frame_rate:g} Hz, {os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, '
-          f'logs in {work}; variants: ' + '; '.join(f'{v}: {VARIANT_TEXT[v]}'
-                                                    for v in opt.variants))
+    launcher = browser_launcher(work, opt.browser_nice, opt.browser_as_root)
+    vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
+    print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
+          f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '
+          f'+{vnice}, chromium nice +{opt.browser_nice}'
+          f"{' as root' if opt.browser_as_root else ' without CAP_SYS_NICE'}, "
+          f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}; variants: '
+          + '; '.join(f'{v}: {VARIANT_TEXT[v]}' for v in opt.variants))
+    print(f'load average at start: {_load()}')
     print(f"{'mode':9s} {'rate':>6s} {'variant':7s} {'frames':>13s} {'p50 ms':>7s} "
           f"{'p99 ms':>7s}   view rate, viewer CPU, chromium CPU (% of one core)")
     summary: dict[tuple, dict[str, list[float]]] = {}
     for case in opt.cases:
         mode, rate = case.split(':')
         rate_f = float(rate)
+        for variant in opt.variants:
+            summary[(mode, rate_f, variant)] = {k: [] for k in
+                                                ('p50', 'p99', 'hz', 'cpu', 'bcpu', 'load')}
         for _ in range(opt.repeat):
             for variant in opt.variants:      # interleaved: drifting load hits all alike
                 viewer, browser = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
-                        opt.frame_rate)
+                        opt.frame_rate, opt.viewer_nice, launcher)
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue
-                s = summary.setdefault((mode, rate_f, variant),
-                                       {'p99': [], 'hz': [], 'cpu': [], 'bcpu': []})
+                s = summary[(mode, rate_f, variant)]
+                s['p50'].append(r['p50'])
                 s['p99'].append(r['p99'])
+                s['load'].append(r['load'])
                 if r.get('view'):
                     s['hz'].append(r['view']['view_hz'])
                     s['cpu'].append(r['view']['cpu'])
                     s['bcpu'].append(r['view']['browser_cpu'])
-    print('\nmin / median / max over the repeats')
-    print(f"{'mode':9s} {'rate':>6s} {'variant':7s} {'p99 ms':>22s} {'view Hz':>20s} "
-          f"{'viewer CPU %':>20s} {'chromium CPU %':>22s}")
-    for (mode, rate_f, variant), s in summary.items():
-        print(f"{mode:9s} {rate_f:6.0f} {variant:7s} {_mmm(s['p99']):>22s} "
-              f"{_mmm(s['hz']):>20s} {_mmm(s['cpu']):>20s} {_mmm(s['bcpu']):>22s}")
+    print(f'\nmin / median / max over the repeats (load average at the end: {_load()}); '
+          'p99 vs none: difference of the medians (spread of the no-viewer p99), within = '
+          "the median inside the no-viewer min..max")
+    for line in summary_lines(summary):
+        print(line)
     return 0
+
+
+def _load() -> str:
+    return ' '.join(f'{x:.2f}' for x in os.getloadavg())
 
 
 if __name__ == '__main__':

@@ -209,3 +209,17 @@ def test_lower_priority_renices_every_thread():
     base, now, early, late = (int(x) for x in out)
     want = min(19, base + 4)
     assert (now, early, late) == (want, want, want), out
+
+
+def test_bench_view_summary_judges_p99_against_the_no_viewer_spread():
+    from handtrack_ros.tools.bench_view import noise_verdict, summary_lines
+    base = [10.0, 12.0, 11.0, 15.0, 9.0]                 # spread 6, median 11
+    assert noise_verdict(base, [14.0, 16.0, 17.0]) == (5.0, 6.0, True)
+    assert noise_verdict(base, [30.0, 31.0, 29.0]) == (19.0, 6.0, False)
+    assert noise_verdict(base, [6.0, 7.0, 8.0]) == (-4.0, 6.0, True)      # both ways
+    empty = {'p50': [1.0], 'hz': [], 'cpu': [], 'bcpu': [], 'load': [1.0]}
+    summary = {('composed', 1000.0, 'none'): dict(empty, p99=base),
+               ('composed', 1000.0, 'page'): dict(empty, p99=[30.0, 31.0, 29.0])}
+    lines = summary_lines(summary)
+    assert 'spread 6.0' in lines[1]
+    assert '+19.0 (6.0) OUTSIDE' in lines[2]

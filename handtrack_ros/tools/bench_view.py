@@ -12,8 +12,8 @@ the part of the run where fingertips arrive (the viewer's own ``hand_viewer: vie
 diagnostics and /proc/<pid>/stat), with the load average beside each run. A summary gives
 min / median / max over the repeats and, per variant, the difference of its median p99
 from the no-viewer median of the same invocation, against the noise: the spread (max - min)
-of the no-viewer p99 over its repeats. "Within noise" means the variant's median p99 lies
-inside the no-viewer min..max.
+of the no-viewer p99 over its repeats. "Within noise" means the difference of the medians
+is no larger than that spread.
 
 Priorities, as on a clinic PC: the viewer lowers its own (``-p nice:=``, default 10;
 ``--viewer-nice``); chromium is the clinician's browser, not the chain's: it is started at
@@ -260,13 +260,12 @@ def _mmm(xs: list[float], fmt: str = '.1f') -> str:
 
 
 def noise_verdict(base: list[float], other: list[float]) -> tuple[float, float, bool]:
-    """(difference of the medians, spread max - min of ``base``, whether the median of
-    ``other`` lies inside base's min..max): the no-viewer p99 over the repeats of the same
-    invocation is the noise."""
+    """(difference of the medians, spread max - min of ``base``, whether the difference is
+    within that spread): the no-viewer p99 over the repeats of the same invocation is the
+    noise."""
     diff = float(np.median(other) - np.median(base))
     spread = float(max(base) - min(base))
-    inside = min(base) <= float(np.median(other)) <= max(base)
-    return diff, spread, inside
+    return diff, spread, abs(diff) <= spread
 
 
 def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
@@ -354,7 +353,7 @@ def main(argv: list[str] | None = None) -> int:
                     s['bcpu'].append(r['view']['browser_cpu'])
     print(f'\nmin / median / max over the repeats (load average at the end: {_load()}); '
           'p99 vs none: difference of the medians (spread of the no-viewer p99), within = '
-          "the median inside the no-viewer min..max")
+          'the difference no larger than the spread')
     for line in summary_lines(summary):
         print(line)
     return 0

@@ -245,3 +245,17 @@ def test_bench_view_summary_judges_p99_against_the_no_viewer_spread():
     lines = summary_lines(summary)
     assert 'spread 6.0' in lines[1]
     assert '+19.0 (6.0) OUTSIDE' in lines[2]
+
+
+def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):
+    """--chain-cpus / --view-cpus take taskset lists; the browser launcher pins chromium
+    with them and keeps it without CAP_SYS_NICE."""
+    from handtrack_ros.tools.bench_view import browser_launcher, cpu_list
+    assert cpu_list('1') == {1}
+    assert cpu_list('0-2') == {0, 1, 2}
+    assert cpu_list('0, 3-4') == {0, 3, 4}
+    with pytest.raises(ValueError):
+        cpu_list('one')
+    text = browser_launcher(tmp_path, 10, False, '0').read_text()
+    assert 'taskset -c 0 setpriv' in text and 'nice -n 10' in text
+    assert 'taskset' not in browser_launcher(tmp_path, 10, False).read_text()

@@ -53,17 +53,18 @@ class ViewProbe:
     chromium CPU seconds)."""
 
     def __init__(self, domain: int, port: int, log: Path, frame_rate: float,
-                 nice: int | None = None) -> None:
+                 nice: int | None = None, cpus: str = '') -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
         root = str(Path(__file__).resolve().parents[2])
         env['PYTHONPATH'] = root + os.pathsep + env.get('PYTHONPATH', '')
         self.fh = open(log, 'wb')
+        pin = ['taskset', '-c', cpus] if cpus else []
         self.proc = subprocess.Popen(
-            [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
-             f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
-             '-p', 'diagnostics_period:=0.5']
+            pin + [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
+                   f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
+                   '-p', 'diagnostics_period:=0.5']
             + ([] if nice is None else ['-p', f'nice:={nice}']),
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
@@ -177,13 +178,14 @@ def browser_cpu_seconds(exclude: set[int]) -> float:
 CHROMIUM = '/usr/bin/chromium'
 
 
-def browser_launcher(work: Path, nice: int, as_root: bool) -> Path:
+def browser_launcher(work: Path, nice: int, as_root: bool, cpus: str = '') -> Path:
     """A script that starts chromium at ``nice`` and, unless ``as_root``, without
     CAP_SYS_NICE (so that it cannot raise any of its threads above that, like a user's
-    browser)."""
-    path = work / f'chromium_nice{nice}{"_root" if as_root else ""}.sh'
+    browser); with ``cpus`` (a taskset list) on those CPUs only."""
+    path = work / f'chromium_nice{nice}{"_root" if as_root else ""}{"_cpus" if cpus else ""}.sh'
     drop = '' if as_root else 'setpriv --bounding-set -sys_nice --inh-caps -sys_nice '
-    path.write_text(f'#!/bin/sh\nexec {drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    pin = f'taskset -c {cpus} ' if cpus else ''
+    path.write_text(f'#!/bin/sh\nexec {pin}{drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
     path.chmod(0o755)
     return path
 
@@ -204,6 +206,15 @@ class Browser:
         self._pw.stop()
 
 
+def cpu_list(text: str) -> set[int]:
+    """The CPUs of a taskset-style list ('1', '0,2', '0-1')."""
+    cpus: set[int] = set()
+    for part in text.split(','):
+        lo, _, hi = part.strip().partition('-')
+        cpus.update(range(int(lo), int(hi or lo) + 1))
+    return cpus
+
+
 def _free_port() -> int:
     import socket
     with socket.socket() as s:
@@ -218,12 +229,12 @@ VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
 
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
         browser: bool, frame_rate: float, viewer_nice: int | None = None,
-        launcher: Path | str = CHROMIUM) -> dict:
+        launcher: Path | str = CHROMIUM, view_cpus: str = '') -> dict:
     probe = page = None
     try:
         if viewer:
             probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
-                              frame_rate, viewer_nice)
+                              frame_rate, viewer_nice, view_cpus)
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
@@ -309,21 +320,30 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--chain-nice', type=int, default=0,
                     help='nice value of the chain, the device and this process (negative '
                     'needs CAP_SYS_NICE; default 0)')
+    ap.add_argument('--chain-cpus', default='',
+                    help='CPUs (taskset list, e.g. 1) of the chain, the device and this '
+                    "process (default: all); see --view-cpus")
+    ap.add_argument('--view-cpus', default='',
+                    help='CPUs (taskset list, e.g. 0) of the viewer and chromium (default: '
+                    'all): with --chain-cpus, the view cannot take the chain\'s CPU')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
                                                                      '37')))
     ap.add_argument('--workdir', default=None)
     opt = ap.parse_args(argv)
     if opt.chain_nice:
         os.setpriority(os.PRIO_PROCESS, 0, opt.chain_nice)   # inherited by all started here
+    if opt.chain_cpus:
+        os.sched_setaffinity(0, cpu_list(opt.chain_cpus))     # inherited the same way
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_view_'))
     work.mkdir(parents=True, exist_ok=True)
-    launcher = browser_launcher(work, opt.browser_nice, opt.browser_as_root)
+    launcher = browser_launcher(work, opt.browser_nice, opt.browser_as_root, opt.view_cpus)
     vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
           f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '
           f'+{vnice}, chromium nice +{opt.browser_nice}'
           f"{' as root' if opt.browser_as_root else ' without CAP_SYS_NICE'}, "
-          f'{os.cpu_count()} CPUs, ROS_DOMAIN_ID {opt.domain}, logs in {work}; variants: '
+          f'{os.cpu_count()} CPUs (chain on {opt.chain_cpus or "all"}, view on '
+          f'{opt.view_cpus or "all"}), ROS_DOMAIN_ID {opt.domain}, logs in {work}; variants: '
           + '; '.join(f'{v}: {VARIANT_TEXT[v]}' for v in opt.variants))
     print(f'load average at start: {_load()}')
     print(f"{'mode':9s} {'rate':>6s} {'variant':7s} {'frames':>13s} {'p50 ms':>7s} "
@@ -339,7 +359,7 @@ def main(argv: list[str] | None = None) -> int:
             for variant in opt.variants:      # interleaved: drifting load hits all alike
                 viewer, browser = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
-                        opt.frame_rate, opt.viewer_nice, launcher)
+                        opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus)
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue

@@ -194,7 +194,7 @@ def test_soak_tool_runs_and_reports(tmp_path):
         assert key in out, out
     # every node's diagnostics and every process's RSS at start and end
     for node in ('imu_driver', 'segment_fusion', 'hand_solver'):
-        assert f'[{node}]' in out, out
+        assert f'[/hand/{node}]' in out, out     # statuses grouped by node (fqn)
         rss = [ln for ln in out.splitlines() if ln.strip().startswith(node + ' ')
                and '->' in ln]
         assert rss and len(_numbers(rss[0])) == 4, out      # start, end, difference, CPU
@@ -203,6 +203,7 @@ def test_soak_tool_runs_and_reports(tmp_path):
     assert res['sent'] == n_sent and res['delivered'] == int(deliv.group(1))
     assert set(res['finger_valid']) == {'F1', 'F2', 'F3', 'F4', 'F5'}
     assert set(res['rss_end_kb']) >= {'imu_driver', 'segment_fusion', 'hand_solver'}
-    assert {'imu_driver', 'segment_fusion', 'hand_solver'} <= set(res['diagnostics'])
+    assert {'/hand/imu_driver', '/hand/segment_fusion', '/hand/hand_solver'} <= \
+        set(res['diagnostics'])
     assert all(code is None for code in res['exit'].values()), res['exit']
     assert (work / 'send_separate.npz').exists() and (work / 'rss_separate.csv').exists()

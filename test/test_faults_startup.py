@@ -241,7 +241,7 @@ def test_start_up_error_reaches_rosout_and_stderr(tmp_path, node, arg, says):
     FATAL line on stderr and the same message on /rosout, where rqt_console or a log
     aggregator listening at the time receives it; exit code 1 all the same. The node
     waits for the listener to be discovered (``HANDTRACK_ROSOUT_WAIT``, here long enough
-    for a loaded machine) and exits 0.2 s after it matched."""
+    for a loaded machine) and exits 1 s after it appeared."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
     from rcl_interfaces.msg import Log

@@ -210,7 +210,8 @@ def _log_startup_error(node: Node | None, exc: BaseException) -> Node | None:
 
 ROSOUT_WAIT_ENV = 'HANDTRACK_ROSOUT_WAIT'
 ROSOUT_WAIT_S = 2.0         # how long a failing node looks for a /rosout subscriber
-ROSOUT_FLUSH_S = 0.2        # and then lets the message reach it
+ROSOUT_FLUSH_S = 1.0        # and then lets the message reach it (the subscriber's side
+#                             of the match can come later than the graph shows it)
 
 
 def rosout_wait() -> float:

@@ -58,6 +58,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from .chain import Chain, ChainError
+from .m3 import HeadingCorrector
 from .quaternion import cross, qmul, qrotate, qz
 
 __all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
@@ -469,13 +470,8 @@ class ChainCorrector:
         self.t_moving += T
 
     # ------------------------------------------------------------------ streaming
-    def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """Remember this sample's rates; returns those of d samples before (NaN: none)."""
-        k = self._g % self.d
-        prev = self._ring[k].copy()
-        self._ring[k] = np.where(valid[:, None], gyr, np.nan)
-        self._g += 1
-        return prev
+    # the same ring of delayed rates as M3's (uses self.d, self._ring, self._g)
+    _push = HeadingCorrector._push
 
     def update(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:

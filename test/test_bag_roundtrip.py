@@ -286,7 +286,7 @@ def test_replay_reader_equals_rosbags_iterator(session, tmp_path):
 def test_written_mcap_reads_with_the_mcap_library(session, tmp_path):
     """The MCAP records the package writes itself are valid for an independent reader (the
     ``mcap`` library, CRCs checked): summary, statistics, chunk indexes and messages."""
-    reader_mod = pytest.importorskip('mcap.reader')
+    import mcap.reader as reader_mod             # a test dependency (setup.py extra 'test')
     path = write_session(session, tmp_path / 'bag')
     with Reader(path) as r:
         want = sorted((c.topic, t, bytes(d)) for c, t, d in r.messages())

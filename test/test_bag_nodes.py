@@ -73,3 +73,65 @@ def test_play_record_round_trip(tmp_path, mode, rate):
     assert bag_s[-1] > 0.9 * a.t[-1]
     assert c.min() >= 0 and abs(c.max() * 1e-9 - a.t[-1]) < 0.05
     assert np.all(np.diff(c) >= 0)
+
+
+def test_play_publishes_the_recorded_bytes_and_skips_a_message_that_does_not_decode(tmp_path):
+    """bag_play sends each message's recorded CDR as it is (a serialised publish): a
+    subscriber receives exactly the bytes in the bag, in order. A message cut short in the
+    bag does not decode: it is skipped and counted, the ones after it still go out."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import Imu
+    from handtrack_ros.io.storage import BagWriter
+    from handtrack_ros.io.msgs import typestore
+    from handtrack_ros.nodes.bag_play import BagPlayNode
+    from handtrack_ros.nodes.runtime import output_qos
+    ts = typestore()
+    Rb = ts.types['sensor_msgs/msg/Imu']
+    Hdr = ts.types['std_msgs/msg/Header']
+    Time = ts.types['builtin_interfaces/msg/Time']
+    Quat = ts.types['geometry_msgs/msg/Quaternion']
+    Vec = ts.types['geometry_msgs/msg/Vector3']
+    rng = np.random.default_rng(3)
+    datas = []
+    for i in range(20):
+        m = Rb(header=Hdr(stamp=Time(sec=10, nanosec=i * 10_000_000), frame_id='f2p_imu'),
+               orientation=Quat(x=0.0, y=0.0, z=0.0, w=1.0),
+               orientation_covariance=np.r_[-1.0, np.zeros(8)],
+               angular_velocity=Vec(*rng.normal(size=3)),
+               angular_velocity_covariance=np.zeros(9),
+               linear_acceleration=Vec(*rng.normal(size=3)),
+               linear_acceleration_covariance=np.zeros(9))
+        datas.append(bytes(ts.serialize_cdr(m, 'sensor_msgs/msg/Imu')))
+    bad = 7
+    sent = [d[:40] if i == bad else d for i, d in enumerate(datas)]
+    with BagWriter(tmp_path / 'bag') as w:
+        conn = w.add_connection('/hand/f2p/imu/data_raw', 'sensor_msgs/msg/Imu',
+                                typestore=ts)
+        for i, d in enumerate(sent):
+            w.write(conn, 10_000_000_000 + i * 10_000_000, d)
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=170 + os.getpid() % 4)
+    got = []
+    try:
+        sub_node = rclpy.create_node('probe', context=ctx)
+        sub_node.create_subscription(Imu, '/hand/f2p/imu/data_raw', got.append,
+                                     output_qos(100), raw=True)
+        player = BagPlayNode(tmp_path / 'bag', rate=1.0, start_delay=0.0,
+                             wait_for='/imu/', wait_timeout=10.0, context=ctx)
+        ex = SingleThreadedExecutor(context=ctx)
+        ex.add_node(sub_node)
+        ex.add_node(player)
+        end = time.monotonic() + 20.0
+        while time.monotonic() < end and not (player.finished and len(got) >= 19):
+            ex.spin_once(timeout_sec=0.01)
+        for _ in range(20):
+            ex.spin_once(timeout_sec=0.01)
+        assert player.finished and not player.failed
+        assert player.undecodable == 1
+        assert player.published == 19
+        assert [bytes(g) for g in got] == [d for i, d in enumerate(datas) if i != bad]
+        player.close()
+        ex.shutdown()
+    finally:
+        rclpy.shutdown(context=ctx)

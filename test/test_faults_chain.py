@@ -445,8 +445,8 @@ def test_diagnostics_count_the_dropped_messages(chain_run):
 def test_bag_play_of_a_bag_with_a_50ms_dropout_recovers(tmp_path):
     """bag_play (its own process, publishing each message at its log time) of a recorded
     session with 5 frames missing: the frames after the dropout carry the hand again (the
-    former assembler blanked every one of them for good). bag_play converts every message
-    in Python and lags under load, so a few later frames may be cut; each is counted."""
+    former assembler blanked every one of them for good). bag_play may lag on a loaded
+    machine, so a few later frames may be cut; each is counted."""
     import dataclasses
     import sys
     from handtrack_ros.io.bag import write_session

@@ -3,9 +3,11 @@
 Opens the bag with :class:`handtrack_ros.io.bag.BagMessages` (the session reader's opening:
 a cut-off or damaged MCAP file is recovered with its damaged chunks skipped, an unclosed
 sqlite3 recording is read from a snapshot; a bag that cannot be read is one line on stderr
-and exit code 1 before anything else starts), decodes every message with the package's
-typestore (the ROS 2 Jazzy types plus handtrack_ros' own), converts it to its rclpy class
-(:mod:`.msgconv`) and publishes it on its original topic at the original pace
+and exit code 1 before anything else starts), checks that every message decodes with the
+package's typestore (the ROS 2 Jazzy types plus handtrack_ros' own) and publishes its
+recorded CDR bytes as they are (a serialised publish, as ``ros2 bag play`` does: no
+conversion to an rclpy object on the way, which is what keeps a replay of 17 IMUs at
+``--rate 2`` on schedule in Python) on its original topic at the original pace
 (``--rate 2.0``: twice as fast), message by message in log-time order. Header stamps are
 left as recorded. With ``--clock`` the bag's log time is published on ``/clock``
 (rosgraph_msgs/Clock, every ``--clock-period`` seconds of bag time and before each message),
@@ -35,7 +37,7 @@ from rosgraph_msgs.msg import Clock
 
 from ..io.bag import BagError, BagMessages
 from ..io.msgs import typestore
-from .msgconv import ConversionError, rclpy_class, to_rclpy
+from .msgconv import ConversionError, rclpy_class
 from .runtime import StartupError, latched_qos, output_qos, run_node
 
 __all__ = ['BagPlayNode', 'PLAYABLE_PACKAGES', 'main', 'message_class']
@@ -186,7 +188,9 @@ class BagPlayNode(Node):
                 return
             msgtype = self.types[topic]
             try:
-                msg = to_rclpy(self.ts.deserialize_cdr(raw, msgtype), msgtype)
+                # decoding is the check that the bytes are a whole message of their type;
+                # what goes out is the recorded CDR itself
+                self.ts.deserialize_cdr(raw, msgtype)
             except Exception as exc:  # noqa: B902 - any bad message is skipped and counted
                 self.undecodable += 1
                 self.get_logger().warning(
@@ -197,7 +201,7 @@ class BagPlayNode(Node):
                 if self.pub_clock is not None and (self._last_clock is None or
                                                    t_ns > self._last_clock):
                     self._publish_clock(t_ns)
-                self.pubs[topic].publish(msg)
+                self.pubs[topic].publish(bytes(raw))
                 self.published += 1
             self._pending = None
 

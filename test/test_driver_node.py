@@ -140,16 +140,19 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
         assert wait_for(lambda: all(listener.imu[s] for s in SEGMENTS), 15), \
             'not all segments arrive: ' + (tmp_path / 'driver.log').read_text()
 
-        # ---- 3 s of data: every segment, every frame, correct values and fields
+        # ---- 3 s of data (300 frames): every segment, every frame, correct values and
+        # fields. Counted in frames, not wall time: this listener (19 Python callbacks at
+        # 100 Hz) may lag on a loaded machine, and what it has not taken yet is not lost.
         start = {s: len(listener.imu[s]) for s in SEGMENTS}
-        time.sleep(3.0)
-        window = {s: listener.imu[s][start[s]:] for s in SEGMENTS}
+        assert wait_for(lambda: all(len(listener.imu[s]) - start[s] >= 300
+                                    for s in SEGMENTS), 20), \
+            {s: len(listener.imu[s]) - start[s] for s in SEGMENTS}
+        window = {s: listener.imu[s][start[s]:start[s] + 300] for s in SEGMENTS}
         tol = {k: 0.5 * fs.lsb(k) * np.abs(cal._m[k]).sum(axis=2).max() * 1.01
                for k in ('gyr', 'acc', 'mag')}
         stamp_row = {}
         for s in SEGMENTS:
             msgs = window[s]
-            assert len(msgs) >= 270, f'{s}: {len(msgs)} messages in 3 s'
             rows = np.array([match.row(s, m) for m in msgs])
             assert np.all(np.diff(rows) == 1), f'{s}: frames lost or reordered'
             assert rows[-1] < 1100, 'collection ran into the unplug window'

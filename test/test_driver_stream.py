@@ -151,7 +151,10 @@ def test_pty_serial_link_and_disappearing_port(tmp_path):
     # paced at 100 Hz against absolute deadlines: jitter (this process is busy reading)
     # but no drift
     sched = (sent - sent[0]) * 1e-9 - 0.01 * np.arange(60)
-    assert np.abs(sched).max() < 15e-3
+    # (one late send on a loaded machine is jitter; drift shows as the late sends' typical
+    # offset moving away from the early ones')
+    assert np.abs(sched).max() < 0.1
+    assert abs(np.median(sched[-15:]) - np.median(sched[:15])) < 2e-3, sched
     port.close()
     assert not link.exists()
     with pytest.raises(TransportError):

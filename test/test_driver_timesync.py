@@ -100,3 +100,55 @@ def test_fixed_delay_and_arguments():
     assert np.abs((st - true)[200:] * 1e-9).max() < 0.2e-3
     with pytest.raises(ValueError):
         TimeSync(bin_s=0)
+
+
+def _held_up_reader(stalls, n=1200, seed=0):
+    """Stamps of a 100 Hz stream read every ~10 ms (jitter 1 ms), the reader held up in
+    each ``(start_s, duration_s)`` of ``stalls`` and then reading the backlog at once."""
+    rng = np.random.default_rng(seed)
+    ts = TimeSync()
+    stamps, pending, i, t = [], [], 0, 0.0105
+    while i < n:
+        while i < n and i * 0.01 <= t - 0.0003:
+            pending.append((i * 10_000, i & 0xFFFF))
+            i += 1
+        if pending:
+            stamps += ts.update_many(pending, H0 + int(t * 1e9))
+            pending = []
+        t += 0.010 + abs(rng.normal(0, 0.001))
+        for a, dur in stalls:
+            if a <= t < a + dur:
+                t = a + dur
+    return np.array(stamps), ts
+
+
+@pytest.mark.parametrize('stalls', [[], [(1.0, 0.6)], [(0.6, 0.5), (1.2, 0.5)],
+                                    [(4.5, 0.7), (5.3, 0.6)]])
+def test_a_reader_held_up_for_whole_bins_never_steps_the_stamps(stalls):
+    """A reader held up for a whole bin early on (the first fits rest on two or three bin
+    minima) neither jumps the stamps ahead nor squeezes them into 1 ns steps: every step
+    stays within 0.5 ms of the 10 ms period, and the skew stays near the true 0."""
+    st, ts = _held_up_reader(stalls)
+    step = np.diff(st) * 1e-9
+    assert np.abs(step - 0.01).max() < 0.5e-3, (step.min(), step.max())
+    assert abs(ts.state.skew_ppm) < 100
+
+
+def test_the_applied_offset_grows_only_by_the_slew():
+    """An offset that must grow (the latency floor rose by 5 ms for good) is followed at
+    no more than slew_ppm, never as a step; a lower floor is taken at once."""
+    n = 4000
+    dev = np.arange(n) * 10_000
+    recv = H0 + np.arange(n) * 10_000_000 + 1_000_000
+    recv[2000:] += 5_000_000                          # +5 ms from frame 2000 on
+    st = run(TimeSync(slew_ppm=500), dev, recv)
+    step = np.diff(st) * 1e-9
+    # the slew plus the fit's own skew (pulled up by the rise meanwhile): 0.1 % at most
+    assert step.max() < 0.01 * (1 + 1e-3), step.max()
+    late = (st[-1] - (recv[-1] - 5_000_000)) * 1e-9       # caught up by the end
+    assert 4.5e-3 < late < 5.1e-3, late
+    recv2 = recv.copy()
+    recv2[3000:] -= 8_000_000                         # 3 ms below the start's floor
+    st2 = run(TimeSync(), dev, recv2)
+    assert (recv2[3500] - st2[3500]) * 1e-9 == pytest.approx(0.0, abs=1e-3)   # not 8 ms
+    assert np.all(np.diff(st2) > 0)

@@ -159,7 +159,8 @@ def browser(chromium):
 
 
 def _body(page) -> str:
-    """The page's text ('' while its main thread is busy, e.g. rendering in software)."""
+    """The page's text ('' while its main thread is busy, e.g. rendering in software: a
+    check of what the page says is therefore always a wait_for, never one read)."""
     try:
         return page.inner_text('body', timeout=5000)
     except playwright_api.TimeoutError:
@@ -289,20 +290,20 @@ def test_bag_replay_in_chromium(tmp_path, browser):
         page.goto(url + '/?fixedDpr=1')
         assert wait_for(lambda: 'Reference (green): truth' in _body(page), 30.0), \
             _body(page)
-        assert 'paused' in _body(page)
+        assert wait_for(lambda: 'paused' in _body(page), 30.0), _body(page)
         _close_notice(page)
         panel_x = int(page.get_by_text('Reference (green)').first.bounding_box()['x']) - 16
         crop = (700, panel_x)
         still = stable_shot(page, tmp_path / 'replay_start.png', crop)
         # the start is the neutral rest before the initial pose: not aligned, grey
-        assert 'not aligned yet' in _body(page)
+        assert wait_for(lambda: 'not aligned yet' in _body(page), 30.0), _body(page)
         assert green(still).sum() > 100, 'no reference fingertips drawn'
         page.get_by_role('button', name='Play').click()
         assert wait_for(lambda: 'playing at 1x' in _body(page), 10.0), _body(page)
         assert wait_for(lambda: 'aligned (initial pose found)' in _body(page), 20.0)
         # --once: the replay stops (paused) at the last sample
         assert wait_for(lambda: 'paused' in _body(page), 20.0), _body(page)
-        assert 'aligned (initial pose found)' in _body(page)
+        assert wait_for(lambda: 'aligned (initial pose found)' in _body(page), 30.0), _body(page)
         moved = stable_shot(page, tmp_path / 'replay.png', crop)
         assert blue(moved).sum() > 1500, 'the aligned hand is not drawn in colour'
         assert changed(still, moved).sum() > 1000

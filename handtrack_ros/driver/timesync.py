@@ -10,6 +10,16 @@ minima (bins lying more than ``outlier_s`` above it are dropped and the line ref
 gives offset and skew. Latency jitter therefore does not enter the stamps; what remains is
 the minimal transport latency, which ``fixed_delay_s`` can subtract if it is known.
 
+Two guards keep a short or disturbed history from reaching the stamps as a step. The skew
+has a prior (``skew_prior_ppm``, the sd of a device clock's rate error): the fit is a ridge
+regression that keeps the skew near 0 until the bins span enough time to show it (through
+two or three bins of minima a few milliseconds apart, a plain line gives thousands of ppm).
+And the offset applied to the stamps may grow by at most ``slew_ppm`` (plus the skew) of the
+device time elapsed: a fit pulled up by a reader held up for a whole bin, or the switch from
+the running minimum to the first fit, is taken up as a slew of the stamps' rate (0.05 % at
+the default), never as a jump. A lower offset (a lower latency seen) is taken at once, as
+before; the stamps stay strictly increasing.
+
 Stamps are strictly increasing (each at least 1 ns after the previous one). The uint32
 wrap (every 71.6 min) is unwrapped. If the *host* clock jumps backwards by more than
 ``reset_threshold_s`` (e.g. a simulated clock restarting), the monotonic guard is released,
@@ -97,13 +107,17 @@ class TimeSync:
     def __init__(self, bin_s: float = 0.5, window_s: float = 20.0,
                  reset_threshold_s: float = 0.5, fixed_delay_s: float = 0.0,
                  outlier_s: float = 1e-3, nominal_period_s: float = 0.01,
-                 restart_window_s: float = 60.0) -> None:
+                 restart_window_s: float = 60.0, skew_prior_ppm: float = 200.0,
+                 slew_ppm: float = 500.0) -> None:
         if not (bin_s > 0 and window_s >= 2 * bin_s and reset_threshold_s > 0 and
                 _MIN_PERIOD_US * 1e-6 <= nominal_period_s <= _MAX_PERIOD_US * 1e-6 and
-                restart_window_s >= 0):
+                restart_window_s >= 0 and skew_prior_ppm > 0 and slew_ppm > 0):
             raise ValueError('TimeSync: need bin_s > 0, window_s >= 2 bin_s, '
                              'reset_threshold_s > 0, nominal_period_s in [20 us, 1 s], '
-                             'restart_window_s >= 0')
+                             'restart_window_s >= 0, skew_prior_ppm > 0, slew_ppm > 0')
+        # ridge term of the skew: (sd of a bin minimum ~ outlier_s / sd of the skew)^2
+        self._ridge = (float(outlier_s) / (float(skew_prior_ppm) * 1e-6)) ** 2
+        self.slew = float(slew_ppm) * 1e-6
         self.bin_s = float(bin_s)
         self.window_s = float(window_s)
         self.reset_threshold_s = float(reset_threshold_s)
@@ -144,6 +158,7 @@ class TimeSync:
         self._bin_min: tuple[float, float] | None = None
         self._min_o = np.inf                     # running minimum before the fit exists
         self._fit: tuple[float, float] | None = None   # (a, b): o = a + b d
+        self._applied: tuple[float, float] | None = None   # (d, offset) of the last stamp
 
     # ---------------------------------------------------------------- estimate
     def _refit(self) -> None:
@@ -156,8 +171,8 @@ class TimeSync:
         for _ in range(2):
             dm = d[keep].mean()
             dd = d[keep] - dm
-            den = float(np.dot(dd, dd))
-            b = float(np.dot(dd, o[keep] - o[keep].mean()) / den) if den > 0 else 0.0
+            den = float(np.dot(dd, dd)) + self._ridge       # the skew prior (ridge)
+            b = float(np.dot(dd, o[keep] - o[keep].mean()) / den)
             a = float(o[keep].mean() - b * dm)
             new = (o - (a + b * d)) <= self.outlier_s
             if new.sum() < 2 or np.array_equal(new, keep):
@@ -228,7 +243,13 @@ class TimeSync:
             self._pending.clear()
 
     def _stamp(self, d: float) -> int:
-        stamp = self._ref_host + int(round((d + self._offset(d)) * 1e9)) - self.fixed_delay_ns
+        off = self._offset(d)
+        if self._applied is not None:          # grows at most by the slew (module doc)
+            d0, off0 = self._applied
+            b = abs(self._fit[1]) if self._fit is not None else 0.0
+            off = min(off, off0 + (b + self.slew) * max(d - d0, 0.0))
+        self._applied = (d, off)
+        stamp = self._ref_host + int(round((d + off) * 1e9)) - self.fixed_delay_ns
         if self._last_stamp is not None and stamp <= self._last_stamp:
             stamp = self._last_stamp + 1
         self._last_stamp = stamp

@@ -236,7 +236,10 @@ class ChainRecorder:
         from ..nodes.runtime import latched_qos, output_qos, sensor_qos
         n = self.node
         d = self.data
-        q = output_qos(100)
+        # deep reader queues: this recorder shares the CPU with the chain it records and
+        # may stall for a second on a loaded machine; what it has not taken yet must not
+        # be dropped by its own keep-last history (the tests judge the chain's losses)
+        q = output_qos(1000)
 
         def on_tips(m):
             st = m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec
@@ -265,7 +268,7 @@ class ChainRecorder:
                      n.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 50)]
         if not (raw or raw_stamps):
             return
-        sq = sensor_qos('reliable', 100)
+        sq = sensor_qos('reliable', 1000)
         for i, seg in enumerate(SEGMENTS):
             if not raw and i > 0:
                 break

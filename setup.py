@@ -1,7 +1,7 @@
 """ament_python package setup for handtrack_ros (also pip-installable without ROS)."""
 from glob import glob
 
-from setuptools import find_packages, setup
+from setuptools import Extension, find_packages, setup
 
 package_name = 'handtrack_ros'
 
@@ -43,7 +43,11 @@ setup(
         'test': ['pytest>=8', 'matplotlib>=3.7', 'colcon-common-extensions==0.3.0', 'mcap>=1.1',
                  'pillow>=9', 'playwright>=1.49'] + VIEW,
     },
-    zip_safe=True,
+    # compiled per-frame kernels (C, Python headers only); optional: without a compiler the
+    # package installs and runs its pure-Python path (handtrack_ros.core.compiled)
+    ext_modules=[Extension('handtrack_ros.core._fastframe', ['handtrack_ros/core/_fastframe.c'],
+                           extra_compile_args=['-O2', '-ffp-contract=off'], optional=True)],
+    zip_safe=False,
     maintainer='handtrack_ros developers',
     maintainer_email='handtrack@example.org',
     description='IMU-based real-time hand motion tracking for closed-loop FES (ROS 2 Jazzy)',

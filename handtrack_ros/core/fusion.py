@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from vqf import VQF
 
+from . import compiled
 from .gates import GATE_KEYS, GateLimits
 from .model import SEGMENTS
 
@@ -158,6 +159,8 @@ class SegmentFusion:
         self.params = dict(params or {})
         self.limits = limits if limits is not None else GateLimits()
         self.hold = int(round(self.limits.hold_time * self.rate))
+        # the compiled loop over the filters (None: the Python loop; .compiled)
+        self.kernels = compiled.kernels
         self.reset()
 
     def reset(self) -> None:
@@ -237,6 +240,12 @@ class SegmentFusion:
             self._has_last[:] = True
             self._last_all = True
             self._pkey = b''
+        kern = self.kernels
+        if kern is not None:            # the same calls in the same order, from C
+            q6 = np.empty((NSEG, 4))
+            q9 = np.empty((NSEG, 4))
+            kern.feed(self._feeds, self._get6, self._get9, q6, q9)
+            return q6, q9, present.copy()
         for upd, g, a, m in self._feeds:
             upd(g, a, m)
         return (np.array([get() for get in self._get6]),

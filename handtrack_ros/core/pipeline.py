@@ -34,6 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled
 from .alignment import (AlignmentParams, InitialPoseDetector, IpaEvent, apply_heading,
                         detect_batch, heading_offsets)
 from .constraints import JointConstraintTable
@@ -244,6 +245,7 @@ class FusionStage:
         self._m3_form_mount: np.ndarray | None = None  # mount of _m3_form
         self._m3_key = b''                              # corrections of _m3_cs
         self._t_prev: float | None = None             # time of the last sample
+        self.kernels = compiled.kernels                 # None: the numpy forms
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
@@ -358,6 +360,7 @@ class FusionStage:
             r = self._mount_right
             self._m3_form = np.concatenate([r.transpose(0, 2, 1),
                                             (r @ _ZP).transpose(0, 2, 1)], axis=1)
+            self._m3_form_c = np.ascontiguousarray(self._m3_form)      # the kernel's copy
         key = corr.tobytes()            # constant within an M3 window
         if key != self._m3_key:
             self._m3_key = key
@@ -369,8 +372,25 @@ class FusionStage:
             np.cos(half, out=cs[:, 0])
             np.sin(half, out=cs[:, 1])
         cs = self._m3_cs
+        kern = self.kernels
+        if kern is not None:
+            out = np.empty((NSEG, 4))
+            kern.heading_mounted(cs, np.ascontiguousarray(q6, dtype=np.float64),
+                                 self._m3_form_c, out)
+            return out
         return ((cs[:, :, None] * q6[:, None, :]).reshape(NSEG, 1, 8)
                 @ self._m3_form).reshape(NSEG, 4)
+
+    def _aligned(self, al: Alignment, q: np.ndarray) -> np.ndarray:
+        """:func:`rotate_heading` of one frame (17, 4) by the alignment's headings (the
+        compiled kernel does the same operations: the same bits)."""
+        kern = self.kernels
+        if kern is None:
+            return rotate_heading(al.cos_col, al.sin_col, q)
+        out = np.empty((NSEG, 4))
+        kern.rotate_heading(al.cos_col, al.sin_col, np.ascontiguousarray(q, dtype=np.float64),
+                            out, NSEG)
+        return out
 
     def _mounted(self, q: np.ndarray) -> np.ndarray:
         """``q ⊗ c`` for orientations (..., 17, 4) (one matrix product per segment)."""
@@ -429,8 +449,7 @@ class FusionStage:
         if self.m3 is not None:
             if self.m3.active:
                 al = self.alignment
-                corr = self.m3.update(rotate_heading(al.cos_col, al.sin_col, q6), gyr, acc,
-                                      valid)
+                corr = self.m3.update(self._aligned(al, q6), gyr, acc, valid)
                 if self.m3.sample_mount is not self.mount:
                     self.mount = self.m3.sample_mount
                     self._mount_right = _right_matrices(self.mount)
@@ -863,9 +882,13 @@ class _FrameSolver:
     with a constant matrix (bilinear forms), so NaN stays in its own row. Within 1e-12 of
     the batch path (other order of the same sums; ``test/test_batch_stream.py``).
 
-    The steps are methods so that ``handtrack-bench-core`` can time each one."""
+    The steps are methods so that ``handtrack-bench-core`` can time each one. ``kernels``:
+    the compiled module (:mod:`.compiled`) whose ``FrameKernel`` runs :meth:`solve` with the
+    same tables in one call (None: the numpy steps, the reference)."""
 
-    def __init__(self, kin: Kinematics, tab: _SlotTable) -> None:
+    def __init__(self, kin: Kinematics, tab: _SlotTable, kernels=...) -> None:
+        if kernels is ...:
+            kernels = compiled.kernels
         self.kin = kin
         self._idx = np.concatenate([_SLOT_PARENT, _SLOT_CHILD])       # (32,) segments
         self._length = kin.length[:, None]
@@ -890,6 +913,16 @@ class _FrameSolver:
         self._al: Alignment | None = None
         self._t = self._plain
         self._tensors: dict[int, tuple[Alignment, np.ndarray]] = {}    # per alignment
+        self.kernel = None if kernels is None else self._kernel(kernels)
+
+    def _kernel(self, kernels):
+        """The compiled solver with this solver's tables (float64, C order)."""
+        def f(a) -> np.ndarray:
+            return np.ascontiguousarray(a, dtype=np.float64)
+        return kernels.FrameKernel(
+            f(_SLOT_PARENT), f(_SLOT_CHILD), f(self._lo), f(self._hi), f(self._length),
+            f(self._base), f(self._dof), f(self._pose_rows), f(_FOREARM_POSE),
+            f(_EULER_COLS), f(_ZXY), f(_TQ), f(_POS_FORMS), f(_TD))
 
     def _relative_tensor(self, al: Alignment | None) -> np.ndarray:
         """T (16, 16, 4): ``rel_j = (q_parent q_child^T).ravel() @ T_j`` (Eq. (19) with the
@@ -909,20 +942,24 @@ class _FrameSolver:
             t[j] = np.einsum('au,bv,abi->uvi', a, b, tq).reshape(16, 4)
         return t
 
+    def _select(self, al: Alignment | None) -> None:
+        """The tensor of a new alignment (or another method's), cached per alignment."""
+        self._al = al
+        if al is None:
+            self._t = self._plain
+        else:
+            hit = self._tensors.get(id(al))
+            if hit is None or hit[0] is not al:
+                if len(self._tensors) >= 8:
+                    self._tensors.clear()
+                hit = self._tensors[id(al)] = (al, self._relative_tensor(al))
+            self._t = hit[1]
+
     def relative(self, q: np.ndarray, al: Alignment | None) -> tuple[np.ndarray, bool]:
         """Relative orientations (16, 4) of Eq. (19) from the sensor orientations (17, 4),
         and whether the wrist's was not finite (replaced by the identity)."""
-        if al is not self._al:          # a new alignment, or another method's
-            self._al = al
-            if al is None:
-                self._t = self._plain
-            else:
-                hit = self._tensors.get(id(al))
-                if hit is None or hit[0] is not al:
-                    if len(self._tensors) >= 8:
-                        self._tensors.clear()
-                    hit = self._tensors[id(al)] = (al, self._relative_tensor(al))
-                self._t = hit[1]
+        if al is not self._al:
+            self._select(al)
         g = q.take(self._idx, axis=0)
         outer = (g[:16, :, None] * g[16:, None, :]).reshape(16, 1, 16)
         rel = (outer @ self._t).reshape(16, 4)
@@ -983,6 +1020,21 @@ class _FrameSolver:
         return tips, valid, angles, poses
 
     def solve(self, q: np.ndarray, al: Alignment | None, spec: MethodSpec):
+        kern = self.kernel
+        if kern is not None:
+            if al is not self._al:
+                self._select(al)
+            tips = np.empty((5, 3))
+            valid = np.empty(5, dtype=bool)
+            angles = np.empty(23)
+            poses = np.empty((NSEG, 8))
+            kern.solve(np.ascontiguousarray(q, dtype=np.float64), self._t, spec.constrain,
+                       tips, valid, angles, poses)
+            return tips, valid, angles, poses
+        return self.solve_numpy(q, al, spec)
+
+    def solve_numpy(self, q: np.ndarray, al: Alignment | None, spec: MethodSpec):
+        """:meth:`solve` in numpy steps (the reference of the compiled kernel)."""
         rel, no_forearm = self.relative(q, al)
         eul = self.euler(rel)
         if spec.constrain:

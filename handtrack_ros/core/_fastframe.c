@@ -1,0 +1,485 @@
+/*
+ * Compiled per-frame kernels of the streaming pipeline (optional: the pure-Python code in
+ * pipeline.py and fusion.py is the reference and the fallback; handtrack_ros.core.compiled
+ * selects which one runs).
+ *
+ * FrameKernel.solve: pipeline._FrameSolver.solve for one frame, the same bilinear forms
+ * with the same constant matrices (given once, at construction), written as loops:
+ *   Eq. (19) relative orientations (alignment folded into the tensor T), Eqs. (20)-(22)
+ *   Euler angles, Section 2.4.3 clamping and the qz * qx * qy rebuild, Eqs. (23)-(26) the
+ *   chain, Eq. (27) poses, fingertips and angles.
+ * feed: SegmentFusion's per-frame loop over the filters (update, then both getters),
+ *   copying the getters' quaternions into two (17, 4) outputs.
+ * rotate_heading: pipeline.rotate_heading, qz(h) * q from cos, sin of h / 2 (the same
+ *   operations, so the same bits as numpy's; built without FP contraction).
+ * heading_mounted: FusionStage._heading_mounted's per-segment bilinear form of
+ *   (cos, sin)(h / 2) and q6 (M3's qz(h) * q6 * c).
+ *
+ * Only the C compiler and the Python headers are needed: arrays come through the buffer
+ * protocol (C-contiguous, float64 'd', bool '?'), their sizes are checked.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define NSEG 17
+#define NJ 16
+
+typedef struct {
+    PyObject_HEAD
+    int parent[NJ];         /* segment of each slot's parent / child */
+    int child[NJ];
+    double lo[NJ * 3];      /* clamping bounds, columns (z, y, x) */
+    double hi[NJ * 3];
+    double length[NJ];
+    double base[5 * 3];
+    int dof[23];            /* flat index into eul (16, 3) per DoF */
+    int pose_rows[NSEG];    /* segment <- row of (forearm pose, 16 slot poses) */
+    double forearm_pose[8];
+    double euler_cols[16 * 5];
+    double zxy[8 * 4];
+    double tq[16 * 4];
+    double pos_forms[16 * 12];
+    double td[12 * 4];
+} FrameKernel;
+
+/* ---------------------------------------------------------------- buffers */
+
+static int
+get_buf(PyObject *obj, Py_buffer *view, Py_ssize_t n, char fmt, int writable,
+        const char *name)
+{
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, view, flags) < 0) {
+        PyErr_Format(PyExc_TypeError, "%s: a C-contiguous%s buffer is needed", name,
+                     writable ? " writable" : "");
+        return -1;
+    }
+    const char *f = view->format ? view->format : "B";
+    if (f[0] == '<' || f[0] == '=' || f[0] == '@')
+        f++;
+    Py_ssize_t isz = fmt == 'd' ? (Py_ssize_t)sizeof(double) : 1;
+    if (f[0] != fmt || f[1] != '\0' || view->itemsize != isz || view->len != n * isz) {
+        PyErr_Format(PyExc_ValueError, "%s: %zd items of format '%c' expected", name, n, fmt);
+        PyBuffer_Release(view);
+        return -1;
+    }
+    return 0;
+}
+
+/* a constant table given as bytes-like float64 (n values) */
+static int
+copy_doubles(PyObject *obj, double *dst, Py_ssize_t n, const char *name)
+{
+    Py_buffer v;
+    if (get_buf(obj, &v, n, 'd', 0, name) < 0)
+        return -1;
+    memcpy(dst, v.buf, (size_t)n * sizeof(double));
+    PyBuffer_Release(&v);
+    return 0;
+}
+
+static int
+copy_index(PyObject *obj, int *dst, Py_ssize_t n, long bound, const char *name)
+{
+    double tmp[64];
+    if (n > 64 || copy_doubles(obj, tmp, n, name) < 0)
+        return -1;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        if (!(tmp[i] >= 0 && tmp[i] < bound) || tmp[i] != floor(tmp[i])) {
+            PyErr_Format(PyExc_ValueError, "%s: index out of range", name);
+            return -1;
+        }
+        dst[i] = (int)tmp[i];
+    }
+    return 0;
+}
+
+/* ---------------------------------------------------------------- FrameKernel */
+
+static int
+FrameKernel_init(FrameKernel *self, PyObject *args, PyObject *kwds)
+{
+    static char *kw[] = {"parent", "child", "lo", "hi", "length", "base", "dof",
+                         "pose_rows", "forearm_pose", "euler_cols", "zxy", "tq",
+                         "pos_forms", "td", NULL};
+    PyObject *o[14];
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOOOOOOOOO", kw, &o[0], &o[1], &o[2],
+                                     &o[3], &o[4], &o[5], &o[6], &o[7], &o[8], &o[9],
+                                     &o[10], &o[11], &o[12], &o[13]))
+        return -1;
+    if (copy_index(o[0], self->parent, NJ, NSEG, "parent") < 0
+            || copy_index(o[1], self->child, NJ, NSEG, "child") < 0
+            || copy_doubles(o[2], self->lo, NJ * 3, "lo") < 0
+            || copy_doubles(o[3], self->hi, NJ * 3, "hi") < 0
+            || copy_doubles(o[4], self->length, NJ, "length") < 0
+            || copy_doubles(o[5], self->base, 15, "base") < 0
+            || copy_index(o[6], self->dof, 23, NJ * 3, "dof") < 0
+            || copy_index(o[7], self->pose_rows, NSEG, NSEG, "pose_rows") < 0
+            || copy_doubles(o[8], self->forearm_pose, 8, "forearm_pose") < 0
+            || copy_doubles(o[9], self->euler_cols, 16 * 5, "euler_cols") < 0
+            || copy_doubles(o[10], self->zxy, 8 * 4, "zxy") < 0
+            || copy_doubles(o[11], self->tq, 16 * 4, "tq") < 0
+            || copy_doubles(o[12], self->pos_forms, 16 * 12, "pos_forms") < 0
+            || copy_doubles(o[13], self->td, 12 * 4, "td") < 0)
+        return -1;
+    return 0;
+}
+
+/* out (m) = outer(a (na), b (nb)).ravel() @ form (na nb, m) */
+static inline void
+bilinear(const double *a, int na, const double *b, int nb, const double *form, int m,
+         double *out)
+{
+    for (int k = 0; k < m; k++)
+        out[k] = 0.0;
+    for (int i = 0; i < na; i++) {
+        for (int j = 0; j < nb; j++) {
+            const double ab = a[i] * b[j];
+            const double *row = form + (i * nb + j) * m;
+            for (int k = 0; k < m; k++)
+                out[k] += ab * row[k];
+        }
+    }
+}
+
+/* np.minimum(np.maximum(x, lo), hi): NaN stays NaN */
+static inline double
+clip(double x, double lo, double hi)
+{
+    if (x < lo)
+        x = lo;
+    if (x > hi)
+        x = hi;
+    return x;
+}
+
+static void
+solve_frame(const FrameKernel *k, const double *q, const double *t, int constrain,
+            double *tips, char *valid, double *angles, double *poses, int *no_forearm)
+{
+    double rel[NJ][4], eul[NJ][3], o[NJ][4], p[NJ][3], f[12];
+    /* Eq. (19): rel_j = outer(q_parent, q_child).ravel() @ T_j */
+    for (int j = 0; j < NJ; j++)
+        bilinear(q + 4 * k->parent[j], 4, q + 4 * k->child[j], 4, t + j * 64, 4, rel[j]);
+    *no_forearm = rel[0][0] != rel[0][0];
+    if (*no_forearm) {          /* no forearm (or no hand) frame: the wrist is the identity */
+        rel[0][0] = 1.0;
+        rel[0][1] = rel[0][2] = rel[0][3] = 0.0;
+    }
+    /* Eqs. (20)-(22): columns num_z, num_y, den_z, den_y, sin_x of the quadratic forms */
+    for (int j = 0; j < NJ; j++) {
+        bilinear(rel[j], 4, rel[j], 4, k->euler_cols, 5, f);
+        eul[j][0] = atan2(f[0], f[2]);
+        eul[j][1] = atan2(f[1], f[3]);
+        eul[j][2] = asin(clip(f[4], -1.0, 1.0));
+    }
+    if (constrain) {            /* Section 2.4.3: clamp, rebuild qz * qx * qy */
+        for (int j = 0; j < NJ; j++) {
+            double cs[3][2], zx[4], zxy[8];
+            for (int a = 0; a < 3; a++) {
+                eul[j][a] = clip(eul[j][a], k->lo[3 * j + a], k->hi[3 * j + a]);
+                const double h = eul[j][a] * 0.5;
+                cs[a][0] = cos(h);
+                cs[a][1] = sin(h);
+            }
+            /* index 4 iz + 2 ix + iy; columns of eul: (z, y, x) */
+            for (int iz = 0; iz < 2; iz++)
+                for (int ix = 0; ix < 2; ix++)
+                    zx[2 * iz + ix] = cs[0][iz] * cs[2][ix];
+            for (int i = 0; i < 4; i++)
+                for (int iy = 0; iy < 2; iy++)
+                    zxy[2 * i + iy] = zx[i] * cs[1][iy];
+            for (int c = 0; c < 4; c++) {
+                double s = 0.0;
+                for (int i = 0; i < 8; i++)
+                    s += zxy[i] * k->zxy[4 * i + c];
+                rel[j][c] = s;
+            }
+        }
+    }
+    /* Eqs. (23)-(26): O_child = O_parent * rel, level by level (wrist, 3 levels of 5) */
+    memcpy(o[0], rel[0], sizeof o[0]);
+    for (int j = 1; j < 6; j++)
+        bilinear(rel[0], 4, rel[j], 4, k->tq, 4, o[j]);
+    for (int j = 6; j < NJ; j++)
+        bilinear(o[j - 5], 4, rel[j], 4, k->tq, 4, o[j]);
+    double r0[9] = {0};
+    for (int j = 0; j < NJ; j++) {
+        bilinear(o[j], 4, o[j], 4, k->pos_forms, 12, f);
+        for (int a = 0; a < 3; a++)
+            p[j][a] = f[a] * k->length[j];
+        if (j == 0)
+            memcpy(r0, f + 3, sizeof r0);
+    }
+    /* p[1:6] += base @ R(o_wrist)^T, then each level adds its parent's origin */
+    for (int i = 0; i < 5; i++) {
+        for (int a = 0; a < 3; a++) {
+            double s = 0.0;
+            for (int c = 0; c < 3; c++)
+                s += k->base[3 * i + c] * r0[3 * a + c];
+            p[1 + i][a] += s;
+        }
+    }
+    for (int i = 1; i < 6; i++)
+        for (int a = 0; a < 3; a++)
+            p[i][a] += p[0][a];
+    for (int i = 6; i < NJ; i++)
+        for (int a = 0; a < 3; a++)
+            p[i][a] += p[i - 5][a];
+    /* Eq. (27): poses (o, 0.5 (0, p) * o), fingertips, angles */
+    double ps[NSEG][8];
+    memcpy(ps[0], k->forearm_pose, sizeof ps[0]);
+    for (int j = 0; j < NJ; j++) {
+        memcpy(ps[1 + j], o[j], 4 * sizeof(double));
+        bilinear(p[j], 3, o[j], 4, k->td, 4, ps[1 + j] + 4);
+    }
+    for (int s = 0; s < NSEG; s++)
+        memcpy(poses + 8 * s, ps[k->pose_rows[s]], sizeof ps[0]);
+    for (int i = 0; i < 5; i++) {
+        int ok = 1;
+        for (int a = 0; a < 3; a++) {
+            const double v = p[11 + i][a];
+            tips[3 * i + a] = v;
+            ok &= isfinite(v) ? 1 : 0;
+        }
+        valid[i] = (char)ok;
+    }
+    const double *e = &eul[0][0];
+    for (int d = 0; d < 23; d++)
+        angles[d] = e[k->dof[d]];
+    if (*no_forearm)
+        angles[0] = angles[1] = NAN;
+}
+
+static PyObject *
+FrameKernel_solve(FrameKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError,
+                        "solve(q, t, constrain, tips, valid, angles, poses)");
+        return NULL;
+    }
+    int constrain = PyObject_IsTrue(args[2]);
+    if (constrain < 0)
+        return NULL;
+    Py_buffer b[6];
+    int got = 0;
+    static const Py_ssize_t size[6] = {NSEG * 4, NJ * 16 * 4, 15, 5, 23, NSEG * 8};
+    static const char fmt[6] = {'d', 'd', 'd', '?', 'd', 'd'};
+    static const char *name[6] = {"q", "t", "tips", "valid", "angles", "poses"};
+    for (; got < 6; got++) {
+        PyObject *obj = args[got < 2 ? got : got + 1];
+        if (get_buf(obj, &b[got], size[got], fmt[got], got >= 2, name[got]) < 0)
+            break;
+    }
+    if (got < 6) {
+        for (int i = 0; i < got; i++)
+            PyBuffer_Release(&b[i]);
+        return NULL;
+    }
+    int nf;
+    solve_frame(self, b[0].buf, b[1].buf, constrain, b[2].buf, b[3].buf, b[4].buf,
+                b[5].buf, &nf);
+    for (int i = 0; i < 6; i++)
+        PyBuffer_Release(&b[i]);
+    return PyBool_FromLong(nf);
+}
+
+static PyMethodDef FrameKernel_methods[] = {
+    {"solve", (PyCFunction)(void (*)(void))FrameKernel_solve, METH_FASTCALL,
+     "solve(q (17, 4), t (16, 16, 4), constrain, tips (5, 3), valid (5,) bool, "
+     "angles (23,), poses (17, 8)) -> no_forearm: one frame of _FrameSolver.solve into "
+     "the given outputs."},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject FrameKernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "handtrack_ros.core._fastframe.FrameKernel",
+    .tp_basicsize = sizeof(FrameKernel),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The frame solver's constant tables; solve() runs one frame.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)FrameKernel_init,
+    .tp_methods = FrameKernel_methods,
+};
+
+/* ---------------------------------------------------------------- feed */
+
+/* copy a getter's result (4 float64) into dst */
+static int
+take_quat(PyObject *r, double *dst)
+{
+    Py_buffer v;
+    if (get_buf(r, &v, 4, 'd', 0, "filter output") < 0)
+        return -1;
+    memcpy(dst, v.buf, 4 * sizeof(double));
+    PyBuffer_Release(&v);
+    return 0;
+}
+
+static PyObject *
+fast_feed(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "feed(feeds, get6, get9, q6, q9)");
+        return NULL;
+    }
+    PyObject *feeds = args[0], *get6 = args[1], *get9 = args[2];
+    if (!PyList_Check(feeds) || !PyList_Check(get6) || !PyList_Check(get9)) {
+        PyErr_SetString(PyExc_TypeError, "feed: feeds, get6 and get9 must be lists");
+        return NULL;
+    }
+    Py_ssize_t n = PyList_GET_SIZE(feeds);
+    if (PyList_GET_SIZE(get6) != n || PyList_GET_SIZE(get9) != n) {
+        PyErr_SetString(PyExc_ValueError, "feed: lists of different lengths");
+        return NULL;
+    }
+    Py_buffer o6, o9;
+    if (get_buf(args[3], &o6, n * 4, 'd', 1, "q6") < 0)
+        return NULL;
+    if (get_buf(args[4], &o9, n * 4, 'd', 1, "q9") < 0) {
+        PyBuffer_Release(&o6);
+        return NULL;
+    }
+    PyObject *ret = NULL;
+    for (Py_ssize_t s = 0; s < n; s++) {       /* (update, gyr, acc, mag) per filter */
+        PyObject *item = PyList_GET_ITEM(feeds, s);
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 4) {
+            PyErr_SetString(PyExc_TypeError, "feed: items (update, gyr, acc, mag)");
+            goto done;
+        }
+        PyObject *r = PyObject_Vectorcall(PyTuple_GET_ITEM(item, 0),
+                                          &PyTuple_GET_ITEM(item, 1), 3, NULL);
+        if (r == NULL)
+            goto done;
+        Py_DECREF(r);
+    }
+    for (int which = 0; which < 2; which++) {  /* all 6D getters, then all 9D ones */
+        PyObject *lst = which ? get9 : get6;
+        double *dst = which ? o9.buf : o6.buf;
+        for (Py_ssize_t s = 0; s < n; s++) {
+            PyObject *r = PyObject_CallNoArgs(PyList_GET_ITEM(lst, s));
+            if (r == NULL)
+                goto done;
+            int bad = take_quat(r, dst + 4 * s);
+            Py_DECREF(r);
+            if (bad)
+                goto done;
+        }
+    }
+    ret = Py_NewRef(Py_None);
+done:
+    PyBuffer_Release(&o6);
+    PyBuffer_Release(&o9);
+    return ret;
+}
+
+/* ---------------------------------------------------------------- M3 rotations */
+
+static PyObject *
+fast_rotate_heading(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != 5) {
+        PyErr_SetString(PyExc_TypeError, "rotate_heading(c, s, q, out, n)");
+        return NULL;
+    }
+    Py_ssize_t n = PyLong_AsSsize_t(args[4]);
+    if (n < 0) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "rotate_heading: n < 0");
+        return NULL;
+    }
+    Py_buffer b[4];
+    static const char *name[4] = {"c", "s", "q", "out"};
+    const Py_ssize_t size[4] = {n, n, 4 * n, 4 * n};
+    int got = 0;
+    for (; got < 4; got++)
+        if (get_buf(args[got], &b[got], size[got], 'd', got == 3, name[got]) < 0)
+            break;
+    if (got == 4) {
+        const double *c = b[0].buf, *sn = b[1].buf, *q = b[2].buf;
+        double *out = b[3].buf;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            const double w = q[4 * i], x = q[4 * i + 1], y = q[4 * i + 2], z = q[4 * i + 3];
+            /* c q + s (q[[3, 2, 1, 0]] * (-1, -1, 1, 1)), term by term */
+            out[4 * i] = c[i] * w + sn[i] * (z * -1.0);
+            out[4 * i + 1] = c[i] * x + sn[i] * (y * -1.0);
+            out[4 * i + 2] = c[i] * y + sn[i] * (x * 1.0);
+            out[4 * i + 3] = c[i] * z + sn[i] * (w * 1.0);
+        }
+    }
+    for (int i = 0; i < got; i++)
+        PyBuffer_Release(&b[i]);
+    if (got < 4)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyObject *
+fast_heading_mounted(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != 4) {
+        PyErr_SetString(PyExc_TypeError, "heading_mounted(cs, q, form, out)");
+        return NULL;
+    }
+    Py_buffer b[4];
+    static const char *name[4] = {"cs", "q", "form", "out"};
+    static const Py_ssize_t size[4] = {NSEG * 2, NSEG * 4, NSEG * 8 * 4, NSEG * 4};
+    int got = 0;
+    for (; got < 4; got++)
+        if (get_buf(args[got], &b[got], size[got], 'd', got == 3, name[got]) < 0)
+            break;
+    if (got == 4) {
+        const double *cs = b[0].buf, *q = b[1].buf, *form = b[2].buf;
+        double *out = b[3].buf;
+        for (int s = 0; s < NSEG; s++)
+            bilinear(cs + 2 * s, 2, q + 4 * s, 4, form + 32 * s, 4, out + 4 * s);
+    }
+    for (int i = 0; i < got; i++)
+        PyBuffer_Release(&b[i]);
+    if (got < 4)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
+static PyMethodDef module_methods[] = {
+    {"rotate_heading", (PyCFunction)(void (*)(void))fast_rotate_heading, METH_FASTCALL,
+     "rotate_heading(c (n,), s (n,), q (n, 4), out (n, 4), n): qz(h) * q into out."},
+    {"heading_mounted", (PyCFunction)(void (*)(void))fast_heading_mounted, METH_FASTCALL,
+     "heading_mounted(cs (17, 2), q (17, 4), form (17, 8, 4), out (17, 4)): per segment "
+     "outer(cs, q).ravel() @ form into out."},
+    {"feed", (PyCFunction)(void (*)(void))fast_feed, METH_FASTCALL,
+     "feed(feeds, get6, get9, q6 (n, 4), q9 (n, 4)): calls update(gyr, acc, mag) of every "
+     "(update, gyr, acc, mag) in feeds, then every 6D and every 9D getter, and copies "
+     "their quaternions into q6 and q9."},
+    {NULL, NULL, 0, NULL}
+};
+
+static struct PyModuleDef fastframe_module = {
+    PyModuleDef_HEAD_INIT, "_fastframe",
+    "Compiled per-frame kernels of handtrack_ros (optional; see handtrack_ros.core.compiled).",
+    -1, module_methods, NULL, NULL, NULL, NULL
+};
+
+PyMODINIT_FUNC
+PyInit__fastframe(void)
+{
+    if (PyType_Ready(&FrameKernelType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&fastframe_module);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&FrameKernelType);
+    if (PyModule_AddObject(m, "FrameKernel", (PyObject *)&FrameKernelType) < 0) {
+        Py_DECREF(&FrameKernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

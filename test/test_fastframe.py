@@ -1,0 +1,262 @@
+"""The compiled per-frame kernels (handtrack_ros/core/_fastframe.c) give the numbers of the
+pure-Python code they replace, which stays the reference: the frame solver within 1e-12
+(same NaN pattern and flags), the fusion loop and M3's heading rotation bit for bit.
+
+The extension is imported directly: where it was not built (no C compiler at install
+time) these tests fail, they do not skip."""
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import ROOT
+from handtrack_ros.core import _fastframe, compiled
+from handtrack_ros.core import pipeline as P
+from handtrack_ros.core.model import load_subject
+from handtrack_ros.core.pipeline import HandTracker, SolverStage
+from test_batch_stream import synthetic_imu
+
+MODEL = load_subject()
+TOL = 1e-12
+
+
+def _same(a, b, what=''):
+    """Equal NaN/inf pattern and flags, finite values within TOL (relative above 1)."""
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.shape == b.shape and a.dtype == b.dtype, what
+    if a.dtype == bool:
+        np.testing.assert_array_equal(a, b, err_msg=what)
+        return
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b), err_msg=what)
+    np.testing.assert_array_equal(np.isinf(a), np.isinf(b), err_msg=what)
+    fin = np.isfinite(a)
+    if fin.any():           # relative to the size (frames far from unit norm, method B)
+        err = np.abs(a[fin] - b[fin]) / np.maximum(1.0, np.abs(b[fin]))
+        assert err.max() <= TOL, (what, err.max())
+
+
+def _solvers():
+    st = SolverStage(MODEL)
+    fast = P._FrameSolver(st.kin, st._tab, kernels=_fastframe)
+    pure = P._FrameSolver(st.kin, st._tab, kernels=None)
+    assert fast.kernel is not None and pure.kernel is None
+    return fast, pure
+
+
+def _random_frames(rng, n):
+    """Unit quaternions, with absent segments (NaN rows), a missing forearm, NaN and inf
+    components, and a few far from unit norm."""
+    out = []
+    for i in range(n):
+        q = rng.normal(size=(17, 4))
+        q /= np.linalg.norm(q, axis=1, keepdims=True)
+        if i % 3 == 0:
+            q[rng.choice(17, size=rng.integers(1, 6), replace=False)] = np.nan
+        if i % 5 == 1:
+            q[rng.integers(17), rng.integers(4)] = np.inf
+        if i % 5 == 2:
+            q[rng.integers(17), rng.integers(4)] = -np.inf
+        if i % 7 == 3:
+            q[0] = np.nan                       # no forearm: the wrist is the identity
+        if i % 11 == 4:
+            q[1] = np.nan                       # no hand
+        if i % 13 == 5:
+            q *= rng.uniform(0.2, 3.0, (17, 1))
+        out.append(q)
+    return out
+
+
+def _alignment(rng):
+    w = rng.normal(size=4)
+    return P.Alignment(rng.uniform(-np.pi, np.pi, 17), w / np.linalg.norm(w))
+
+
+@pytest.mark.parametrize('method', list(P.METHODS))
+@pytest.mark.filterwarnings('ignore:invalid value:RuntimeWarning')
+def test_frame_solver_random_frames(method):
+    fast, pure = _solvers()
+    rng = np.random.default_rng(15)
+    spec = P.METHODS[method]
+    als = [_alignment(rng) for _ in range(3)]
+    flagged = 0
+    for i, q in enumerate(_random_frames(rng, 150)):
+        al = als[i % 3] if spec.align else None
+        a = fast.solve(q, al, spec)
+        b = pure.solve(q, al, spec)
+        for x, y, name in zip(a, b, ('tips', 'valid', 'angles', 'poses')):
+            _same(x, y, f'{method} frame {i} {name}')
+        flagged += int((~a[1]).sum())
+    assert flagged > 0          # the frames did exercise invalid fingers
+
+
+def test_frame_solver_absent_forearm_and_full_frame():
+    fast, pure = _solvers()
+    rng = np.random.default_rng(3)
+    q = _random_frames(rng, 1)[0]
+    q = np.nan_to_num(q, nan=0.5)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    spec = P.METHODS['M2']
+    al = _alignment(rng)
+    a = fast.solve(q, al, spec)
+    assert a[1].all() and np.isfinite(a[2]).all() and np.isfinite(a[3]).all()
+    q[0] = np.nan
+    a, b = fast.solve(q, al, spec), pure.solve(q, al, spec)
+    assert np.isnan(a[2][:2]).all() and np.isfinite(a[2][2:]).all()
+    for x, y in zip(a, b):
+        _same(x, y)
+    # a non-contiguous input is taken as the numpy path takes it
+    qf = np.asfortranarray(q)
+    for x, y in zip(fast.solve(qf, al, spec), pure.solve(qf, al, spec)):
+        _same(x, y)
+
+
+@pytest.fixture(scope='module')
+def runs():
+    """The streaming pipeline on a recording with gaps and faults, compiled and pure."""
+    imu = synthetic_imu()
+    imu.gyr[500, 4, 0] = 1e6
+    imu.gyr[520:523, 0, 1] = np.inf
+    imu.gyr[600:700, 9] = np.nan
+    imu.acc[700, 2, 1] = 1e3
+    imu.mag[800, 12] = np.inf
+    imu.present[650:720, 5:8] = False
+    mp = pytest.MonkeyPatch()
+    try:
+        mp.setattr(compiled, 'kernels', None)
+        pure = HandTracker(MODEL, imu.rate, mag_rate=imu.mag_rate)
+    finally:
+        mp.undo()
+    mp.setattr(compiled, 'kernels', _fastframe)
+    try:
+        fast = HandTracker(MODEL, imu.rate, mag_rate=imu.mag_rate)
+    finally:
+        mp.undo()
+    assert pure.solver.frame.kernel is None and pure.fusion.kernels is None
+    assert pure.fusion.fusion.kernels is None
+    assert fast.solver.frame.kernel is not None and fast.fusion.kernels is _fastframe
+    assert fast.fusion.fusion.kernels is _fastframe
+    methods = ('B', 'M1', 'M2', 'M3')
+    out = []
+    for k in range(len(imu)):
+        args = (imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
+        fq = fast.fusion.update(*args)
+        pq = pure.fusion.update(*args)
+        if fq[4] is not None:
+            fast.solver.on_initial_pose(fq[4], fq[0], fq[1], fq[2])
+            pure.solver.on_initial_pose(pq[4], pq[0], pq[1], pq[2])
+        fr = {m: fast.solver.update(fq[0], fq[1], m, fq[2]) for m in methods}
+        pr = {m: pure.solver.update(pq[0], pq[1], m, pq[2]) for m in methods}
+        out.append((fq, pq, fr, pr))
+    return out
+
+
+def test_streaming_fusion_bit_identical(runs):
+    m3_rows = 0
+    for k, (fq, pq, _, _) in enumerate(runs):
+        for i in (0, 1, 3):                     # q6, q9, valid
+            np.testing.assert_array_equal(fq[i], pq[i], err_msg=f'sample {k} output {i}')
+        assert (fq[2] is None) == (pq[2] is None)
+        if fq[2] is not None:
+            _same(fq[2], pq[2], f'sample {k} q_m3')
+            m3_rows += int(np.isfinite(fq[2][:, 0]).sum())
+    assert m3_rows > 1000
+
+
+def test_streaming_methods_equal(runs):
+    valid = {m: 0 for m in P.METHODS}
+    for k, (_, _, fr, pr) in enumerate(runs):
+        for m in fr:
+            a, b = fr[m], pr[m]
+            for name in ('fingertips', 'valid', 'joint_angles', 'poses'):
+                _same(getattr(a, name), getattr(b, name), f'sample {k} {m} {name}')
+            valid[m] += int(a.valid.sum())
+    # every method produced valid fingertips, and some were flagged invalid
+    assert all(v > 500 for v in valid.values()), valid
+    assert min(valid.values()) < 5 * len(runs)
+
+
+def test_rotate_heading_bit_identical():
+    rng = np.random.default_rng(7)
+    h = rng.uniform(-4, 4, 17)
+    c, s = np.cos(0.5 * h)[:, None], np.sin(0.5 * h)[:, None]
+    q = rng.normal(size=(17, 4))
+    q[3] = np.nan
+    q[5, 2] = np.inf
+    out = np.empty((17, 4))
+    _fastframe.rotate_heading(c, s, q, out, 17)
+    with np.errstate(invalid='ignore'):
+        np.testing.assert_array_equal(out, P.rotate_heading(c, s, q))
+
+
+def test_heading_mounted_within_rounding():
+    rng = np.random.default_rng(8)
+    fs = P.FusionStage(MODEL, 100.0)
+    w = rng.normal(size=(17, 4))
+    fs.mount = w / np.linalg.norm(w, axis=1, keepdims=True)
+    fs._mount_right = P._right_matrices(fs.mount)
+    q6 = rng.normal(size=(17, 4))
+    q6[4] = np.nan
+    corr = rng.uniform(-0.3, 0.3, 16)
+    fs.kernels = _fastframe
+    a = fs._heading_mounted(corr, q6)
+    fs.kernels = None
+    fs._m3_key = b''
+    b = fs._heading_mounted(corr, q6)
+    _same(a, b)
+    assert np.isnan(a[4]).all() and np.isfinite(a[np.arange(17) != 4]).all()
+
+
+def test_bad_arguments_raise():
+    fast, _ = _solvers()
+    k = fast.kernel
+    out = (np.empty((5, 3)), np.empty(5, dtype=bool), np.empty(23), np.empty((17, 8)))
+    with pytest.raises(ValueError):
+        k.solve(np.zeros((16, 4)), fast._t, True, *out)
+    with pytest.raises(ValueError):             # valid must be bool
+        k.solve(np.zeros((17, 4)), fast._t, True, out[0], np.empty(5), out[2], out[3])
+    with pytest.raises(TypeError):              # read-only output
+        ro = np.empty((5, 3))
+        ro.flags.writeable = False
+        k.solve(np.zeros((17, 4)), fast._t, True, ro, *out[1:])
+    with pytest.raises(TypeError):
+        k.solve(np.zeros((17, 4)))
+    with pytest.raises(ValueError):
+        _fastframe.rotate_heading(np.zeros(17), np.zeros(17), np.zeros((16, 4)),
+                                  np.empty((17, 4)), 17)
+
+    def boom(*_):
+        raise RuntimeError('filter failed')
+    with pytest.raises(RuntimeError, match='filter failed'):
+        _fastframe.feed([(boom, None, None, None)], [boom], [boom], np.empty((1, 4)),
+                        np.empty((1, 4)))
+
+
+def _active(env_value):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop(compiled.PURE_ENV, None)
+    if env_value is not None:
+        env[compiled.PURE_ENV] = env_value
+    code = ('from handtrack_ros.core import compiled\n'
+            'from handtrack_ros.core.model import load_subject\n'
+            'from handtrack_ros.core.pipeline import HandTracker\n'
+            'tr = HandTracker(load_subject(), 100.0)\n'
+            'print(compiled.kernels is None, tr.solver.frame.kernel is None,\n'
+            '      tr.fusion.kernels is None, tr.fusion.fusion.kernels is None)\n'
+            'print(compiled.ACTIVE)\n')
+    r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
+                       text=True, cwd=str(ROOT), timeout=60)
+    assert r.returncode == 0, r.stderr
+    flags, active = r.stdout.strip().split('\n')
+    return flags.split(), active
+
+
+def test_environment_variable_forces_pure_python():
+    flags, active = _active('1')
+    assert flags == ['True'] * 4
+    assert active.startswith('pure Python') and compiled.PURE_ENV in active
+    flags, active = _active(None)
+    assert flags == ['False'] * 4 and active.startswith('compiled')
+    flags, _ = _active('0')
+    assert flags == ['False'] * 4

@@ -8,7 +8,7 @@ STAMP = $(VENV)/.installed
 
 .PHONY: setup demo test bench clean
 
-$(STAMP): setup.py package.xml
+$(STAMP): setup.py package.xml handtrack_ros/core/_fastframe.c
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[ros,test]'

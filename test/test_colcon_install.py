@@ -76,3 +76,19 @@ def test_installed_executable_runs(install_base):
     r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
                        cwd='/')
     assert str(site) in r.stdout
+
+
+def test_installed_package_has_compiled_kernels(install_base):
+    """colcon builds the optional C extension into the install space, and the installed
+    package uses it (handtrack_ros.core.compiled)."""
+    site = next((install_base / 'handtrack_ros' / 'lib').glob('python3*/site-packages'))
+    assert list((site / 'handtrack_ros' / 'core').glob('_fastframe*.so'))
+    env = dict(os.environ, PYTHONPATH=str(site))
+    env.pop('HANDTRACK_PURE_PYTHON', None)
+    code = ('from handtrack_ros.core import compiled\n'
+            'print(compiled.kernels.__file__)\nprint(compiled.ACTIVE)\n')
+    r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True,
+                       cwd='/')
+    assert r.returncode == 0, r.stderr
+    where, active = r.stdout.split('\n')[:2]
+    assert where.startswith(str(site)) and active.startswith('compiled'), r.stdout

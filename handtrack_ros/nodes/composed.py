@@ -35,6 +35,7 @@ from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
+from ..core import compiled
 from ..core.gates import GateDiagnostics, GateLimits, raw_from_matrices
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
 from ..core.pipeline import METHODS, FusionStage, SolverStage
@@ -182,7 +183,8 @@ class HandComposedNode(Node):
                               supervisor=sup)
         self._loop.start()
         self.get_logger().info(f'hand_composed: port {port}, method {self.method}, subject '
-                               f'{self.model.subject_id} ({self.model.side})')
+                               f'{self.model.subject_id} ({self.model.side}); per-frame '
+                               f'kernels: {compiled.ACTIVE}')
 
     # ---------------------------------------------------------------- parameters/services
     def _on_params(self, params: list[Parameter]) -> SetParametersResult:

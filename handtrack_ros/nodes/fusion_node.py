@@ -29,6 +29,7 @@ from builtin_interfaces.msg import Time
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
 
+from ..core import compiled
 from ..core.alignment import AlignmentParams
 from ..core.gates import GateDiagnostics
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
@@ -219,7 +220,8 @@ class SegmentFusionNode(Node):
         self._win_start = self._now()
         self.get_logger().info(
             f'segment_fusion: subject {self.model.subject_id} ({self.model.side}), '
-            f'rate hint {self.rate_hint:g} Hz, waiting for {NSEG} segments')
+            f'rate hint {self.rate_hint:g} Hz, waiting for {NSEG} segments; per-frame '
+            f'kernels: {compiled.ACTIVE}')
 
     # ---------------------------------------------------------------- helpers
     def _now(self) -> float:

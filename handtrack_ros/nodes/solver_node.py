@@ -25,6 +25,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
+from ..core import compiled
 from ..core.alignment import IpaEvent
 from ..core.kinematics import FINGER_LEVELS, JOINT_CHILD
 from ..core.model import DOF_NAMES, FINGERS, SEGMENTS, SubjectError, load_subject
@@ -307,7 +308,8 @@ class HandSolverNode(Node):
                                                                    'diagnostics'))
         self._win_start = self._now()
         self.get_logger().info(f'hand_solver: method {self.method}, subject '
-                               f'{self.model.subject_id} ({self.model.side})')
+                               f'{self.model.subject_id} ({self.model.side}); per-frame '
+                               f'kernels: {compiled.ACTIVE}')
 
     def _now(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9

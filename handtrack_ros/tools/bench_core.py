@@ -12,7 +12,8 @@ Every streaming configuration is timed ``--repeat`` times (baseline first, in th
 repeat); min / median / max over the repeats and the load average are printed.
 
 Usage: ``handtrack-bench-core [--minutes 10] [--repeat 5] [--frames 2000]
-[--methods M2,M3,M1,B] [--skip-batch]``. Also runs against another tree's core
+[--methods M2,M3,M1,B] [--skip-batch]``; which per-frame kernels run (compiled or pure
+Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against another tree's core
 (``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the per-step lines are
 left out where that tree has no such steps.
 """
@@ -175,6 +176,16 @@ SOLVER_STEPS = (('relative', 'alignment + relative orientations, Eq. (19)'),
                 ('constrain', 'joint constraints (clamp, rebuild)'),
                 ('chain', 'kinematics, Eqs. (23)-(26)'),
                 ('output', 'poses, fingertips, angles (Eq. (27))'))
+COMPILED_STEPS = (('solve', 'compiled frame, Eqs. (19)-(27)'),)
+
+
+def kernels_line() -> str:
+    """Which per-frame kernels run (another tree's core may have no such module)."""
+    try:
+        from handtrack_ros.core import compiled
+    except ImportError:
+        return 'kernels: pure Python (no handtrack_ros.core.compiled in this tree)'
+    return f'kernels: {compiled.ACTIVE}'
 
 
 def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
@@ -190,7 +201,12 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     tm.wrap(fs, 'update', 'stage')
     tm.wrap(tr.solver, 'update', 'solver')
     frame = getattr(tr.solver, 'frame', None)
-    steps = [s for s, _ in SOLVER_STEPS if tm.wrap(frame, s, s)]
+    if getattr(frame, 'kernel', None) is not None:      # compiled: one call per frame
+        steps = [s for s, _ in COMPILED_STEPS if tm.wrap(frame, s, s)]
+        labels = COMPILED_STEPS
+    else:
+        steps = [s for s, _ in SOLVER_STEPS if tm.wrap(frame, s, s)]
+        labels = SOLVER_STEPS
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
     gc.collect()
     clock = time.perf_counter_ns
@@ -216,7 +232,7 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
                      f'{tm.ns["m3"] / n / 1e3:.1f})')
     rest = us['stage'] - seg - us.get('m3', 0.0)
     lines.append(f'    fusion: stage bookkeeping, detector, M3 rotation {rest:6.1f}')
-    for s, label in SOLVER_STEPS:
+    for s, label in labels:
         if s in steps:
             lines.append(f'    solver: {label:40s} {us[s]:6.1f}')
     srest = us['solver'] - sum(us[s] for s in steps)
@@ -242,6 +258,7 @@ def main(argv: list[str] | None = None) -> int:
     methods = [m.strip().upper() for m in args.methods.split(',') if m.strip()]
     model = load_subject()
     print(f'start: {load()}')
+    print(kernels_line())
     if not args.skip_batch:
         batch(model, args, methods)
     n = args.frames

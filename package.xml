@@ -34,6 +34,9 @@
        rosbags (rosbag2 mcap/sqlite3 reading and writing). Install them with
        `pip install vqf==2.1.2 'rosbags>=0.11.0,<0.12'` on a ROS install; see README. -->
 
+  <!-- optional C extension (handtrack_ros/core/_fastframe.c): the Python headers -->
+  <build_depend>python3-dev</build_depend>
+
   <test_depend>python3-pytest</test_depend>
 
   <export>

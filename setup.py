@@ -46,7 +46,7 @@ setup(
     # compiled per-frame kernels (C, Python headers only); optional: without a compiler the
     # package installs and runs its pure-Python path (handtrack_ros.core.compiled)
     ext_modules=[Extension('handtrack_ros.core._fastframe', ['handtrack_ros/core/_fastframe.c'],
-                           extra_compile_args=['-O2', '-ffp-contract=off'], optional=True)],
+                           extra_compile_args=['-O3', '-ffp-contract=off'], optional=True)],
     zip_safe=False,
     maintainer='handtrack_ros developers',
     maintainer_email='handtrack@example.org',

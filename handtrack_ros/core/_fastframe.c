@@ -334,7 +334,7 @@ fast_feed(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Py_ssize_t n = PyList_GET_SIZE(feeds);
-    if (PyList_GET_SIZE(get6) != n || PyList_GET_SIZE(get9) != n) {
+    if (PyList_GET_SIZE(get6) != n || PyList_GET_SIZE(get9) != n || n > 4096) {
         PyErr_SetString(PyExc_ValueError, "feed: lists of different lengths");
         return NULL;
     }
@@ -352,8 +352,10 @@ fast_feed(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
             PyErr_SetString(PyExc_TypeError, "feed: items (update, gyr, acc, mag)");
             goto done;
         }
+        Py_INCREF(item);                /* held while its update runs */
         PyObject *r = PyObject_Vectorcall(PyTuple_GET_ITEM(item, 0),
                                           &PyTuple_GET_ITEM(item, 1), 3, NULL);
+        Py_DECREF(item);
         if (r == NULL)
             goto done;
         Py_DECREF(r);
@@ -362,7 +364,10 @@ fast_feed(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
         PyObject *lst = which ? get9 : get6;
         double *dst = which ? o9.buf : o6.buf;
         for (Py_ssize_t s = 0; s < n; s++) {
-            PyObject *r = PyObject_CallNoArgs(PyList_GET_ITEM(lst, s));
+            PyObject *get = PyList_GET_ITEM(lst, s);
+            Py_INCREF(get);
+            PyObject *r = PyObject_CallNoArgs(get);
+            Py_DECREF(get);
             if (r == NULL)
                 goto done;
             int bad = take_quat(r, dst + 4 * s);
@@ -389,9 +394,9 @@ fast_rotate_heading(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
         return NULL;
     }
     Py_ssize_t n = PyLong_AsSsize_t(args[4]);
-    if (n < 0) {
+    if (n < 0 || n > PY_SSIZE_T_MAX / 64) {
         if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "rotate_heading: n < 0");
+            PyErr_SetString(PyExc_ValueError, "rotate_heading: n out of range");
         return NULL;
     }
     Py_buffer b[4];

@@ -9,6 +9,10 @@ STAMP = $(VENV)/.installed
 .PHONY: setup demo test bench clean
 
 $(STAMP): setup.py package.xml handtrack_ros/core/_fastframe.c
+	@command -v gcc >/dev/null || { [ "$$(id -u)" = 0 ] && \
+	    DEBIAN_FRONTEND=noninteractive apt-get update -q && \
+	    DEBIAN_FRONTEND=noninteractive apt-get install -y -q gcc python3-dev; } || \
+	    echo 'no C compiler: the per-frame kernels will run in pure Python'
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -e '.[ros,test]'

@@ -363,3 +363,35 @@ def test_magnetometer_row_with_a_nan_is_no_sample_in_both_paths():
         np.testing.assert_array_equal(q9, fb.quat9d[k])
         np.testing.assert_array_equal(q6, fb.quat6d[k])
     assert not fs.counts.any() and fb.valid.all()
+
+
+def test_batch_equals_streaming_with_a_finite_mag_physical(session, model):
+    """With ``mag_physical`` inside the data's range, magnetometer rows above it are
+    rejected (range) and rows between the fast threshold (mag_physical / sqrt 3 per axis)
+    and the limit pass: both paths use those rows, so B and M1 (the methods with the
+    magnetometer) give the same numbers in batch and streaming, with the same counters."""
+    imu = _copy(session.imu)
+    norm = np.linalg.norm(imu.mag, axis=-1)
+    lim = GateLimits(mag_physical=float(np.nanpercentile(norm, 99)))
+    axis = np.nanmax(np.abs(imu.mag), axis=-1)
+    passing = (axis >= lim.fast[2, 0, 0]) & (norm < lim.phys[2, 0])
+    assert passing.sum() > 100                # rows the streaming fast path does not take
+    kw = dict(ipa_window=session.initial_pose, gate_limits=lim)
+    fs = FusionStage(model, imu.rate, imu.mag_rate, **kw)
+    fb = fs.batch(imu)
+    solver = SolverStage(model)
+    methods = ('B', 'M1')
+    batch = {m: solver.batch(fb, m) for m in methods}
+    tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate, **kw)
+    worst = 0.0
+    for k in range(len(imu)):
+        r = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k],
+                      methods=methods)
+        for m in methods:
+            np.testing.assert_array_equal(r[m].valid, batch[m].valid[k], (m, k))
+            a, c = r[m].fingertips, batch[m].fingertips[k]
+            if np.isfinite(a).any():
+                worst = max(worst, float(np.nanmax(np.abs(a - c))))
+    assert worst <= 1e-9, worst
+    np.testing.assert_array_equal(tr.fusion.gate_counts, fs.gate_counts)
+    assert fs.gate_counts[:, GATE_KEYS.index('mag_range')].sum() > 0

@@ -312,8 +312,11 @@ class SegmentFusion:
             sel = present[idx] & (code > 0)
             np.add.at(self.counts, (idx[sel], 3 * k + code[sel] - 1), 1)
             bad[k, idx[sel]] = True
-            if k == 2:
-                buf[2, idx] = 0.0        # rejected, or NaN rows (no sample): none for VQF
+            if k == 2:                   # rejected, or NaN rows (no sample): none for VQF;
+                # a row above the fast threshold that passed (a finite mag_physical) is used,
+                # as in batch
+                nan_row = np.isnan(buf[2, idx]).any(axis=1)
+                buf[2, idx[(code > 0) | nan_row]] = 0.0
         gbad, abad, mbad = bad
         buf[1, abad] = 0.0               # VQF ignores a zero specific force
         good = present & ~gbad

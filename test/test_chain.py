@@ -311,3 +311,44 @@ def test_chain_simulator_consistent():
     # at rest the tissue is still: the soft IMUs measure gravity only
     grav = qrotate(qconj(soft.quat[rs]), np.array([0.0, 0.0, 9.81]))
     assert np.abs(soft.acc[rs] - grav).max() < 1e-5
+
+
+def test_command_time_stamps_gaps_and_faults(tmp_path, capsys):
+    """Sample times with a gap: the missing samples become invalid rows on the time grid
+    (counted, never interpolated), and the rows after the gap keep their times; a stuck
+    (repeated) time, a time going back, NaN, or two samples in one period: exit 2 with the
+    sample named."""
+    out = tmp_path / 'sim'
+    assert chain_run.main(['--simulate', str(out), '--duration', '20', '--json',
+                           str(tmp_path / 'full.json')]) == 0
+    capsys.readouterr()
+    chain = load_chain(out / 'chain.yaml')
+    with np.load(out / 'recording.npz') as z:
+        d = {k: z[k] for k in z.files}
+    keep = np.r_[0:500, 512:len(d['t'])]               # 12 samples never came
+    gap = dict(d, t=d['t'][keep], gyr=d['gyr'][keep], acc=d['acc'][keep],
+               quat_ref=d['quat_ref'][keep])
+    np.savez(tmp_path / 'gap.npz', **gap)
+    rec = chain_run.load_recording(tmp_path / 'gap.npz', chain)
+    assert rec['gyr'].shape[0] == len(d['t']) and rec['missing'] == 12 and rec['gaps'] == 1
+    assert not rec['valid'][500:512].any() and rec['valid'][512:].all()
+    np.testing.assert_array_equal(rec['gyr'][512:], d['gyr'][512:])
+    assert chain_run.main([str(tmp_path / 'gap.npz'), '--chain', str(out / 'chain.yaml'),
+                           '--json', str(tmp_path / 'gap.json')]) == 0
+    assert '12 samples missing in 1 gaps' in capsys.readouterr().out
+    js = json.loads((tmp_path / 'gap.json').read_text())
+    assert js['missing_samples'] == 12 and js['samples'] == len(d['t'])
+    full = json.loads((tmp_path / 'full.json').read_text())
+    for k, v in full['rmse_deg'].items():          # a 0.12 s gap costs little
+        assert js['rmse_deg'][k] < v + 1.0, (k, js['rmse_deg'][k], v)
+    t = d['t']
+    for name, bad, what in (('stuck', np.r_[t[:300], t[299], t[301:]], 'sample 300'),
+                            ('back', np.r_[t[:300], t[298], t[301:]], 'sample 300'),
+                            ('nan', np.r_[t[:300], np.nan, t[301:]], 'sample 300'),
+                            ('twice', np.r_[t[:300], t[299] + 0.3 * (t[1] - t[0]), t[301:]],
+                             'samples 299 and 300')):
+        np.savez(tmp_path / f'{name}.npz', **dict(d, t=bad))
+        assert chain_run.main([str(tmp_path / f'{name}.npz'), '--chain',
+                               str(out / 'chain.yaml')]) == 2, name
+        err = capsys.readouterr().err
+        assert err.startswith('handtrack-chain: ') and what in err, (name, err)

@@ -38,11 +38,65 @@ class RecordingError(ValueError):
     """A recording does not have the layout of docs/chain.md."""
 
 
-def _rate_from_t(t: np.ndarray) -> float:
-    dt = np.diff(np.asarray(t, dtype=float))
-    if dt.size == 0 or not np.all(dt > 0):
-        raise RecordingError('t must increase')
-    return float(1.0 / np.median(dt))
+def time_grid(t: np.ndarray) -> tuple[float, np.ndarray]:
+    """(rate, row of each sample on the regular grid of the median step) from sample times
+    ``t`` (s). Samples that never came (a step of 1.5 periods or more) leave rows without a
+    sample, which :func:`load_recording` fills as invalid. Repeated or decreasing times,
+    non-finite times and two samples in one period are a :class:`RecordingError` naming the
+    first sample concerned."""
+    t = np.asarray(t, dtype=float).ravel()
+    if t.size < 2:
+        raise RecordingError('t: need at least two samples')
+    bad = np.flatnonzero(~np.isfinite(t))
+    if bad.size:
+        raise RecordingError(f't: sample {bad[0]} is {t[bad[0]]}')
+    dt = np.diff(t)
+    back = np.flatnonzero(dt <= 0)
+    if back.size:
+        i = int(back[0]) + 1
+        raise RecordingError(f't must increase: sample {i} at {t[i]:.6f} s after '
+                             f'{t[i - 1]:.6f} s (a stuck or repeated clock?)')
+    step = float(np.median(dt))
+    row = np.rint((t - t[0]) / step).astype(np.int64)
+    same = np.flatnonzero(np.diff(row) < 1)
+    if same.size:
+        i = int(same[0]) + 1
+        raise RecordingError(f't: samples {i - 1} and {i} fall into one period of the '
+                             f'median step {step:.6g} s (not a regular sample clock)')
+    return 1.0 / step, row
+
+
+def _on_grid(out: dict, row: np.ndarray) -> dict:
+    """The recording's arrays on the full time grid: rows without a sample are NaN and
+    invalid (``missing`` counts them). ``bridge`` holds, for those rows only, the gyroscope
+    rate interpolated linearly between the samples either side of the gap: what the 6D
+    fusion integrates through the gap so that the orientation does not stand still while
+    the chain moves (the rows stay invalid: no constraint, no score uses them)."""
+    n = int(row[-1]) + 1
+    gyr = out['gyr']
+    bridge = np.full((n,) + gyr.shape[1:], np.nan)
+    grid = np.arange(n)
+    for s in range(gyr.shape[1]):
+        for c in range(3):
+            ok = np.isfinite(gyr[:, s, c])
+            if ok.any():
+                bridge[:, s, c] = np.interp(grid, row[ok], gyr[ok, s, c])
+    for k in ('gyr', 'acc', 'quat_ref'):
+        a = out[k]
+        if a is not None:
+            full = np.full((n,) + a.shape[1:], np.nan)
+            full[row] = a
+            out[k] = full
+    if out['valid'] is not None:
+        v = np.zeros((n,) + out['valid'].shape[1:], dtype=bool)
+        v[row] = out['valid']
+        out['valid'] = v
+    gap = np.ones(n, dtype=bool)
+    gap[row] = False
+    out['bridge'] = np.where(gap[:, None, None], bridge, np.nan)
+    out['missing'] = n - len(row)
+    out['gaps'] = int(np.count_nonzero(np.diff(row) > 1))
+    return out
 
 
 def load_recording(path: Path, chain: Chain) -> dict:
@@ -69,10 +123,18 @@ def load_recording(path: Path, chain: Chain) -> dict:
         elif gyr.shape[1] != len(names):
             raise RecordingError(f'{path}: {gyr.shape[1]} segments, the chain has '
                                  f'{len(names)} (add "segments" to map them)')
+        row = None
         if 'rate' in d:
             rate = float(d['rate'])
+            if not (np.isfinite(rate) and rate > 0):
+                raise RecordingError(f'{path}: rate must be > 0 Hz, got {rate}')
         elif 't' in d:
-            rate = _rate_from_t(d['t'])
+            try:
+                rate, row = time_grid(d['t'])
+            except RecordingError as exc:
+                raise RecordingError(f'{path}: {exc}') from None
+            if len(row) != gyr.shape[0]:
+                raise RecordingError(f'{path}: {len(row)} times for {gyr.shape[0]} samples')
         else:
             raise RecordingError(f'{path}: give "rate" or "t"')
         ref = d.get('quat_ref')
@@ -98,14 +160,23 @@ def load_recording(path: Path, chain: Chain) -> dict:
         gyr = np.stack([cols(n, 'gx gy gz', True) for n in names], 1)
         acc = np.stack([cols(n, 'ax ay az', True) for n in names], 1)
         refs = [cols(n, 'qw qx qy qz', False) for n in names]
-        out = {'gyr': gyr, 'acc': acc, 'rate': _rate_from_t(data[:, col['t']]),
+        try:
+            rate, row = time_grid(data[:, col['t']])
+        except RecordingError as exc:
+            raise RecordingError(f'{path}: {exc}') from None
+        out = {'gyr': gyr, 'acc': acc, 'rate': rate,
                'quat_ref': np.stack(refs, 1) if all(r is not None for r in refs) else None,
                'valid': None}
     else:
         raise RecordingError(f'{path}: expected a .npz or .csv recording')
     if out['valid'] is None:
         out['valid'] = np.isfinite(out['gyr']).all(-1) & np.isfinite(out['acc']).all(-1)
-    return out
+    out['valid'] = out['valid'] & np.isfinite(out['gyr']).all(-1) & \
+        np.isfinite(out['acc']).all(-1)
+    if row is None:
+        out['missing'] = out['gaps'] = 0
+        return out
+    return _on_grid(out, row)
 
 
 def _headings_from_ref(q6: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -118,6 +189,9 @@ def run(rec: dict, chain: Chain, params: ChainParams, align: int = 0,
     """6D fusion, the corrector (batch), and the scores when there is a reference."""
     rate = rec['rate']
     gyr = np.where(rec['valid'][..., None], rec['gyr'], 0.0)
+    bridge = rec.get('bridge')
+    if bridge is not None:                      # samples that never came (time stamps)
+        gyr = np.where(np.isfinite(bridge), bridge, gyr)
     acc = np.where(rec['valid'][..., None], rec['acc'], 0.0)
     q6, rest, _ = fuse_6d(gyr, acc, rate)
     ref = rec['quat_ref']
@@ -242,6 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     n = res['heading'].shape[0]
     print(f'{chain.name}: {chain.n_segments} segments, {n} samples at {rec["rate"]:g} Hz '
           f'({n / rec["rate"] / 60:.1f} min)')
+    if rec['missing']:
+        print(f'time stamps: {rec["missing"]} samples missing in {rec["gaps"]} gaps (rows '
+              'without data: invalid; the fusion integrates the interpolated gyro rate)')
     print(table(chain, res))
     if args.out is not None:
         np.savez_compressed(args.out, heading=res['heading'], quat=res['quat'],
@@ -249,6 +326,7 @@ def main(argv: list[str] | None = None) -> int:
                             segments=np.array(chain.segments))
     if args.json is not None:
         js = {'chain': chain.name, 'samples': int(n), 'rate': rec['rate'],
+              'missing_samples': int(rec['missing']), 'gaps': int(rec['gaps']),
               'joints': res['summary'],
               'rate_estimate_deg_s': [float(v / DEG) for v in res['rate_estimate']]}
         if 'rmse' in res:

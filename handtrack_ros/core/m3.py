@@ -122,6 +122,12 @@ class M3Params:
     pose_sd_wrist: float = 4.0 / 3.0   # the wrist's flexion/deviation: this times pose_sd
     mount_sd: float = 0.09
     rest_tilt_sd: float = 0.17
+    # ... and the prior probabilities that the hand lies exactly flat and that the pose is
+    # held exactly (a table, a jig): the data at the initial pose weigh these against the
+    # tilted hand and the deviating pose (hand_up_estimate, pose_prior_correction), so that
+    # an exact pose is not made worse by the priors; 0: always the tilted/deviating models
+    flat_prior: float = 0.5
+    exact_pose_prior: float = 0.5
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
@@ -156,7 +162,8 @@ def rotvec(q: np.ndarray) -> np.ndarray:
 
 def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray | None,
                      up_hand: np.ndarray, mount_sd: float, pose_sd: float,
-                     rest_tilt_sd: float) -> np.ndarray:
+                     rest_tilt_sd: float, flat_prior: float = 0.0,
+                     info: dict | None = None) -> np.ndarray:
     """The hand's upward axis in its own frame at the initial pose (unit (3,)), from the
     specific forces ``acc`` (17, 3) there: each IMU of the hand and of the straight fingers
     F2-F5 sees the hand's up, ``expected_s ⊗ acc_s`` normalised, off by its own mounting
@@ -164,62 +171,153 @@ def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray
     by the pose deviation of those k joints (``pose_sd`` each); the weighted mean of these
     13 views with the prior ``up_hand`` (a flat hand, dorsum up) of weight
     ``1 / rest_tilt_sd^2``. The misalignments, independent per IMU, average out (about
-    mount_sd / 3.6 for 13 IMUs); a hand resting tilted is seen as tilted."""
+    mount_sd / 3.6 for 13 IMUs); a hand resting tilted is seen as tilted.
+
+    The hand may also lie exactly flat (on a table), with prior probability
+    ``flat_prior``: with t the views' mean tilt from ``up_hand`` (W its precision per
+    axis) the likelihood ratio of "tilted" (t ~ N(0, rest_tilt_sd^2 + 1/W) per axis) to
+    "flat" (t ~ N(0, 1/W)) gives p = P(tilted | views), and the result is the model
+    average: ``up_hand`` turned by p times the tilt of the weighted mean above
+    (``info['p_tilt']`` gets p). A tilt well inside the views' scatter is taken as flat;
+    one of several times it, as estimated."""
     acc = np.asarray(acc, dtype=float)
     n = np.linalg.norm(acc, axis=-1)
     ok = np.isfinite(n) & (np.abs(n - 9.81) < 2.0)
     if segments is not None:
         ok &= np.asarray(segments, dtype=bool)
-    total = up_hand / max(rest_tilt_sd, 1e-6) ** 2
+    prior = up_hand / max(rest_tilt_sd, 1e-6) ** 2
     views = [(SEG_INDEX['hand'], 0)]
     for f in FINGERS[1:]:
         views += [(SEG_INDEX[sg], k + 1) for k, sg in enumerate(FINGER_SEGMENTS[f])]
+    data = np.zeros(3)
+    W = 0.0
     for i, k in views:
         if ok[i]:
             v = qrotate(expected[i], acc[i] / n[i])
-            total = total + v / (mount_sd ** 2 + k * pose_sd ** 2)
-    return total / np.linalg.norm(total)
+            w = 1.0 / (mount_sd ** 2 + k * pose_sd ** 2)
+            data = data + w * v
+            W += w
+    total = prior + data
+    tilted = total / np.linalg.norm(total)
+    prob = 1.0
+    if flat_prior > 0.0 and W > 0.0:
+        t = data / W - np.dot(data / W, up_hand) * up_hand       # tangent part, rad
+        s0 = 1.0 / W
+        s1 = rest_tilt_sd ** 2 + s0
+        llr = -np.log(s1 / s0) - 0.5 * float(t @ t) * (1.0 / s1 - 1.0 / s0)
+        prob = _sigmoid(llr - _logit(flat_prior))
+        if info is not None:
+            info['llr_tilt'] = float(llr)
+    if info is not None:
+        info['p_tilt'] = prob
+    if prob >= 1.0:
+        return tilted
+    ax = np.cross(up_hand, tilted)
+    sn = np.linalg.norm(ax)
+    if sn < 1e-15:
+        return up_hand.copy()
+    ang = prob * np.arctan2(sn, float(np.dot(up_hand, tilted)))
+    return qrotate(qfrom_axis_angle(ax / sn, ang), up_hand)
+
+
+def _logit(p: float) -> float:
+    p = min(max(float(p), 1e-12), 1.0 - 1e-12)
+    return float(np.log(p / (1.0 - p)))
+
+
+def _sigmoid(x: float) -> float:
+    return float(0.5 * (1.0 + np.tanh(0.5 * x)))
+
+
+def _gauss_loglik(r: np.ndarray, C: np.ndarray) -> float:
+    """log N(r; 0, C) without the constant."""
+    return float(-0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1]))
 
 
 def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_sd: float,
-                          cmc_factor: float = 2.0) -> np.ndarray:
+                          cmc_factor: float = 2.0, expected: np.ndarray | None = None,
+                          up: np.ndarray | None = None, exact_prior: float = 0.0,
+                          info: dict | None = None, llr_extra: float = 0.0) -> np.ndarray:
     """The finger calibrations c (17, 4) of a pose taken as exact, corrected by what the
-    priors say of the pose actually held (a new array).
+    priors and the data say of the pose actually held (a new array).
 
-    ``c_s = M_s* ⊗ D_s*`` mixes the IMU's mounting misalignment M_s (a priori N(0,
-    mount_sd) per axis) with the segment's deviation from the nominal pose relative to the
-    hand, D_s, the sum of the deviations of the joints from the hand to it, each N(0,
-    pose_sd) about each of its degrees of freedom (the thumb CMC's ``cmc_factor`` times
-    that) and none about the others. Per finger and segment axis the posterior mean of the
-    chain's deviations d = (D_p, D_m, D_d) given r = rotvec(c) ≈ -(mu + d) is
-    ``d^ = -S (mount_sd^2 I + S)^-1 r`` with S their prior covariance, and the segment frame
-    becomes ``qa ⊗ c ⊗ exp(d^)``. About an axis no joint of the chain moves (the phalanges'
-    axial rotation, a PIP's abduction) the pose is exact and c stays; about a flexion axis
-    the calibration takes the share ``mount_sd^2 / (mount_sd^2 + k pose_sd^2)`` of it as
-    mounting. With pose_sd = 0 this is c itself."""
+    ``c_s = M_s* ⊗ D_s* ⊗ H_s`` mixes the IMU's mounting misalignment M_s (a priori N(0,
+    mount_sd) per axis), the segment's deviation from the nominal pose relative to the
+    hand, D_s (the sum of the deviations of the joints from the hand to it, each N(0,
+    pose_sd) about each of its degrees of freedom, the thumb CMC's ``cmc_factor`` times
+    that, none about the others) and, common to all fingers, the hand IMU's misalignment
+    H_s that the hand's calibration left (with ``expected``: the heading about the hand's
+    upward axis ``up``, N(0, mount_sd), and a tilt residue N(0, mount_sd / 3); all three
+    axes N(0, mount_sd) without ``up``; none without ``expected``). With r = rotvec(c) ≈
+    -(mu + d) + h stacked over the used segments and axes (one Gaussian, covariance C1 =
+    mount_sd^2 I + S + G Sh G^T; S the pose's, block-wise per finger and axis), the
+    posterior mean of the deviations is ``d^ = -S C1^-1 r``.
+
+    The pose may also have been held exactly (a jig, a good subject): with prior
+    probability ``exact_prior`` d = 0, C0 = mount_sd^2 I + G Sh G^T. Mounting errors are
+    independent per IMU and axis, pose deviations correlated along each chain and only
+    about the joints' axes, so the data weigh the two: ``p = P(deviating | r)`` from the
+    likelihood ratio N(r; C1) / N(r; C0), and the correction is the model average
+    ``p d^`` (``info['p_pose']`` gets p). Each segment frame becomes ``qa ⊗ c ⊗
+    exp(p d^)``. With pose_sd = 0 this is c itself (p = 0)."""
     out = c.copy()
+    if info is not None:
+        info['p_pose'] = 0.0
     if pose_sd <= 0.0:
         return out
+    ok = np.asarray(ok, dtype=bool)
     L = np.tril(np.ones((3, 3)))
+    rows: list[tuple[int, int]] = []       # (segment, axis) of every used component
+    blocks: list[tuple[list[int], np.ndarray]] = []
     for f in FINGERS:
-        segs = np.array([SEG_INDEX[sg] for sg in FINGER_SEGMENTS[f]])
-        use = np.asarray(ok, dtype=bool)[segs]
-        if not use.any():
+        segs = [SEG_INDEX[sg] for sg in FINGER_SEGMENTS[f]]
+        use = np.flatnonzero(ok[segs])
+        if not use.size:
             continue
         joints = [next(j for j in JOINTS if j.child == sg) for sg in FINGER_SEGMENTS[f]]
-        r = rotvec(c[segs])
-        d = np.zeros((3, 3))
         for a, name in enumerate('xyz'):
             sd = np.array([pose_sd * (cmc_factor if j.name == 'F1_cmc' else 1.0)
                            if name in j.axes else 0.0 for j in joints])
-            S = L @ np.diag(sd ** 2) @ L.T
-            C = mount_sd ** 2 * np.eye(3) + S
-            u = np.flatnonzero(use)
-            d[u, a] = -S[np.ix_(u, u)] @ np.linalg.solve(C[np.ix_(u, u)], r[u, a])
-        ang = np.linalg.norm(d, axis=-1)
-        axis = np.where(ang[:, None] > 1e-15, d / np.maximum(ang, 1e-300)[:, None], EZ)
-        corr = qfrom_axis_angle(axis, ang)
-        out[segs[use]] = qmul(c[segs[use]], corr[use])
+            S = (L @ np.diag(sd ** 2) @ L.T)[np.ix_(use, use)]
+            idx = list(range(len(rows), len(rows) + use.size))
+            rows += [(segs[u], a) for u in use]
+            blocks.append((idx, S))
+    n = len(rows)
+    seg_i = np.array([s_ for s_, _ in rows])
+    ax_i = np.array([a for _, a in rows])
+    r = rotvec(c[seg_i])[np.arange(n), ax_i]
+    S = np.zeros((n, n))
+    for idx, blk in blocks:
+        S[np.ix_(idx, idx)] = blk
+    C0 = mount_sd ** 2 * np.eye(n)
+    if expected is not None:
+        if up is None:
+            Sh = mount_sd ** 2 * np.eye(3)
+        else:
+            u = np.asarray(up, dtype=float) / np.linalg.norm(up)
+            P_up = np.outer(u, u)
+            Sh = mount_sd ** 2 * P_up + (mount_sd / 3.0) ** 2 * (np.eye(3) - P_up)
+        # component a of the hand's rotation h seen in segment s's frame: (R_s^T h)_a
+        G = np.stack([qrotate(qconj(expected[seg_i]), np.broadcast_to(e, (n, 3)))[
+            np.arange(n), ax_i] for e in np.eye(3)], -1)
+        C0 = C0 + G @ Sh @ G.T
+    C1 = C0 + S
+    d_all = -S @ np.linalg.solve(C1, r)
+    prob = 1.0
+    if exact_prior > 0.0:
+        llr = _gauss_loglik(r, C1) - _gauss_loglik(r, C0)
+        prob = _sigmoid(llr + llr_extra - _logit(exact_prior))
+        if info is not None:
+            info['llr_pose'] = float(llr)
+    if info is not None:
+        info['p_pose'] = prob
+    d = np.zeros((NSEG_ALL, 3))
+    d[seg_i, ax_i] = prob * d_all
+    use = np.flatnonzero(ok & FINGER_SEGMENTS_MASK)
+    dd = d[use]
+    ang = np.linalg.norm(dd, axis=-1)
+    axis = np.where(ang[:, None] > 1e-15, dd / np.maximum(ang, 1e-300)[:, None], EZ)
+    out[use] = qmul(c[use], qfrom_axis_angle(axis, ang))
     return out
 
 
@@ -228,7 +326,9 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
                          up_hand: np.ndarray | None = None,
                          flat_tolerance: float = 0.5, hand_tilt: str = 'flat',
                          pose_sd: float = 0.0, mount_sd: float = 0.09,
-                         rest_tilt_sd: float = 0.17, cmc_factor: float = 2.0) -> np.ndarray:
+                         rest_tilt_sd: float = 0.17, cmc_factor: float = 2.0,
+                         flat_prior: float = 0.0, exact_pose_prior: float = 0.0,
+                         info: dict | None = None) -> np.ndarray:
     """Body-frame corrections c (17, 4) from the aligned orientations qa (17, 4) at the
     initial pose: ``qa_j ⊗ c_j = qa_hand ⊗ expected_j`` for the finger segments, identity
     for the forearm, the hand and segments without data.
@@ -245,19 +345,25 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
     a right hand), the hand IMU's tilt is taken from gravity as well (its heading
     misalignment stays unknown), and the fingers are calibrated against that hand:
     ``hand_tilt`` 'flat' takes the hand as lying exactly flat, 'fingers' estimates its
-    upward axis (:func:`hand_up_estimate`). ``pose_sd`` > 0 does not take the pose as
-    exact (:func:`pose_prior_correction`)."""
+    upward axis (:func:`hand_up_estimate`; a hand lying flat, with prior probability
+    ``flat_prior``, is one hypothesis). ``pose_sd`` > 0 does not take the pose as exact
+    (:func:`pose_prior_correction`; an exactly held pose, prior probability
+    ``exact_pose_prior``, is one hypothesis). ``info``, a dict, gets the posterior
+    probabilities ``p_tilt`` (hand tilted) and ``p_pose`` (pose deviating)."""
     c = np.zeros((NSEG_ALL, 4))
     c[:, 0] = 1.0
     hand = SEG_INDEX['hand']
+    up_used = None
     if acc is not None and up_hand is not None and hand_tilt != 'none':
         up = up_hand
         if hand_tilt == 'fingers':
             up = hand_up_estimate(acc, expected, segments, up_hand, mount_sd, pose_sd,
-                                  rest_tilt_sd)
+                                  rest_tilt_sd, flat_prior, info)
         elif hand_tilt != 'flat':
             raise ValueError(f"hand_tilt must be 'fingers', 'flat' or 'none', got {hand_tilt!r}")
         c[hand] = _tilt_correction(np.asarray(acc[hand], dtype=float), up, flat_tolerance)
+        if c[hand, 0] < 1.0:        # the hand IMU's tilt taken out: its heading is left
+            up_used = np.asarray(up, dtype=float)
     ref = qmul(qmul(qa[hand], c[hand]), expected)
     cal = qmul(qconj(qa), ref)
     ok = np.isfinite(cal).all(-1) & FINGER_SEGMENTS_MASK
@@ -265,7 +371,9 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
         ok &= np.asarray(segments, dtype=bool) & bool(np.asarray(segments)[hand])
     cal = cal / np.linalg.norm(np.where(ok[:, None], cal, 1.0), axis=-1, keepdims=True)
     c[ok] = np.where(cal[ok, :1] < 0, -cal[ok], cal[ok])
-    return pose_prior_correction(c, ok, pose_sd, mount_sd, cmc_factor)
+    llr_tilt = 0.0 if info is None else info.get('llr_tilt', 0.0)
+    return pose_prior_correction(c, ok, pose_sd, mount_sd, cmc_factor, expected, up_used,
+                                 exact_pose_prior, info, llr_tilt)
 
 
 class HeadingCorrector:
@@ -352,6 +460,8 @@ class HeadingCorrector:
         self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
         self.mount = self.mount0.copy()
         self.wrist_turn = None
+        self.p_pose = 1.0
+        self.p_wrist = 1.0
         self._out = self.mount
         self._first = False
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
@@ -365,7 +475,7 @@ class HeadingCorrector:
 
     # ---------------------------------------------------------------- calibration
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
-                        mount: np.ndarray | None = None) -> None:
+                        mount: np.ndarray | None = None, p_pose: float = 1.0) -> None:
         """Calibrate at the initial pose: qa (17, 4) aligned orientations of the IMUs, wcs
         (4,), mount (17, 4) the mounting calibration c0 (:func:`mounting_calibration`;
         default identity): the corrector works on the segment frames ``qa ⊗ c`` (``c =
@@ -375,10 +485,13 @@ class HeadingCorrector:
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
-        relative orientation at the initial pose (joint angles zero there)."""
+        relative orientation at the initial pose (joint angles zero there). ``p_pose``:
+        the probability that the pose deviated from the nominal one (``info['p_pose']`` of
+        :func:`mounting_calibration`), which weighs the wrist prior (see _wrist_prior)."""
         self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
                        else np.asarray(mount, dtype=float))
         self.mount = self.mount0
+        self.p_pose = float(p_pose)
         self.wrist_turn = self._wrist_prior(wcs)
         self._out = self._with_wrist(self.mount)
         self._first = True
@@ -446,7 +559,13 @@ class HeadingCorrector:
         if sd_w <= 0.0 or not p.mounting_calibration or not np.isfinite(wcs).all():
             return None
         mu = rotvec(qconj(np.asarray(wcs, dtype=float)))
-        k = sd_w ** 2 / (sd_w ** 2 + p.mount_sd ** 2)
+        s0, s1 = p.mount_sd ** 2, p.mount_sd ** 2 + sd_w ** 2
+        prob = self.p_pose
+        if 0.0 < prob < 1.0:      # the wrist's own evidence of a deviating pose
+            llr = -0.5 * np.log(s1 / s0) - 0.5 * mu[2] ** 2 * (1.0 / s1 - 1.0 / s0)
+            prob = _sigmoid(_logit(prob) + llr)
+        self.p_wrist = prob
+        k = prob * sd_w ** 2 / s1
         w = -k * np.array([mu[0], 0.0, mu[2]])
         ang = float(np.linalg.norm(w))
         if ang < 1e-12:

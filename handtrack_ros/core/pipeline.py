@@ -329,12 +329,14 @@ class FusionStage:
         if self.m3 is not None:
             qa = rotate_heading(al.cos_col, al.sin_col, q6)
             p = self.m3.p
+            cal: dict = {}
             if p.mounting_calibration:
                 up = (self.model.sign * np.array([1.0, 0.0, 0.0])
                       if p.hand_tilt_from_gravity else None)
                 self.mount = mounting_calibration(
                     qa, self.expected, ev.segments, acc, up, p.flat_tolerance, p.hand_tilt,
-                    p.pose_sd, p.mount_sd, p.rest_tilt_sd, p.pose_sd_cmc)
+                    p.pose_sd, p.mount_sd, p.rest_tilt_sd, p.pose_sd_cmc, p.flat_prior,
+                    p.exact_pose_prior, cal)
             else:
                 self.mount = np.tile(IDENTITY, (NSEG, 1))
             self._mount_right = _right_matrices(self.mount)
@@ -344,7 +346,7 @@ class FusionStage:
             seg = qmul(qa, self.mount)
             wcs = (qmul(qconj(seg[FOREARM]), seg[HAND]) if np.isfinite(seg[FOREARM, 0])
                    else al.wcs)
-            self.m3.on_initial_pose(qa, wcs, self.mount)
+            self.m3.on_initial_pose(qa, wcs, self.mount, cal.get('p_pose', 1.0))
 
     def _heading_mounted(self, corr: np.ndarray, q6: np.ndarray) -> np.ndarray:
         """``qz(h) ⊗ q6 ⊗ c`` of one frame (17, 4), h = :func:`chain_headings` of the

@@ -160,3 +160,110 @@ def test_simulated_rest_tilt():
     for bad in (-1.0, float('nan'), 50.0, (8.0, 5.0)):
         with pytest.raises(SimulationError):
             simulate('A-F2', seed=4, rest_tilt_deg=bad)
+
+
+def _calibration_errors(rng, pose_deg, tilt_deg, mis_deg, variants, n=40):
+    """Mean squared finger-frame error (deg^2) of each calibration variant over n random
+    initial poses: the frame ``qa ⊗ c`` against the segment's true one, i.e. the angle of
+    ``mis ⊗ c`` (the hand's own heading misalignment, common to all, included)."""
+    model = load_subject()
+    expected = model.initial_pose_relative()
+    up = model.sign * np.array([1.0, 0.0, 0.0])
+    out = {k: [] for k in variants}
+    for _ in range(n):
+        seg = _chain_pose(expected, rng, pose_deg) if pose_deg else expected.copy()
+        ax = np.cross(up, rng.normal(size=3))
+        tilt = qfrom_axis_angle(ax / np.linalg.norm(ax), np.radians(rng.uniform(*tilt_deg)))
+        mis = random_misalignment(rng, 17, mis_deg)
+        qa = qmul(seg, mis)
+        acc = 9.81 * qrotate(qconj(qa), np.broadcast_to(qrotate(tilt, up), (17, 3)))
+        for k, kw in variants.items():
+            c = mounting_calibration(qa, expected, acc=acc, up_hand=up, **kw)
+            out[k].append(np.mean(np.degrees(qangle(qmul(mis, c)))[FINGER] ** 2))
+    return {k: float(np.mean(v)) for k, v in out.items()}
+
+
+def test_exact_pose_and_flat_hand_are_recognised():
+    """The calibration weighs 'pose held exactly, hand flat' against 'pose off, hand
+    tilted': on exact poses of a flat hand (IMUs 5-10 deg misaligned) it is as good as the
+    calibration that takes them as exact (within 3 %), where the priors alone (no such
+    hypothesis) are over 15 % worse; on imperfect poses (3 deg per joint, hand 5-10 deg
+    tilted, IMUs 8-10 deg) it keeps the priors' gain (under half the exact calibration's
+    error, within 15 % of the priors alone)."""
+    p = M3Params()
+    variants = {
+        'exact': dict(pose_sd=0.0, hand_tilt='flat'),
+        'weighed': dict(pose_sd=p.pose_sd, hand_tilt='fingers', mount_sd=p.mount_sd,
+                        rest_tilt_sd=p.rest_tilt_sd, flat_prior=p.flat_prior,
+                        exact_pose_prior=p.exact_pose_prior),
+        'priors': dict(pose_sd=p.pose_sd, hand_tilt='fingers', mount_sd=p.mount_sd,
+                       rest_tilt_sd=p.rest_tilt_sd)}
+    assert p.flat_prior > 0 and p.exact_pose_prior > 0
+    rng = np.random.default_rng(11)
+    e = _calibration_errors(rng, 0.0, (0.0, 0.0), (5.0, 10.0), variants)
+    assert e['weighed'] <= 1.03 * e['exact'], e
+    assert e['priors'] > 1.15 * e['exact'], e
+    e = _calibration_errors(rng, 3.0, (5.0, 10.0), (8.0, 10.0), variants)
+    assert e['weighed'] < 0.5 * e['exact'], e
+    assert e['weighed'] < 1.15 * e['priors'], e
+
+
+def test_posterior_probabilities_are_reported_and_switch_off():
+    """``info`` gets p_tilt and p_pose in [0, 1]; pose_sd = 0 gives p_pose 0 and the
+    pose-exact calibration; flat_prior = exact_pose_prior = 0 give probability 1."""
+    model = load_subject()
+    expected = model.initial_pose_relative()
+    up = model.sign * np.array([1.0, 0.0, 0.0])
+    rng = np.random.default_rng(2)
+    seg = _chain_pose(expected, rng, 3.0)
+    qa = qmul(seg, random_misalignment(rng, 17, (8.0, 10.0)))
+    acc = 9.81 * qrotate(qconj(qa), np.broadcast_to(up, (17, 3)))
+    info = {}
+    mounting_calibration(qa, expected, acc=acc, up_hand=up, hand_tilt='fingers',
+                         pose_sd=0.05, flat_prior=0.5, exact_pose_prior=0.5, info=info)
+    assert 0.0 <= info['p_tilt'] <= 1.0 and 0.0 <= info['p_pose'] <= 1.0
+    info = {}
+    c = mounting_calibration(qa, expected, acc=acc, up_hand=up, hand_tilt='flat',
+                             pose_sd=0.0, exact_pose_prior=0.5, info=info)
+    assert info['p_pose'] == 0.0
+    np.testing.assert_array_equal(
+        c, mounting_calibration(qa, expected, acc=acc, up_hand=up, hand_tilt='flat'))
+    info = {}
+    mounting_calibration(qa, expected, acc=acc, up_hand=up, hand_tilt='fingers',
+                         pose_sd=0.05, info=info)
+    assert info['p_tilt'] == 1.0 and info['p_pose'] == 1.0
+
+
+def _m3_rmse(s, model, **kw) -> float:
+    from handtrack_ros.core.pipeline import run_batch
+    r = run_batch(s.imu, model, ('M3',), ipa_window=s.initial_pose,
+                  m3_params=M3Params(**kw))['M3']
+    e = np.linalg.norm(r.fingertips - s.truth.fingertips, axis=-1)
+    return float(np.sqrt(np.nanmean(e[np.asarray(r.aligned, dtype=bool)] ** 2)))
+
+
+def test_short_sessions_exact_pose_not_worse_imperfect_pose_better():
+    """Three short simulated F2 flexion sessions (seeds 1-3). Exact pose, flat hand,
+    default sensors: M3's fingertip RMSE with its default calibration is within 0.02 cm of
+    the calibration that takes the pose as exact and the hand as flat (pose_sd=0,
+    hand_tilt='flat'), the priors without the exact-pose hypothesis are over 0.1 cm worse.
+    The same motion with the pose within 3 deg, the hand 5-10 deg tilted, IMUs 8-10 deg
+    off and accelerometer biases within 0.2 m/s^2: M3's default is better on average than
+    the pose-exact calibration by over 10 %."""
+    from handtrack_ros.sim.sensors import SensorParams
+    from handtrack_ros.sim.virtual_hand import simulate
+    model = load_subject()
+    exact_cal = dict(pose_sd=0.0, hand_tilt='flat')
+    imperfect = {'new': [], 'exact_cal': []}
+    for seed in (1, 2, 3):
+        s = simulate('F-F2', 'lab', seed=seed)
+        new, old = _m3_rmse(s, model), _m3_rmse(s, model, **exact_cal)
+        assert new <= old + 2e-4, (seed, new, old)
+        if seed == 1:
+            priors = _m3_rmse(s, model, flat_prior=0.0, exact_pose_prior=0.0)
+            assert priors > new + 1e-3, (priors, new)
+        s = simulate('F-F2', 'lab', seed=seed, pose_sd_deg=3.0, rest_tilt_deg=(5.0, 10.0),
+                     sensors=SensorParams(misalignment_deg=(8.0, 10.0), acc_bias_max=0.2))
+        imperfect['new'].append(_m3_rmse(s, model))
+        imperfect['exact_cal'].append(_m3_rmse(s, model, **exact_cal))
+    assert np.mean(imperfect['new']) < 0.9 * np.mean(imperfect['exact_cal']), imperfect

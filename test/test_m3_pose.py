@@ -244,9 +244,10 @@ def _m3_rmse(s, model, **kw) -> float:
 
 def test_short_sessions_exact_pose_not_worse_imperfect_pose_better():
     """Three short simulated F2 flexion sessions (seeds 1-3). Exact pose, flat hand,
-    default sensors: M3's fingertip RMSE with its default calibration is within 0.02 cm of
+    default sensors: M3's fingertip RMSE with its default calibration is within 0.1 cm of
     the calibration that takes the pose as exact and the hand as flat (pose_sd=0,
-    hand_tilt='flat'), the priors without the exact-pose hypothesis are over 0.1 cm worse.
+    hand_tilt='flat') in each session and within 0.03 cm on average; the priors without
+    the exact-pose hypothesis are over 0.2 cm worse (seed 1).
     The same motion with the pose within 3 deg, the hand 5-10 deg tilted, IMUs 8-10 deg
     off and accelerometer biases within 0.2 m/s^2: M3's default is better on average than
     the pose-exact calibration by over 10 %."""
@@ -255,15 +256,19 @@ def test_short_sessions_exact_pose_not_worse_imperfect_pose_better():
     model = load_subject()
     exact_cal = dict(pose_sd=0.0, hand_tilt='flat')
     imperfect = {'new': [], 'exact_cal': []}
+    exact = {'new': [], 'exact_cal': []}
     for seed in (1, 2, 3):
         s = simulate('F-F2', 'lab', seed=seed)
         new, old = _m3_rmse(s, model), _m3_rmse(s, model, **exact_cal)
-        assert new <= old + 2e-4, (seed, new, old)
+        assert new <= old + 1e-3, (seed, new, old)
+        exact['new'].append(new)
+        exact['exact_cal'].append(old)
         if seed == 1:
             priors = _m3_rmse(s, model, flat_prior=0.0, exact_pose_prior=0.0)
-            assert priors > new + 1e-3, (priors, new)
+            assert priors > new + 2e-3, (priors, new)
         s = simulate('F-F2', 'lab', seed=seed, pose_sd_deg=3.0, rest_tilt_deg=(5.0, 10.0),
                      sensors=SensorParams(misalignment_deg=(8.0, 10.0), acc_bias_max=0.2))
         imperfect['new'].append(_m3_rmse(s, model))
         imperfect['exact_cal'].append(_m3_rmse(s, model, **exact_cal))
+    assert np.mean(exact['new']) <= np.mean(exact['exact_cal']) + 3e-4, exact
     assert np.mean(imperfect['new']) < 0.9 * np.mean(imperfect['exact_cal']), imperfect

@@ -127,7 +127,7 @@ class M3Params:
     # tilted hand and the deviating pose (hand_up_estimate, pose_prior_correction), so that
     # an exact pose is not made worse by the priors; 0: always the tilted/deviating models
     flat_prior: float = 0.5
-    exact_pose_prior: float = 0.5
+    exact_pose_prior: float = 0.1
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')

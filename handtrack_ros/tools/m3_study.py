@@ -27,8 +27,9 @@ random direction (``simulate(rest_tilt_deg=...)``), ``--misalign LO,HI`` draws t
 mounting misalignments within LO-HI degrees (default the simulator's 5-10), ``--methods``
 picks the rows (``M3-nc`` included), ``--m3 NAME=VALUE`` sets an ``M3Params`` field (e.g.
 ``--m3 hand_tilt=flat --m3 pose_sd=0`` for the calibration that takes the pose as exact
-and the hand as flat). ``--short`` runs the short trials instead (the lab and clinic suites
-with the same imperfections): per session and finger the fingertip RMSE (the
+and the hand as flat, ``--m3 flat_prior=0 --m3 exact_pose_prior=0`` for the priors without
+the flat-hand and exact-pose hypotheses). ``--short`` runs the short trials instead (the
+lab and clinic suites with the same imperfections): per session and finger the fingertip RMSE (the
 evaluation's, against the optical reference in the lab and the truth in the clinic) and per
 contact pair the distance error of Eq. (32), M2 against M3.
 

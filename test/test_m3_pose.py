@@ -232,6 +232,12 @@ def test_posterior_probabilities_are_reported_and_switch_off():
     mounting_calibration(qa, expected, acc=acc, up_hand=up, hand_tilt='fingers',
                          pose_sd=0.05, info=info)
     assert info['p_tilt'] == 1.0 and info['p_pose'] == 1.0
+    # no finger segment present: nothing to weigh, the hand alone calibrated
+    seg_ok = np.zeros(17, dtype=bool)
+    seg_ok[HAND] = True
+    c = mounting_calibration(qa, expected, seg_ok, acc, up, hand_tilt='fingers',
+                             pose_sd=0.05, flat_prior=0.5, exact_pose_prior=0.1)
+    np.testing.assert_array_equal(c[FINGER], np.tile([1.0, 0, 0, 0], (FINGER.sum(), 1)))
 
 
 def _m3_rmse(s, model, **kw) -> float:

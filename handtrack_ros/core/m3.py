@@ -258,8 +258,10 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
     independent per IMU and axis, pose deviations correlated along each chain and only
     about the joints' axes, so the data weigh the two: ``p = P(deviating | r)`` from the
     likelihood ratio N(r; C1) / N(r; C0), and the correction is the model average
-    ``p d^`` (``info['p_pose']`` gets p). Each segment frame becomes ``qa ⊗ c ⊗
-    exp(p d^)``. With pose_sd = 0 this is c itself (p = 0)."""
+    ``p d^`` (``info['p_pose']`` gets p). ``llr_extra``, other evidence of a deviating
+    pose (the hand tilt's log likelihood ratio, see :func:`mounting_calibration`), is added
+    to the log ratio. Each segment frame becomes ``qa ⊗ c ⊗ exp(p d^)``. With pose_sd = 0
+    this is c itself (p = 0)."""
     out = c.copy()
     if info is not None:
         info['p_pose'] = 0.0
@@ -283,8 +285,10 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
             rows += [(segs[u], a) for u in use]
             blocks.append((idx, S))
     n = len(rows)
-    seg_i = np.array([s_ for s_, _ in rows])
-    ax_i = np.array([a for _, a in rows])
+    if n == 0:
+        return out
+    seg_i = np.array([s_ for s_, _ in rows], dtype=int)
+    ax_i = np.array([a for _, a in rows], dtype=int)
     r = rotvec(c[seg_i])[np.arange(n), ax_i]
     S = np.zeros((n, n))
     for idx, blk in blocks:
@@ -348,8 +352,10 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
     upward axis (:func:`hand_up_estimate`; a hand lying flat, with prior probability
     ``flat_prior``, is one hypothesis). ``pose_sd`` > 0 does not take the pose as exact
     (:func:`pose_prior_correction`; an exactly held pose, prior probability
-    ``exact_pose_prior``, is one hypothesis). ``info``, a dict, gets the posterior
-    probabilities ``p_tilt`` (hand tilted) and ``p_pose`` (pose deviating)."""
+    ``exact_pose_prior``, is one hypothesis; the hand tilt's evidence counts towards a
+    deviating pose, as a hand that does not lie flat is not held in a jig). ``info``, a
+    dict, gets the posterior probabilities ``p_tilt`` (hand tilted) and ``p_pose`` (pose
+    deviating)."""
     c = np.zeros((NSEG_ALL, 4))
     c[:, 0] = 1.0
     hand = SEG_INDEX['hand']

@@ -316,7 +316,52 @@ def main(argv: list[str] | None = None) -> int:
     one = statistics.median(x[1] for x in base['one'])
     for line in breakdown(model, lone, 'M2', False, n, one):
         print(line.replace('M2:', 'M2, 16 of 17 absent:').replace('17 VQF', '1 VQF'))
+    print(f'\nM3 corrector sub-blocks (the frames that pay for a window\'s measurements; '
+          f'{load()}):')
+    for line in m3_blocks(model, imu, n):
+        print(line)
     return 0
+
+
+def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
+    """Lines: per-frame time of M2 with the M3 corrector (as in the nodes), frames that
+    measure a sub-block of M3's window against the others, and the cost of one sub-block
+    measurement by its size (the per-call overhead is what a frame pays at once)."""
+    tr = _tracker(model, imu, 'M2', True)
+    hc = tr.fusion.m3
+    calls = [0]
+    measure = hc._measure
+
+    def counted(*a, **kw):
+        calls[0] += 1
+        return measure(*a, **kw)
+    hc._measure = counted
+    t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
+    clock = time.perf_counter_ns
+    us, block = [], []
+    gc.collect()
+    for k in range(WARM, WARM + n):
+        c0 = calls[0]
+        t0 = clock()
+        tr.update(t[k], g[k], a[k], m[k], p[k])
+        us.append((clock() - t0) / 1e3)
+        block.append(calls[0] > c0)
+    hc._measure = measure
+    us_a, bl = np.array(us), np.array(block)
+    lines = [f'  {bl.sum()} of {n} frames measure a sub-block of {hc.sub} samples '
+             f'(window {hc.W} measured samples, every {hc.d} frame(s)): median '
+             f'{np.median(us_a[bl]):.0f} us, max {us_a[bl].max():.0f} us; the other frames: '
+             f'median {np.median(us_a[~bl]):.0f} us, p99 {np.percentile(us_a[~bl], 99):.0f} us']
+    bq, bg, ba, bp, bv = hc._buf
+    cost = []
+    for size in (1, 10, hc.sub):
+        reps = max(5, 200 // size)
+        t0 = clock()
+        for _ in range(reps):
+            measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], hc.delta, hc._ref)
+        cost.append(f'{size} samples {(clock() - t0) / reps / 1e3:.0f} us')
+    lines.append('  one sub-block measurement (_measure) of ' + ', '.join(cost))
+    return lines
 
 
 def batch(model, args, methods: list[str]) -> None:

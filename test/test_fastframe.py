@@ -1,6 +1,7 @@
 """The compiled per-frame kernels (handtrack_ros/core/_fastframe.c) give the numbers of the
 pure-Python code they replace, which stays the reference: the frame solver within 1e-12
-(same NaN pattern and flags), the fusion loop and M3's heading rotation bit for bit.
+(same NaN pattern and flags), the fusion loop and M3's heading rotation bit for bit, M3's
+sub-block measurements within 1e-12 (the whole M3 pipeline within 1e-10).
 
 The extension is imported directly: where it was not built (no C compiler at install
 time) these tests fail, they do not skip."""
@@ -14,8 +15,10 @@ import pytest
 from conftest import ROOT
 from handtrack_ros.core import _fastframe, compiled
 from handtrack_ros.core import pipeline as P
+from handtrack_ros.core.m3 import NJ
 from handtrack_ros.core.model import load_subject
-from handtrack_ros.core.pipeline import HandTracker, SolverStage
+from handtrack_ros.core.pipeline import HandTracker, SolverStage, run_batch
+from handtrack_ros.tools.bench_core import bench_input
 from test_batch_stream import synthetic_imu
 
 MODEL = load_subject()
@@ -233,6 +236,157 @@ def test_bad_arguments_raise():
                         np.empty((1, 4)))
 
 
+def _tracker(kernels, *args, **kw):
+    """A HandTracker whose every stage was built with ``kernels`` (None: pure Python)."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(compiled, 'kernels', kernels)
+    try:
+        return HandTracker(*args, **kw)
+    finally:
+        mp.undo()
+
+
+def _m3_blocks(imu, n, **kw):
+    """The corrector and the arguments of every sub-block measurement of a streaming M3 run
+    (numpy path) over the first n samples."""
+    tr = _tracker(None, MODEL, imu.rate, method='M3', mag_rate=imu.mag_rate, **kw)
+    hc = tr.fusion.m3
+    assert hc.kernels is None
+    calls = []
+    ref = hc._measure_numpy
+
+    def record(*a):
+        calls.append(tuple(x.copy() if isinstance(x, np.ndarray) else x for x in a))
+        return ref(*a)
+    hc._measure_numpy = record
+    for k in range(n):
+        tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
+    hc._measure_numpy = ref
+    assert calls
+    return hc, calls
+
+
+@pytest.fixture(scope='module')
+def session():
+    from handtrack_ros.sim.virtual_hand import simulate
+    return simulate('F-F2', 'lab', seed=1)
+
+
+def _variants(rng, a):
+    """The recorded arguments, and the same with invalid samples, NaN rates d samples
+    before, absent segments (NaN orientation, flagged or not), no reference, no rates."""
+    qa, gyr, acc, prev, valid, delta, ref = a
+    n = qa.shape[0]
+    yield a
+    v = valid.copy()
+    v[rng.random(v.shape) < 0.2] = False
+    yield qa, gyr, acc, prev, v, delta, ref
+    pv = prev.copy()
+    pv[rng.random(pv.shape[:2]) < 0.3] = np.nan
+    yield qa, gyr, acc, pv, valid, delta, ref
+    q, v = qa.copy(), valid.copy()
+    gone = rng.choice(17, size=4, replace=False)
+    q[:, gone] = np.nan
+    v[:, gone[:2]] = False
+    q[n // 2:, 0] = np.nan                      # the forearm lost mid-block
+    yield q, gyr, acc, prev, v, delta, ref
+    yield qa, gyr, acc, prev, valid, rng.uniform(-0.3, 0.3, NJ), None
+    yield qa, gyr, acc, None, valid, delta, ref
+
+
+@pytest.mark.filterwarnings('ignore:invalid value:RuntimeWarning')
+def test_m3_measure_real_blocks(session):
+    """Compiled vs numpy _measure on the sub-blocks of two tracker runs (the benchmark's
+    input and a simulated session), and on variants of them: within 1e-12, and the blocks
+    did use each constraint."""
+    rng = np.random.default_rng(21)
+    used = np.zeros(3)
+    runs = [_m3_blocks(bench_input(0.25), 1500),
+            _m3_blocks(session.imu, len(session.imu), ipa_window=session.initial_pose)]
+    for r, (hc, calls) in enumerate(runs):
+        for i, a in enumerate(calls):
+            for k, args in enumerate(_variants(rng, a)):
+                x = hc._measure_numpy(*args)
+                y = hc._measure_compiled(_fastframe, *args)
+                for name, u, w in zip(('A', 'B', 'Aa', 'Ba', 'ex'), x, y):
+                    _same(w, u, f'run {r} block {i} variant {k} {name}')
+                used += [x[0][:, 0, 0].sum() > 0, x[2].sum() > 0, x[4].max() > 0.15]
+    assert (used > 10).all(), used
+    hc, calls = runs[1]
+    assert {c[0].shape[0] for c in calls} >= {hc.sub}
+
+
+def _m3_fingertips(imu, kernels, n, ipa_window):
+    batch = _tracker_batch(imu, kernels, ipa_window)
+    tr = _tracker(kernels, MODEL, imu.rate, method='M3', mag_rate=imu.mag_rate,
+                  ipa_window=ipa_window)
+    assert (tr.fusion.m3.kernels is None) == (kernels is None)
+    stream = np.array([tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k],
+                                 imu.present[k]).fingertips for k in range(n)])
+    return batch.fingertips[:n], stream, tr.fusion.m3
+
+
+def _tracker_batch(imu, kernels, ipa_window):
+    mp = pytest.MonkeyPatch()
+    mp.setattr(compiled, 'kernels', kernels)
+    try:
+        return run_batch(imu, MODEL, ('M3',), ipa_window=ipa_window)['M3']
+    finally:
+        mp.undo()
+
+
+def test_m3_pipeline_compiled_equals_pure(session):
+    """The whole M3 pipeline, batch and streaming, compiled vs pure Python: fingertips
+    within 1e-10 (the corrector did correct), and batch = streaming on each."""
+    imu = session.imu
+    n = len(imu)
+    fb, fs, fhc = _m3_fingertips(imu, _fastframe, n, session.initial_pose)
+    pb, ps, phc = _m3_fingertips(imu, None, n, session.initial_pose)
+    assert np.abs(fhc.delta).max() > 1e-3 and np.abs(fhc.beta).max() > 1e-3
+    np.testing.assert_allclose(fhc.delta, phc.delta, rtol=0, atol=1e-10)
+    ok = np.isfinite(pb)
+    assert ok.mean() > 0.9
+    for a, b in ((fb, pb), (fs, ps), (fs, fb), (ps, pb)):
+        np.testing.assert_array_equal(np.isfinite(a), ok)
+        np.testing.assert_allclose(a[ok], b[ok], rtol=0, atol=1e-10)
+
+
+def test_m3_measure_bad_arguments_raise(session):
+    hc, calls = _m3_blocks(session.imu, 700, ipa_window=session.initial_pose)
+    qa, gyr, acc, prev, valid, delta, ref = calls[-1]
+    hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, ref)
+    with pytest.raises(ValueError):             # rows of 16 segments
+        hc._measure_compiled(_fastframe, qa[:, :16], gyr, acc, prev, valid, delta, ref)
+    with pytest.raises(ValueError):
+        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta[:15], ref)
+    with pytest.raises(TypeError):              # one reference without the other
+        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, (ref[0], None))
+    hc._table = hc._table.copy()
+    hc._table[3, 1] = 17
+    with pytest.raises(ValueError, match='table'):
+        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, ref)
+    out = [np.empty((NJ, 3, 3)), np.empty((NJ, 3)), np.empty(NJ), np.empty(NJ), np.empty(NJ)]
+    out[2].flags.writeable = False
+    args = [qa, gyr, acc, prev, valid, delta, ref[0], ref[1], hc.mount, hc.wcs, hc.n_c,
+            hc.n_p, hc.axis_p, hc.axis_c, hc.r_par_imu, hc.r_chi_imu, hc._table]
+    par = (0.3, 0.2, 0.08, 0.08, 0.2, 0.3, 100.0)
+    with pytest.raises(TypeError):              # read-only output
+        _fastframe.m3_measure(*args, par, *out, qa.shape[0])
+    with pytest.raises(ValueError):             # valid must be bool
+        _fastframe.m3_measure(*args[:4], valid * 1.0, *args[5:], par, *out, qa.shape[0])
+    out[2] = np.empty(NJ)
+    with pytest.raises(TypeError):
+        _fastframe.m3_measure(*args, par[:6], *out, qa.shape[0])
+    with pytest.raises(TypeError):
+        _fastframe.m3_measure(*args, ('x',) * 7, *out, qa.shape[0])
+    with pytest.raises(ValueError):
+        _fastframe.m3_measure(*args, par, *out, 0)
+    with pytest.raises(ValueError):             # n must match the arrays
+        _fastframe.m3_measure(*args, par, *out, qa.shape[0] + 1)
+    with pytest.raises(TypeError):
+        _fastframe.m3_measure(*args)
+
+
 def _active(env_value):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop(compiled.PURE_ENV, None)
@@ -243,7 +397,8 @@ def _active(env_value):
             'from handtrack_ros.core.pipeline import HandTracker\n'
             'tr = HandTracker(load_subject(), 100.0)\n'
             'print(compiled.kernels is None, tr.solver.frame.kernel is None,\n'
-            '      tr.fusion.kernels is None, tr.fusion.fusion.kernels is None)\n'
+            '      tr.fusion.kernels is None, tr.fusion.fusion.kernels is None,\n'
+            '      tr.fusion.m3.kernels is None)\n'
             'print(compiled.ACTIVE)\n')
     r = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True,
                        text=True, cwd=str(ROOT), timeout=60)
@@ -254,9 +409,9 @@ def _active(env_value):
 
 def test_environment_variable_forces_pure_python():
     flags, active = _active('1')
-    assert flags == ['True'] * 4
+    assert flags == ['True'] * 5
     assert active.startswith('pure Python') and compiled.PURE_ENV in active
     flags, active = _active(None)
-    assert flags == ['False'] * 4 and active.startswith('compiled')
+    assert flags == ['False'] * 5 and active.startswith('compiled')
     flags, _ = _active('0')
-    assert flags == ['False'] * 4
+    assert flags == ['False'] * 5

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import compiled
 from .model import FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
 
@@ -451,6 +452,10 @@ class HeadingCorrector:
         self.r_chi = r_chi
         self._acc_idx = np.flatnonzero(self.accj)
         self.r_par_imu, self.r_chi_imu = r_par, r_chi
+        # the compiled _measure (None: the numpy one; .compiled) and its joint table
+        self.kernels = compiled.kernels
+        self._table = np.ascontiguousarray(
+            np.stack([PARENT, CHILD, HINGE, self.rot2, self.accj], -1), dtype=float)
         self.reset()
 
     def reset(self) -> None:
@@ -601,6 +606,34 @@ class HeadingCorrector:
 
     # ---------------------------------------------------------------- measurements
     def _measure(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
+        """One sub-block's measurements (see :meth:`_measure_numpy`), by the compiled kernel
+        when it is built (streaming and batch both come here: the same numbers)."""
+        if self.kernels is None:
+            return self._measure_numpy(qa, gyr, acc, prev_gyr, valid, delta, ref)
+        return self._measure_compiled(self.kernels, qa, gyr, acc, prev_gyr, valid, delta, ref)
+
+    def _measure_compiled(self, kern, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
+        """:meth:`_measure_numpy` by ``kern.m3_measure`` (within rounding, ~1e-16)."""
+        p = self.p
+        c = np.ascontiguousarray
+        A, B = np.empty((NJ, 3, 3)), np.empty((NJ, 3))
+        Aa, Ba, ex = np.empty(NJ), np.empty(NJ), np.empty(NJ)
+        rp, rc = (None, None) if ref is None else (None if r is None else c(r, float)
+                                                   for r in ref)
+        kern.m3_measure(
+            c(qa, float), c(gyr, float), c(acc, float),
+            None if prev_gyr is None or not len(self._acc_idx) else c(prev_gyr, float),
+            c(valid, bool), c(delta, float), rp, rc, c(self.mount, float), c(self.wcs, float),
+            c(self.n_c, float), c(self.n_p, float), c(self.axis_p, float),
+            c(self.axis_c, float), c(self.r_par_imu, float), c(self.r_chi_imu, float),
+            self._table,
+            (float(p.min_rate), float(p.min_horizontal), float(p.sigma_hinge),
+             float(p.sigma_2dof), float(p.sigma_acc), float(p.min_acc),
+             self.rate / self.d),
+            A, B, Aa, Ba, ex, qa.shape[0])
+        return A, B, Aa, Ba, ex
+
+    def _measure_numpy(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
         """Information and Gauss-Newton right-hand side per joint, summed over the
         leading (time) axis of the inputs (n, ...): rotational constraints ``A`` (16, 3, 3)
         and ``B`` (16, 3) on (Delta_j, beta_child, beta_parent), the acceleration

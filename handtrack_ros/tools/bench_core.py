@@ -329,29 +329,39 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     measurement by its size (the per-call overhead is what a frame pays at once)."""
     tr = _tracker(model, imu, 'M2', True)
     hc = tr.fusion.m3
-    calls = [0]
-    measure = hc._measure
+    calls = [0, 0]
+    measure, finish = hc._measure, hc._finish
 
     def counted(*a, **kw):
         calls[0] += 1
         return measure(*a, **kw)
-    hc._measure = counted
+
+    def counted_finish(*a, **kw):
+        calls[1] += 1
+        return finish(*a, **kw)
+    hc._measure, hc._finish = counted, counted_finish
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
     clock = time.perf_counter_ns
-    us, block = [], []
+    us, block, ends = [], [], []
     gc.collect()
     for k in range(WARM, WARM + n):
-        c0 = calls[0]
+        c0, f0 = calls
         t0 = clock()
         tr.update(t[k], g[k], a[k], m[k], p[k])
         us.append((clock() - t0) / 1e3)
         block.append(calls[0] > c0)
-    hc._measure = measure
-    us_a, bl = np.array(us), np.array(block)
+        ends.append(calls[1] > f0)
+    hc._measure, hc._finish = measure, finish
+    us_a, bl, en = np.array(us), np.array(block), np.array(ends)
     lines = [f'  {bl.sum()} of {n} frames measure a sub-block of {hc.sub} samples '
              f'(window {hc.W} measured samples, every {hc.d} frame(s)): median '
              f'{np.median(us_a[bl]):.0f} us, max {us_a[bl].max():.0f} us; the other frames: '
              f'median {np.median(us_a[~bl]):.0f} us, p99 {np.percentile(us_a[~bl], 99):.0f} us']
+    mid, end = bl & ~en, bl & en
+    if mid.any() and end.any():
+        lines.append(f'  of these, {mid.sum()} within a window: median '
+                     f'{np.median(us_a[mid]):.0f} us; {end.sum()} ending one (its Kalman step, '
+                     f'_finish): median {np.median(us_a[end]):.0f} us')
     bq, bg, ba, bp, bv = hc._buf
     cost = []
     for size in (1, 10, hc.sub):

@@ -103,8 +103,9 @@ class HandViewerNode(Node):
                        'one; 0: any free port)', read_only=True, lo=0, hi=65535)
         host = declare(self, 'host', '127.0.0.1', 'Address the page is served on '
                        '(0.0.0.0: every interface)', read_only=True)
-        self.frame_rate = declare(self, 'frame_rate', 30.0, 'View refresh rate, Hz',
-                                  read_only=True, lo=1.0, hi=120.0)
+        self.frame_rate = declare(self, 'frame_rate', 30.0, 'View refresh rate, Hz; the page '
+                                  'renders at most as many frames a second', read_only=True,
+                                  lo=1.0, hi=120.0)
         subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
                                'default subject)', read_only=True)
         self.solver_node = declare(self, 'solver_node', '', "Node whose 'method' the page "
@@ -148,7 +149,8 @@ class HandViewerNode(Node):
         try:
             self.page = ViewerPage(model, tuple(METHODS), host=host, port=port,
                                    title=f'handtrack_ros {self.get_namespace()}',
-                                   on_method=self._ask_method, on_align=self._ask_align)
+                                   on_method=self._ask_method, on_align=self._ask_align,
+                                   max_fps=self.frame_rate)
         except OSError as exc:
             raise StartupError(f'hand_viewer: cannot serve on {host}:{port}: {exc}') from None
         self.create_timer(1.0 / self.frame_rate, self._on_frame)

@@ -111,7 +111,8 @@ class SessionPlayer:
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self.page = ViewerPage(model, tuple(self.results), host=host, port=port, title=title,
-                               on_method=self._set_method, on_align=None)
+                               on_method=self._set_method, on_align=None,
+                               max_fps=self.frame_rate)
         gui = self.page.server.gui
         self.play = gui.add_button('Pause' if playing else 'Play')
         self.speed_box = gui.add_dropdown('Speed', SPEEDS, initial_value=_speed_text(speed))

@@ -14,9 +14,11 @@ the wrist angles are unknown. Nothing is ever drawn at a guessed pose in the liv
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+import html
 import io
 import threading
+import time
 from typing import Callable, Sequence
 
 import numpy as np
@@ -28,7 +30,7 @@ from ..core.quaternion import dq_translation_part
 from ..tools.urdf import hand_urdf
 
 __all__ = ['ViewFrame', 'PoseHold', 'LinkPoses', 'HandScene', 'ViewerPage', 'STRIPS',
-           'COLOURS', 'part_of_link']
+           'COLOURS', 'part_of_link', 'frame_cap_html']
 
 STRIPS = ('forearm', 'hand') + FINGERS
 # display colours (RGB 0-255): valid fingers blue, palm/forearm skin, fingertips red,
@@ -38,6 +40,12 @@ COLOURS = {'finger': (40, 120, 230), 'palm': (222, 184, 160), 'tip': (230, 40, 3
 # rad: a pose closer than this to the one on the page is not sent again (a still hand
 # costs the browser nothing); 0.1 deg moves a fingertip by < 0.4 mm
 ANGLE_DEADBAND = np.deg2rad(0.1)
+AMBIENT_INTENSITY = 1.2     # with the two default directional lights, no environment map
+# s: the status text is re-sent when only the sample's age (or replay time) changed at most
+# this often; any other change (validity, method, alignment, strips ...) goes at once. The
+# age changes at every refresh, and each text update costs the browser a re-layout and a
+# repaint of the panel (~15 % of a core at 30 Hz in software, docs/viewer.md)
+STATUS_AGE_PERIOD = 0.5
 REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
 PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
 _DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
@@ -114,23 +122,47 @@ class LinkPoses:
         return out
 
 
+# Tessellation of the drawn primitives: a browser without a GPU (software WebGL) pays per
+# vertex and per frame; these are the coarsest that still read as round at the default view
+# (trimesh's defaults, which yourdfpy uses, give 49 k triangles for the hand; these ~3 k)
+SPHERE_SUBDIVISIONS = 1        # icosphere: 80 triangles
+CYLINDER_SECTIONS = 12         # 48 triangles
+
+
+def _primitive(geometry):
+    """A coarse trimesh of one URDF visual geometry (box, cylinder or sphere)."""
+    import trimesh
+    if geometry.box is not None:
+        return trimesh.creation.box(extents=geometry.box.size)
+    if geometry.cylinder is not None:
+        return trimesh.creation.cylinder(radius=geometry.cylinder.radius,
+                                         height=geometry.cylinder.length,
+                                         sections=CYLINDER_SECTIONS)
+    if geometry.sphere is not None:
+        return trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS,
+                                          radius=geometry.sphere.radius)
+    raise ValueError('hand URDF visual without a box, cylinder or sphere')
+
+
 def _link_meshes(model: HandModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
-    """The URDF's visuals merged per link: link -> (vertices in the link frame, faces)."""
+    """The URDF's visuals merged per link: link -> (vertices in the link frame, faces),
+    tessellated coarsely (:data:`SPHERE_SUBDIVISIONS`, :data:`CYLINDER_SECTIONS`)."""
     import trimesh
     import yourdfpy
-    robot = yourdfpy.URDF.load(io.StringIO(hand_urdf(model)), build_scene_graph=True,
-                               load_meshes=True)
-    scene = robot.scene
-    parts: dict[str, list] = {}
-    for name, mesh in scene.geometry.items():
-        link = scene.graph.transforms.parents[name]
-        m = mesh.copy()
-        m.apply_transform(scene.graph.get(frame_to=name, frame_from=link)[0])
-        parts.setdefault(link, []).append(m)
+    robot = yourdfpy.URDF.load(io.StringIO(hand_urdf(model)), build_scene_graph=False,
+                               load_meshes=False)
     out = {}
-    for link, ms in parts.items():
+    for name, link in robot.link_map.items():
+        ms = []
+        for vis in link.visuals:
+            m = _primitive(vis.geometry)
+            if vis.origin is not None:
+                m.apply_transform(vis.origin)
+            ms.append(m)
+        if not ms:
+            continue
         merged = trimesh.util.concatenate(ms)
-        out[link] = (np.asarray(merged.vertices, dtype=np.float32),
+        out[name] = (np.asarray(merged.vertices, dtype=np.float32),
                      np.asarray(merged.faces, dtype=np.uint32))
     return out
 
@@ -228,17 +260,65 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
     return '  \n'.join(lines)
 
 
+# The page's render-rate cap. viser's client renders on demand, but for 250 ms after every
+# scene update: at 4 updates/s or more it renders at the browser's display rate (60 Hz)
+# whatever the update rate, and with software WebGL (no GPU) as fast as the CPU allows.
+# This script, run once in the page, lets requestAnimationFrame callbacks (the 3D render
+# loop's, and the panel's few animations) run at most ``fps`` times a second; it is put in
+# the panel as an <img> whose onerror handler runs it (viser renders the panel's HTML as
+# given; <script> elements set that way are not run). Idempotent: a second copy only sets
+# the rate. window.__handtrackFrameCap.frames counts the batches run (tests read it).
+_FRAME_CAP_JS = """(function () {
+  var fps = %FPS%;
+  var st = window.__handtrackFrameCap;
+  if (st) { st.fps = fps; return; }
+  var raf = window.requestAnimationFrame.bind(window);
+  st = {fps: fps, last: -1e9, pending: new Map(), id: 0, timer: null, raf: null, frames: 0};
+  window.__handtrackFrameCap = st;
+  function run(t) {
+    st.raf = null; st.last = performance.now(); st.frames += 1;
+    var batch = st.pending; st.pending = new Map();
+    batch.forEach(function (cb) { cb(t); });
+    schedule();
+  }
+  function schedule() {
+    if (st.timer !== null || st.raf !== null || st.pending.size === 0) return;
+    var wait = st.last + 1000 / st.fps - performance.now();
+    if (wait <= 4) { st.raf = raf(run); return; }
+    st.timer = setTimeout(function () { st.timer = null; st.raf = raf(run); }, wait - 4);
+  }
+  window.requestAnimationFrame = function (cb) {
+    st.id += 1; st.pending.set(st.id, cb); schedule(); return st.id;
+  };
+  window.cancelAnimationFrame = function (id) { st.pending.delete(id); };
+})();"""
+
+
+def frame_cap_html(fps: float) -> str:
+    """The panel element that caps the page's render rate at ``fps`` (see above)."""
+    if not fps > 0:
+        raise ValueError(f'frame cap must be > 0 fps, not {fps}')
+    js = _FRAME_CAP_JS.replace('%FPS%', repr(float(fps)))
+    return (f'<img alt="" src="data:," style="display:none" '
+            f'onerror="{html.escape(js, quote=True)}">')
+
+
 class ViewerPage:
     """One viser server: the hand scene plus the status panel, the method switch and the
     alignment button. ``on_method(name)`` and ``on_align()`` are called from viser's
-    threads; they return a short text shown under the controls."""
+    threads; they return a short text shown under the controls. ``max_fps``: the page
+    renders at most this many frames a second (None: at the browser's rate while the scene
+    changes). The scene is lit cheaply (no environment map, no shadows: see
+    :meth:`_light`)."""
 
     def __init__(self, model: HandModel, methods: Sequence[str], host: str = '127.0.0.1',
                  port: int = 8080, title: str = 'handtrack_ros',
                  on_method: Callable[[str], str] | None = None,
-                 on_align: Callable[[], str] | None = None) -> None:
+                 on_align: Callable[[], str] | None = None,
+                 max_fps: float | None = None) -> None:
         import viser
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
+        self._light()
         self.server.gui.configure_theme(control_width='medium', show_logo=False,
                                         show_share_button=False)
         self.server.gui.main_panel.dock_right()      # the panel beside the view, not over it
@@ -251,6 +331,9 @@ class ViewerPage:
                                        initial_value=tuple(methods)[0])
         self.align = gui.add_button('Start alignment', disabled=on_align is None)
         self.reply = gui.add_markdown(' ')
+        self.max_fps = max_fps
+        if max_fps is not None:
+            gui.add_html(frame_cap_html(max_fps))
         self._on_method = on_method
         self._on_align = on_align
         self._method_shown: str | None = None
@@ -258,6 +341,19 @@ class ViewerPage:
         self.method.on_update(self._method_changed)
         self.align.on_click(self._align_clicked)
         self._text = ''
+        self._text_key = ''
+        self._text_sent = -1e9
+
+    def _light(self) -> None:
+        """Lighting at the least cost per rendered frame: without a GPU the browser renders
+        in software, where viser's default image-based lighting (an environment map) makes
+        each frame ~3x and its shadow cascades ~1.4x as dear (docs/viewer.md, Cost). The two
+        default directional lights stay, without shadows, plus an ambient light for the
+        sides they do not reach."""
+        scene = self.server.scene
+        scene.configure_environment_map(None)
+        scene.configure_default_lights(True, cast_shadow=False)
+        scene.add_light_ambient('/ambient', intensity=AMBIENT_INTENSITY)
 
     def _frame_camera(self, model: HandModel) -> None:
         """A fixed first view: from above the back of the hand, on the radial side and a
@@ -292,15 +388,25 @@ class ViewerPage:
         """Refresh the page with one frame (call at the view's frame rate)."""
         with self._lock, self.server.atomic():
             live = self.scene.show(frame.angles, frame.valid, frame.reference)
-            text = status_markdown(frame, live)
-            if text != self._text:
-                self.status.content = text
-                self._text = text
+            self._status(frame, live)
             if frame.method and frame.method != self._method_shown:
                 self._method_shown = frame.method
                 if frame.method in self.method.options:
                     self.method.value = frame.method
         return live
+
+    def _status(self, frame: ViewFrame, live: np.ndarray) -> None:
+        """Re-send the status text when it changed: at once when more than the age (or
+        the replay time) did, else every :data:`STATUS_AGE_PERIOD` s."""
+        text = status_markdown(frame, live)
+        if text == self._text:
+            return
+        key = status_markdown(replace(frame, age=None, stamp=None), live)
+        now = time.monotonic()
+        if key == self._text_key and now - self._text_sent < STATUS_AGE_PERIOD:
+            return
+        self.status.content = text
+        self._text, self._text_key, self._text_sent = text, key, now
 
     def stop(self) -> None:
         self.server.stop()

@@ -259,3 +259,92 @@ def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):
     text = browser_launcher(tmp_path, 10, False, '0').read_text()
     assert 'taskset -c 0 setpriv' in text and 'nice -n 10' in text
     assert 'taskset' not in browser_launcher(tmp_path, 10, False).read_text()
+
+
+class _Handle:
+    """A scene handle that records every attribute the scene sets (what viser would send)."""
+
+    def __init__(self, sent: list, name: str, **props) -> None:
+        object.__setattr__(self, '_sent', sent)
+        object.__setattr__(self, '_name', name)
+        for k, v in props.items():
+            object.__setattr__(self, k, v)
+
+    def __setattr__(self, key, value) -> None:
+        self._sent.append((self._name, key))
+        object.__setattr__(self, key, value)
+
+
+class _Scene:
+    def __init__(self) -> None:
+        self.sent: list[tuple[str, str]] = []
+
+    def add_mesh_simple(self, name, vertices, faces, color, **_kw):
+        return _Handle(self.sent, name, color=color, visible=True)
+
+    def add_icosphere(self, name, radius, color, opacity, visible):
+        return _Handle(self.sent, name, color=color, visible=visible)
+
+
+def test_still_hand_sends_nothing_and_moving_hand_resumes():
+    """The scene is sent only what changed: nothing while the hand is still (below the
+    deadband), every link's pose when it moves, one colour when a finger turns invalid."""
+    from handtrack_ros.view.scene import ANGLE_DEADBAND, HandScene
+    server = type('Server', (), {})()
+    server.scene = _Scene()
+    scene = HandScene(server, load_subject())
+    sent = server.scene.sent
+    assert sent == []
+    a = np.linspace(0.0, 0.3, len(DOF_NAMES))
+    scene.show(a, np.ones(5, bool))
+    first = len(sent)
+    assert first >= 2 * 22                         # every link's pose, the new colours
+    rng = np.random.default_rng(1)
+    for _ in range(30):                            # still, with sensor-like jitter
+        scene.show(a + rng.uniform(-0.9, 0.9, a.shape) * ANGLE_DEADBAND, np.ones(5, bool))
+    assert len(sent) == first, sent[first:]
+    scene.show(a + 3 * ANGLE_DEADBAND, np.ones(5, bool))   # moves: poses resume
+    moved = {n for n, k in sent[first:] if k in ('wxyz', 'position')}
+    assert len(moved) == 22, sorted(moved)
+    n = len(sent)
+    scene.show(a + 3 * ANGLE_DEADBAND, np.array([1, 0, 1, 1, 1], bool))
+    assert {k for _, k in sent[n:]} == {'color'}
+    recoloured = {name.rsplit('/', 1)[1] for name, _ in sent[n:]}
+    assert recoloured == {'f2p', 'f2m', 'f2d', 'f2_tip'}
+
+
+def test_status_age_is_resent_at_most_every_period():
+    """The sample's age alone re-sends the status text every STATUS_AGE_PERIOD s, not at
+    every refresh; any other change goes at once."""
+    from handtrack_ros.view.scene import STATUS_AGE_PERIOD, ViewerPage
+    page = ViewerPage(load_subject(), ('M2',), port=free_port())
+    try:
+        now = [100.0]
+        page.clock = lambda: now[0]
+        a = np.zeros(len(DOF_NAMES))
+        page.show(ViewFrame(angles=a, valid=np.ones(5, bool), age=0.010, method='M2'))
+        assert '10 ms old' in page.status.content
+        now[0] += 0.1 * STATUS_AGE_PERIOD
+        page.show(ViewFrame(angles=a, valid=np.ones(5, bool), age=0.020, method='M2'))
+        assert '10 ms old' in page.status.content         # only the age: held back
+        now[0] += 0.1 * STATUS_AGE_PERIOD
+        page.show(ViewFrame(angles=a, valid=np.array([1, 0, 1, 1, 1], bool), age=0.030,
+                            method='M2'))
+        assert 'F2 **invalid**' in page.status.content     # a finger: at once
+        assert '30 ms old' in page.status.content
+        now[0] += STATUS_AGE_PERIOD
+        page.show(ViewFrame(angles=a, valid=np.array([1, 0, 1, 1, 1], bool), age=0.040,
+                            method='M2'))
+        assert '40 ms old' in page.status.content          # the period passed
+    finally:
+        page.stop()
+
+
+def test_frame_cap_html():
+    from handtrack_ros.view.scene import frame_cap_html
+    text = frame_cap_html(12.5)
+    assert text.startswith('<img ') and 'onerror="' in text
+    assert 'var fps = 12.5;' in text and '"' not in text.split('onerror="', 1)[1][:-2]
+    for bad in (0, -1, float('nan')):
+        with pytest.raises(ValueError):
+            frame_cap_html(bad)

@@ -280,7 +280,7 @@ class HandViewerNode(Node):
         frame.rate_hz = st.rate_hz
         if st.received and time.monotonic() - st.received > 5.0:
             frame.note += (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
-                          '(strips, rate and alignment may be out of date)')
+                           '(strips, rate and alignment may be out of date)')
         return frame
 
     def _on_frame(self) -> None:
@@ -315,7 +315,6 @@ class HandViewerNode(Node):
 
 def _unused(_msg) -> None:
     """Callback of the reader node's subscriptions, which are never spun."""
-
 
 
 def main(args=None) -> int:

@@ -190,8 +190,30 @@ def browser_launcher(work: Path, nice: int, as_root: bool, cpus: str = '') -> Pa
     return path
 
 
+# run in the page before its own scripts: counts the animation frames in which WebGL drew
+# (the frames the page rendered), whatever caps or schedules them
+FRAME_COUNTER_JS = """(() => {
+  let draws = 0;
+  window.__benchFrames = 0;
+  for (const C of [window.WebGL2RenderingContext, window.WebGLRenderingContext]) {
+    if (!C) continue;
+    for (const f of ['drawElements', 'drawArrays', 'drawElementsInstanced',
+                     'drawArraysInstanced']) {
+      const orig = C.prototype[f];
+      if (!orig) continue;
+      C.prototype[f] = function (...a) { draws += 1; return orig.apply(this, a); };
+    }
+  }
+  const raf = window.requestAnimationFrame.bind(window);
+  window.requestAnimationFrame = (cb) => raf((t) => {
+    const d = draws; cb(t); if (draws > d) window.__benchFrames += 1;
+  });
+})();"""
+
+
 class Browser:
-    """A headless Debian chromium with the page open (playwright)."""
+    """A headless Debian chromium with the page open (playwright), at a 1000 x 700 window
+    and device pixel ratio 1 (a common clinic screen's, and no adaptive resolution)."""
 
     def __init__(self, url: str, launcher: Path | str = CHROMIUM) -> None:
         from playwright.sync_api import sync_playwright
@@ -199,7 +221,16 @@ class Browser:
         self.browser = self._pw.chromium.launch(executable_path=str(launcher),
                                                 args=['--no-sandbox'])
         self.page = self.browser.new_page(viewport={'width': 1000, 'height': 700})
+        self.page.add_init_script(FRAME_COUNTER_JS)
         self.page.goto(url + '/?fixedDpr=1')
+
+    def frames(self) -> int | None:
+        """Frames the page has rendered so far (None: not known)."""
+        try:
+            n = self.page.evaluate('window.__benchFrames')
+        except Exception:             # the page is busy or gone: no figure, not a crash
+            return None
+        return None if n is None else int(n)
 
     def close(self) -> None:
         self.browser.close()
@@ -239,10 +270,15 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
                 page = Browser(probe.url, launcher)
+        f0, t0 = (page.frames(), time.monotonic()) if page is not None else (None, 0.0)
         row = run_one(mode, rate, duration, domain, work)
         row['load'] = os.getloadavg()[0]
         if probe is not None:
             row['view'] = probe.active()
+        if page is not None and row.get('view') and f0 is not None:
+            f1 = page.frames()
+            if f1 is not None:
+                row['view']['page_fps'] = (f1 - f0) / (time.monotonic() - t0)
         return row
     finally:
         if page is not None:
@@ -260,7 +296,8 @@ def _fmt(r: dict, variant: str) -> str:
     if variant != 'none':
         out += ('   (no view figures)' if v is None else
                 f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  {v['browser_cpu']:6.1f} %"
-                f"  ({v['msg_hz']:.0f} msg/s in, {v['window']:.0f} s)")
+                f"  ({v['msg_hz']:.0f} msg/s in, {v['window']:.0f} s)"
+                + (f"  page {v['page_fps']:.1f} fps" if 'page_fps' in v else ''))
     return out + f"   load {r['load']:.2f}"
 
 
@@ -284,7 +321,7 @@ def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
     the same case's no-viewer runs."""
     out = [f"{'case':14s} {'variant':7s} {'n':>2s} {'p50 ms':>17s} {'p99 ms':>19s} "
            f"{'p99 vs none (noise)':>26s} {'view Hz':>17s} {'viewer CPU %':>17s} "
-           f"{'chromium CPU %':>17s} {'load':>14s}"]
+           f"{'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
     for (mode, rate_f, variant), s in summary.items():
         base = summary.get((mode, rate_f, 'none'), {}).get('p99', [])
         vs = ''
@@ -296,7 +333,8 @@ def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
         out.append(f"{mode + ' ' + format(rate_f, '.0f'):14s} {variant:7s} "
                    f"{len(s['p99']):2d} {_mmm(s['p50']):>17s} {_mmm(s['p99']):>19s} "
                    f"{vs:>26s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
-                   f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s['load'], '.2f'):>14s}")
+                   f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s.get('fps', [])):>17s} "
+                   f"{_mmm(s['load'], '.2f'):>14s}")
     return out
 
 
@@ -354,7 +392,8 @@ def main(argv: list[str] | None = None) -> int:
         rate_f = float(rate)
         for variant in opt.variants:
             summary[(mode, rate_f, variant)] = {k: [] for k in
-                                                ('p50', 'p99', 'hz', 'cpu', 'bcpu', 'load')}
+                                                ('p50', 'p99', 'hz', 'cpu', 'bcpu', 'fps',
+                                                 'load')}
         for _ in range(opt.repeat):
             for variant in opt.variants:      # interleaved: drifting load hits all alike
                 viewer, browser = VARIANTS[variant]
@@ -371,6 +410,8 @@ def main(argv: list[str] | None = None) -> int:
                     s['hz'].append(r['view']['view_hz'])
                     s['cpu'].append(r['view']['cpu'])
                     s['bcpu'].append(r['view']['browser_cpu'])
+                    if 'page_fps' in r['view']:
+                        s['fps'].append(r['view']['page_fps'])
     print(f'\nmin / median / max over the repeats (load average at the end: {_load()}); '
           'p99 vs none: difference of the medians (spread of the no-viewer p99), within = '
           'the difference no larger than the spread')

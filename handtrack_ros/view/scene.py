@@ -343,6 +343,7 @@ class ViewerPage:
         self._text = ''
         self._text_key = ''
         self._text_sent = -1e9
+        self.clock: Callable[[], float] = time.monotonic    # of the status's age period
 
     def _light(self) -> None:
         """Lighting at the least cost per rendered frame: without a GPU the browser renders
@@ -402,7 +403,7 @@ class ViewerPage:
         if text == self._text:
             return
         key = status_markdown(replace(frame, age=None, stamp=None), live)
-        now = time.monotonic()
+        now = self.clock()
         if key == self._text_key and now - self._text_sent < STATUS_AGE_PERIOD:
             return
         self.status.content = text

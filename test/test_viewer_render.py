@@ -1,0 +1,77 @@
+"""What the page renders, in a real headless browser (Debian's chromium, playwright): the
+page is the viewer's (:class:`ViewerPage`, no ROS), fed by the test at 30 Hz.
+
+* a still hand whose status text (the sample's age) changes at every refresh: the page
+  renders no 3D frame but viser's 1 Hz idle heartbeat;
+* the hand moving: the page renders again, at most ``max_fps`` frames a second (the cap),
+  whereas viser alone renders at the display rate while the scene changes.
+
+Frames are counted in the page: animation frames in which WebGL drew (the benchmark's
+counter, handtrack_ros/tools/bench_view.py).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+playwright_api = pytest.importorskip('playwright.sync_api')
+pytest.importorskip('viser')
+
+from handtrack_ros.core.model import DOF_NAMES, load_subject  # noqa: E402
+from handtrack_ros.tools.bench_view import FRAME_COUNTER_JS  # noqa: E402
+from handtrack_ros.view.scene import ViewerPage, ViewFrame  # noqa: E402
+from viewer_browser import ensure_chromium, free_port  # noqa: E402
+
+CAP = 5.0                   # fps: well below what software WebGL renders uncapped here
+FLEX = np.array([n.endswith('flexion') and n[0] == 'f' for n in DOF_NAMES])
+
+
+def _feed(page: ViewerPage, seconds: float, moving: bool, t0: float) -> None:
+    """30 Hz refreshes; the age changes at each; the fingers flex at 0.5 Hz if moving."""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.monotonic() - t0
+        a = np.zeros(len(DOF_NAMES))
+        if moving:
+            a[FLEX] = 0.6 + 0.6 * np.sin(np.pi * t)
+        page.show(ViewFrame(angles=a, valid=np.ones(5, bool), stamp=t,
+                            age=0.005 + 0.01 * (t % 3), method='M2'))
+        time.sleep(1 / 30)
+
+
+def test_page_renders_nothing_while_still_and_at_most_the_cap_while_moving():
+    chromium = ensure_chromium()
+    page = ViewerPage(load_subject(), ('M2',), port=free_port(), max_fps=CAP)
+    errors: list[str] = []
+    try:
+        with playwright_api.sync_playwright() as p:
+            b = p.chromium.launch(executable_path=chromium, args=['--no-sandbox'])
+            tab = b.new_page(viewport={'width': 800, 'height': 560})
+            tab.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
+            tab.on('pageerror', lambda e: errors.append(str(e)))
+            tab.add_init_script(FRAME_COUNTER_JS)
+            t0 = time.monotonic()
+            page.show(ViewFrame(angles=np.zeros(len(DOF_NAMES)), valid=np.ones(5, bool)))
+            tab.goto(f'http://127.0.0.1:{page.port}/?fixedDpr=1')
+            tab.wait_for_function('window.__handtrackFrameCap !== undefined', timeout=30000)
+            assert tab.evaluate('window.__handtrackFrameCap.fps') == CAP
+            _feed(page, 4.0, False, t0)           # settle: the first scene, the shaders
+
+            def frames_per_s(seconds: float, moving: bool) -> float:
+                f0, s0 = tab.evaluate('window.__benchFrames'), time.monotonic()
+                _feed(page, seconds, moving, t0)
+                return (tab.evaluate('window.__benchFrames') - f0) / (time.monotonic() - s0)
+
+            still = frames_per_s(4.0, False)
+            moving = frames_per_s(4.0, True)
+            still_again = frames_per_s(4.0, False)
+            b.close()
+    finally:
+        page.stop()
+    assert errors == [], errors
+    # still: viser's heartbeat (1 Hz) and the settle after the last move only
+    assert still <= 1.6, f'{still:.1f} frames/s rendered while the hand is still'
+    assert still_again <= 1.6 + 1.0 / 4.0 * CAP, still_again
+    assert 0.4 * CAP <= moving <= 1.2 * CAP, f'{moving:.1f} frames/s with a {CAP} fps cap'

@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from ..core.model import DOF_NAMES, FINGERS, SubjectError, load_subject
 from ..core.pipeline import METHODS
-from ..view.scene import ViewerPage, ViewFrame
+from ..view.scene import FRAME_RATE, ViewerPage, ViewFrame
 from ..view.status import ChainStatus
 from .rawmsg import parse_pose_array, RawFormatError
 from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG_WARN,
@@ -103,9 +103,9 @@ class HandViewerNode(Node):
                        'one; 0: any free port)', read_only=True, lo=0, hi=65535)
         host = declare(self, 'host', '127.0.0.1', 'Address the page is served on '
                        '(0.0.0.0: every interface)', read_only=True)
-        self.frame_rate = declare(self, 'frame_rate', 30.0, 'View refresh rate, Hz; the page '
-                                  'renders at most as many frames a second', read_only=True,
-                                  lo=1.0, hi=120.0)
+        self.frame_rate = declare(self, 'frame_rate', FRAME_RATE, 'View refresh rate, Hz; '
+                                  'the page renders at most as many frames a second',
+                                  read_only=True, lo=1.0, hi=120.0)
         subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
                                'default subject)', read_only=True)
         self.solver_node = declare(self, 'solver_node', '', "Node whose 'method' the page "

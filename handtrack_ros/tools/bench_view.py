@@ -3,7 +3,7 @@
 For each mode and rate (default: the separate chain at 100 Hz and hand_composed at 1 kHz)
 the live chain of :mod:`handtrack_ros.tools.bench_live` runs ``--repeat`` times in each of
 three variants, interleaved: ``none`` (no viewer), ``viewer`` (``hand_viewer`` in its own
-process in the chain's namespace at ``frame_rate`` 30 Hz, no page open) and ``page`` (the
+process in the chain's namespace at its default ``frame_rate``, no page open) and ``page`` (the
 same with its page open in Debian's chromium, headless, driven by playwright). Reported
 per run: the chain's fingertip latency p50 / p99 (serial frame written -> fingertips
 received, bench_live's measurement), and with the viewer its view update rate (frames
@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 
+from ..view.scene import FRAME_RATE
 from .bench_live import run_one
 from .live_chain import proc_cpu_seconds
 
@@ -215,12 +216,14 @@ class Browser:
     """A headless Debian chromium with the page open (playwright), at a 1000 x 700 window
     and device pixel ratio 1 (a common clinic screen's, and no adaptive resolution)."""
 
-    def __init__(self, url: str, launcher: Path | str = CHROMIUM) -> None:
+    def __init__(self, url: str, launcher: Path | str = CHROMIUM,
+                 window: tuple[int, int] = (1000, 700)) -> None:
         from playwright.sync_api import sync_playwright
         self._pw = sync_playwright().start()
         self.browser = self._pw.chromium.launch(executable_path=str(launcher),
                                                 args=['--no-sandbox'])
-        self.page = self.browser.new_page(viewport={'width': 1000, 'height': 700})
+        self.page = self.browser.new_page(viewport={'width': window[0],
+                                                    'height': window[1]})
         self.page.add_init_script(FRAME_COUNTER_JS)
         self.page.goto(url + '/?fixedDpr=1')
 
@@ -287,6 +290,56 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
             probe.close()
 
 
+def page_study(opt, launcher: Path) -> int:
+    """--page-only: the page alone (no chain, no ROS), fed by this process at --frame-rate
+    with the fingers flexing at 0.5 Hz (or --still); prints the frames the page renders and
+    chromium's CPU, per second and per rendered frame."""
+    from ..core.model import DOF_NAMES, load_subject
+    from ..view.scene import ViewerPage, ViewFrame
+    cap = opt.frame_rate if opt.max_fps is None else (opt.max_fps or None)
+    w, _, h = opt.window.partition('x')
+    page = ViewerPage(load_subject(None), ('M2',), port=_free_port(), max_fps=cap,
+                      viser_lighting=opt.viser_lighting, fine_meshes=opt.fine_meshes)
+    flex = np.array([n.endswith('flexion') and n[0] == 'f' for n in DOF_NAMES])
+    t0 = time.monotonic()
+
+    def feed(seconds: float) -> int:
+        n, start = 0, time.monotonic()
+        while time.monotonic() - start < seconds:
+            t = time.monotonic() - t0
+            a = np.zeros(len(DOF_NAMES))
+            if not opt.still:
+                a[flex] = 0.6 + 0.6 * np.sin(np.pi * t)
+            page.show(ViewFrame(angles=a, valid=np.ones(5, bool), stamp=t,
+                                age=0.005 + 0.01 * (t % 3), method='M2'))
+            n += 1
+            time.sleep(max(0.0, start + n / opt.frame_rate - time.monotonic()))
+        return n
+
+    browser = None
+    try:
+        browser = Browser(f'http://127.0.0.1:{page.port}', launcher, (int(w), int(h)))
+        print(f'page only: window {w}x{h}, updates {opt.frame_rate:g} Hz '
+              f"{'(still)' if opt.still else '(moving)'}, cap {cap or 'none'}, "
+              f"{'viser' if opt.viser_lighting else 'plain'} lighting, "
+              f"{'fine' if opt.fine_meshes else 'coarse'} meshes; load {_load()}")
+        for _ in range(opt.repeat):
+            feed(5.0)                                  # first scene, shaders, settle
+            f0, c0, s0 = browser.frames(), browser_cpu_seconds(set()), time.monotonic()
+            n = feed(opt.duration)
+            dt = time.monotonic() - s0
+            fps = ((browser.frames() or 0) - (f0 or 0)) / dt
+            cpu = 100.0 * (browser_cpu_seconds(set()) - c0) / dt
+            per = f'{10.0 * cpu / fps:.0f} ms' if fps > 0 else '-'
+            print(f'  updates {n / dt:5.1f} Hz  page {fps:5.1f} fps  chromium {cpu:5.1f} % '
+                  f'({per} of CPU per rendered frame)  load {_load()}', flush=True)
+    finally:
+        if browser is not None:
+            browser.close()
+        page.stop()
+    return 0
+
+
 def _fmt(r: dict, variant: str) -> str:
     head = f"{r['mode']:9s} {r['rate']:6.0f} {variant:7s}"
     if 'error' in r:
@@ -344,7 +397,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='MODE:RATE pairs (default separate:100 composed:1000)')
     ap.add_argument('--repeat', type=int, default=5)
     ap.add_argument('--duration', type=float, default=10.0, help='s of session per run')
-    ap.add_argument('--frame-rate', type=float, default=30.0, help="the viewer's frame rate")
+    ap.add_argument('--frame-rate', type=float, default=FRAME_RATE,
+                    help="the viewer's frame rate (default: hand_viewer's, %(default)g Hz)")
     ap.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS),
                     help='none: no viewer; viewer: hand_viewer, no page open; page: hand_viewer '
                     'and its page open in chromium (default: all three)')
@@ -364,6 +418,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--view-cpus', default='',
                     help='CPUs (taskset list, e.g. 0) of the viewer and chromium (default: '
                     'all): with --chain-cpus, the view cannot take the chain\'s CPU')
+    ap.add_argument('--page-only', action='store_true',
+                    help='no chain: the page alone, fed at --frame-rate, and what chromium '
+                    'spends on it (--repeat runs of --duration s)')
+    ap.add_argument('--max-fps', type=float, default=None,
+                    help="--page-only: the page's frame cap (default: --frame-rate, as "
+                    'hand_viewer; 0: none)')
+    ap.add_argument('--viser-lighting', action='store_true',
+                    help="--page-only: viser's default lighting (environment map, shadows)")
+    ap.add_argument('--fine-meshes', action='store_true',
+                    help="--page-only: trimesh's default tessellation (49 k triangles)")
+    ap.add_argument('--still', action='store_true', help='--page-only: the hand does not move')
+    ap.add_argument('--window', default='1000x700', help='--page-only: browser window, WxH')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
                                                                      '37')))
     ap.add_argument('--workdir', default=None)
@@ -375,6 +441,8 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(opt.workdir) if opt.workdir else Path(tempfile.mkdtemp(prefix='bench_view_'))
     work.mkdir(parents=True, exist_ok=True)
     launcher = browser_launcher(work, opt.browser_nice, opt.browser_as_root, opt.view_cpus)
+    if opt.page_only:
+        return page_study(opt, launcher)
     vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
           f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '

@@ -30,7 +30,7 @@ from ..core.quaternion import dq_translation_part
 from ..tools.urdf import hand_urdf
 
 __all__ = ['ViewFrame', 'PoseHold', 'LinkPoses', 'HandScene', 'ViewerPage', 'STRIPS',
-           'COLOURS', 'part_of_link', 'frame_cap_html']
+           'COLOURS', 'part_of_link', 'frame_cap_html', 'FRAME_RATE']
 
 STRIPS = ('forearm', 'hand') + FINGERS
 # display colours (RGB 0-255): valid fingers blue, palm/forearm skin, fingertips red,
@@ -46,6 +46,10 @@ AMBIENT_INTENSITY = 1.2     # with the two default directional lights, no enviro
 # age changes at every refresh, and each text update costs the browser a re-layout and a
 # repaint of the panel (~15 % of a core at 30 Hz in software, docs/viewer.md)
 STATUS_AGE_PERIOD = 0.5
+# Hz: hand_viewer's default refresh and render cap. 10, not 30: a browser without a GPU
+# renders in software at ~50 ms of CPU per frame, and on a 2-core PC 30 frames a second
+# of it slow the chain beyond noise (docs/viewer.md, Cost); with a GPU, 30 is cheap
+FRAME_RATE = 10.0
 REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
 PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
 _DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
@@ -129,24 +133,29 @@ SPHERE_SUBDIVISIONS = 1        # icosphere: 80 triangles
 CYLINDER_SECTIONS = 12         # 48 triangles
 
 
-def _primitive(geometry):
-    """A coarse trimesh of one URDF visual geometry (box, cylinder or sphere)."""
+FINE = (3, 32)                 # trimesh's defaults: 1280 and 128 triangles (before; studies)
+
+
+def _primitive(geometry, subdivisions: int, sections: int):
+    """A trimesh of one URDF visual geometry (box, cylinder or sphere)."""
     import trimesh
     if geometry.box is not None:
         return trimesh.creation.box(extents=geometry.box.size)
     if geometry.cylinder is not None:
         return trimesh.creation.cylinder(radius=geometry.cylinder.radius,
-                                         height=geometry.cylinder.length,
-                                         sections=CYLINDER_SECTIONS)
+                                         height=geometry.cylinder.length, sections=sections)
     if geometry.sphere is not None:
-        return trimesh.creation.icosphere(subdivisions=SPHERE_SUBDIVISIONS,
+        return trimesh.creation.icosphere(subdivisions=subdivisions,
                                           radius=geometry.sphere.radius)
     raise ValueError('hand URDF visual without a box, cylinder or sphere')
 
 
-def _link_meshes(model: HandModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+def _link_meshes(model: HandModel, fine: bool = False
+                 ) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """The URDF's visuals merged per link: link -> (vertices in the link frame, faces),
-    tessellated coarsely (:data:`SPHERE_SUBDIVISIONS`, :data:`CYLINDER_SECTIONS`)."""
+    tessellated coarsely (:data:`SPHERE_SUBDIVISIONS`, :data:`CYLINDER_SECTIONS`; ``fine``:
+    :data:`FINE`)."""
+    subdivisions, sections = FINE if fine else (SPHERE_SUBDIVISIONS, CYLINDER_SECTIONS)
     import trimesh
     import yourdfpy
     robot = yourdfpy.URDF.load(io.StringIO(hand_urdf(model)), build_scene_graph=False,
@@ -155,7 +164,7 @@ def _link_meshes(model: HandModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     for name, link in robot.link_map.items():
         ms = []
         for vis in link.visuals:
-            m = _primitive(vis.geometry)
+            m = _primitive(vis.geometry, subdivisions, sections)
             if vis.origin is not None:
                 m.apply_transform(vis.origin)
             ms.append(m)
@@ -170,13 +179,14 @@ def _link_meshes(model: HandModel) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 class HandScene:
     """The hand's meshes in a viser scene, moved and coloured per :class:`PoseHold`."""
 
-    def __init__(self, server, model: HandModel, root: str = '/hand') -> None:
+    def __init__(self, server, model: HandModel, root: str = '/hand',
+                 fine: bool = False) -> None:
         self.server = server
         self.poses = LinkPoses(model)
         self.hold = PoseHold()
         self.handles = {}
         self._colour: dict[str, tuple] = {}
-        for link, (v, f) in _link_meshes(model).items():
+        for link, (v, f) in _link_meshes(model, fine).items():
             self.handles[link] = server.scene.add_mesh_simple(
                 f'{root}/{link}', v, f, color=COLOURS['invalid'], cast_shadow=False,
                 receive_shadow=False)
@@ -309,21 +319,25 @@ class ViewerPage:
     threads; they return a short text shown under the controls. ``max_fps``: the page
     renders at most this many frames a second (None: at the browser's rate while the scene
     changes). The scene is lit cheaply (no environment map, no shadows: see
-    :meth:`_light`)."""
+    :meth:`_light`) and its meshes are coarse; ``viser_lighting`` and ``fine_meshes`` give
+    viser's default lighting and trimesh's default tessellation instead (for the cost
+    study of ``handtrack-bench-view --page-only``)."""
 
     def __init__(self, model: HandModel, methods: Sequence[str], host: str = '127.0.0.1',
                  port: int = 8080, title: str = 'handtrack_ros',
                  on_method: Callable[[str], str] | None = None,
                  on_align: Callable[[], str] | None = None,
-                 max_fps: float | None = None) -> None:
+                 max_fps: float | None = None, viser_lighting: bool = False,
+                 fine_meshes: bool = False) -> None:
         import viser
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
-        self._light()
+        if not viser_lighting:
+            self._light()
         self.server.gui.configure_theme(control_width='medium', show_logo=False,
                                         show_share_button=False)
         self.server.gui.main_panel.dock_right()      # the panel beside the view, not over it
         self._frame_camera(model)
-        self.scene = HandScene(self.server, model)
+        self.scene = HandScene(self.server, model, fine=fine_meshes)
         self._lock = threading.Lock()
         gui = self.server.gui
         self.status = gui.add_markdown('**Newest sample:** no sample yet')

@@ -44,10 +44,10 @@ AMBIENT_INTENSITY = 1.2     # with the two default directional lights, no enviro
 # s: the status text is re-sent when only the sample's age (or replay time) changed at most
 # this often; any other change (validity, method, alignment, strips ...) goes at once. The
 # age changes at every refresh, and each text update costs the browser a re-layout and a
-# repaint of the panel (~15 % of a core at 30 Hz in software, docs/viewer.md)
+# repaint of the panel
 STATUS_AGE_PERIOD = 0.5
 # Hz: hand_viewer's default refresh and render cap. 10, not 30: a browser without a GPU
-# renders in software at ~50 ms of CPU per frame, and on a 2-core PC 30 frames a second
+# renders in software at 50-90 ms of CPU per frame, and on a 2-core PC 30 frames a second
 # of it slow the chain beyond noise (docs/viewer.md, Cost); with a GPU, 30 is cheap
 FRAME_RATE = 10.0
 REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
@@ -128,11 +128,9 @@ class LinkPoses:
 
 # Tessellation of the drawn primitives: a browser without a GPU (software WebGL) pays per
 # vertex and per frame; these are the coarsest that still read as round at the default view
-# (trimesh's defaults, which yourdfpy uses, give 49 k triangles for the hand; these ~3 k)
+# (trimesh's defaults, which yourdfpy uses, give 49 k triangles for the hand; these 3.7 k)
 SPHERE_SUBDIVISIONS = 1        # icosphere: 80 triangles
 CYLINDER_SECTIONS = 12         # 48 triangles
-
-
 FINE = (3, 32)                 # trimesh's defaults: 1280 and 128 triangles (before; studies)
 
 
@@ -277,7 +275,7 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
 # loop's, and the panel's few animations) run at most ``fps`` times a second; it is put in
 # the panel as an <img> whose onerror handler runs it (viser renders the panel's HTML as
 # given; <script> elements set that way are not run). Idempotent: a second copy only sets
-# the rate. window.__handtrackFrameCap.frames counts the batches run (tests read it).
+# the rate. window.__handtrackFrameCap holds the rate and counts the batches run.
 _FRAME_CAP_JS = """(function () {
   var fps = %FPS%;
   var st = window.__handtrackFrameCap;

@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from ..core.model import DOF_NAMES, FINGERS, SubjectError, load_subject
 from ..core.pipeline import METHODS
-from ..view.scene import ViewerPage, ViewFrame
+from ..view.scene import FRAME_RATE, ViewerPage, ViewFrame
 from ..view.status import ChainStatus
 from .rawmsg import parse_pose_array, RawFormatError
 from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG_WARN,
@@ -103,7 +103,8 @@ class HandViewerNode(Node):
                        'one; 0: any free port)', read_only=True, lo=0, hi=65535)
         host = declare(self, 'host', '127.0.0.1', 'Address the page is served on '
                        '(0.0.0.0: every interface)', read_only=True)
-        self.frame_rate = declare(self, 'frame_rate', 30.0, 'View refresh rate, Hz',
+        self.frame_rate = declare(self, 'frame_rate', FRAME_RATE, 'View refresh rate, Hz; '
+                                  'the page renders at most as many frames a second',
                                   read_only=True, lo=1.0, hi=120.0)
         subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
                                'default subject)', read_only=True)
@@ -148,7 +149,8 @@ class HandViewerNode(Node):
         try:
             self.page = ViewerPage(model, tuple(METHODS), host=host, port=port,
                                    title=f'handtrack_ros {self.get_namespace()}',
-                                   on_method=self._ask_method, on_align=self._ask_align)
+                                   on_method=self._ask_method, on_align=self._ask_align,
+                                   max_fps=self.frame_rate)
         except OSError as exc:
             raise StartupError(f'hand_viewer: cannot serve on {host}:{port}: {exc}') from None
         self.create_timer(1.0 / self.frame_rate, self._on_frame)
@@ -278,7 +280,7 @@ class HandViewerNode(Node):
         frame.rate_hz = st.rate_hz
         if st.received and time.monotonic() - st.received > 5.0:
             frame.note += (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
-                          '(strips, rate and alignment may be out of date)')
+                           '(strips, rate and alignment may be out of date)')
         return frame
 
     def _on_frame(self) -> None:
@@ -313,7 +315,6 @@ class HandViewerNode(Node):
 
 def _unused(_msg) -> None:
     """Callback of the reader node's subscriptions, which are never spun."""
-
 
 
 def main(args=None) -> int:

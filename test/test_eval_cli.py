@@ -58,7 +58,8 @@ def test_good_session_report_json_csv(good, tmp_path, capsys):
     assert err == ''
     assert 'vs the ground truth' in out and 'Setting 2' in out
     row = [x for x in out.splitlines() if x.startswith('rest') and ' F2 ' in x][0]
-    assert row.split()[-4:] == ['0.00', '±', '0.00', '0.00']        # M2 == truth
+    # columns: experiment, finger, session, then Mean ± Std RMSE of B, M1, M2, M3
+    assert row.split()[3 + 2 * 4:3 + 3 * 4] == ['0.00', '±', '0.00', '0.00']   # M2 == truth
     d = json.loads((tmp_path / 'r.json').read_text())
     m2 = [r for r in d['sessions'][0]['positions'] if r['method'] == 'M2']
     assert len(m2) == 5 and all(r['rmse_m'] == 0.0 for r in m2)

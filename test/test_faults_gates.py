@@ -271,6 +271,29 @@ def test_saturated_runs_short_bridged_long_reinitialised(session, model, clean):
     _assert_close(res, clean, METHODS)
 
 
+def _batch_equals_streaming(model, imu, methods, **kw):
+    """Batch and per-sample streaming of ``methods`` on ``imu``: the same validity, the
+    same NaN pattern and fingertips within 1e-9 m in every frame. Returns (the batch
+    FusionStage, its output, the streaming FusionStage) for the counters."""
+    fs = FusionStage(model, imu.rate, imu.mag_rate, **kw)
+    fb = fs.batch(imu)
+    solver = SolverStage(model)
+    batch = {m: solver.batch(fb, m) for m in methods}
+    tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate, **kw)
+    worst = 0.0
+    for k in range(len(imu)):
+        r = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k],
+                      methods=methods)
+        for m in methods:
+            np.testing.assert_array_equal(r[m].valid, batch[m].valid[k], (m, k))
+            a, c = r[m].fingertips, batch[m].fingertips[k]
+            np.testing.assert_array_equal(np.isnan(a), np.isnan(c))
+            if np.isfinite(a).any():
+                worst = max(worst, float(np.nanmax(np.abs(a - c))))
+    assert worst <= 1e-9, worst
+    return fs, fb, tr.fusion
+
+
 def test_batch_equals_streaming_with_faults(session, model):
     """Spikes, a bridged run, a long run re-anchored by the second initial pose, acc and
     mag faults: batch and streaming give the same numbers and counters."""
@@ -282,24 +305,8 @@ def test_batch_equals_streaming_with_faults(session, model):
     imu.mag[1002, SEG_INDEX['F5m']] = 5e-3
     imu.present[1100:1130, SEG_INDEX['F2m']] = False
     imu.gyr[1115, SEG_INDEX['F2m']] = np.nan             # not present: not counted
-    kw = dict(ipa_window=session.initial_pose)
-    fs = FusionStage(model, imu.rate, imu.mag_rate, **kw)
-    fb = fs.batch(imu)
-    solver = SolverStage(model)
-    batch = {m: solver.batch(fb, m) for m in METHODS}
-    tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate, **kw)
-    worst = 0.0
-    for k in range(len(imu)):
-        r = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k],
-                      methods=METHODS)
-        for m in METHODS:
-            np.testing.assert_array_equal(r[m].valid, batch[m].valid[k], (m, k))
-            a, c = r[m].fingertips, batch[m].fingertips[k]
-            np.testing.assert_array_equal(np.isnan(a), np.isnan(c))
-            if np.isfinite(a).any():
-                worst = max(worst, float(np.nanmax(np.abs(a - c))))
-    assert worst <= 1e-9, worst
-    st = tr.fusion
+    fs, fb, st = _batch_equals_streaming(model, imu, METHODS,
+                                         ipa_window=session.initial_pose)
     np.testing.assert_array_equal(st.gate_counts, fs.gate_counts)
     np.testing.assert_array_equal(st.resets, fs.resets)
     np.testing.assert_array_equal(st.held, fs.held)
@@ -376,22 +383,7 @@ def test_batch_equals_streaming_with_a_finite_mag_physical(session, model):
     axis = np.nanmax(np.abs(imu.mag), axis=-1)
     passing = (axis >= lim.fast[2, 0, 0]) & (norm < lim.phys[2, 0])
     assert passing.sum() > 100                # rows the streaming fast path does not take
-    kw = dict(ipa_window=session.initial_pose, gate_limits=lim)
-    fs = FusionStage(model, imu.rate, imu.mag_rate, **kw)
-    fb = fs.batch(imu)
-    solver = SolverStage(model)
-    methods = ('B', 'M1')
-    batch = {m: solver.batch(fb, m) for m in methods}
-    tr = HandTracker(model, imu.rate, mag_rate=imu.mag_rate, **kw)
-    worst = 0.0
-    for k in range(len(imu)):
-        r = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k],
-                      methods=methods)
-        for m in methods:
-            np.testing.assert_array_equal(r[m].valid, batch[m].valid[k], (m, k))
-            a, c = r[m].fingertips, batch[m].fingertips[k]
-            if np.isfinite(a).any():
-                worst = max(worst, float(np.nanmax(np.abs(a - c))))
-    assert worst <= 1e-9, worst
-    np.testing.assert_array_equal(tr.fusion.gate_counts, fs.gate_counts)
+    fs, _, st = _batch_equals_streaming(model, imu, ('B', 'M1'),
+                                        ipa_window=session.initial_pose, gate_limits=lim)
+    np.testing.assert_array_equal(st.gate_counts, fs.gate_counts)
     assert fs.gate_counts[:, GATE_KEYS.index('mag_range')].sum() > 0

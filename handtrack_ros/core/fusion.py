@@ -230,11 +230,7 @@ class SegmentFusion:
             if _any(a[2] >= self._fast[2], axis=None):
                 return self._update_checked(present, lt)
             buf[2][_any(np.isnan(a[2]), axis=1)] = 0.0    # whole rows, as in batch
-        if self._reset_flag:
-            self.reset_now[:] = False
-            self._reset_flag = False
-        self.rejected = None
-        self.absent_now = None
+        self._clean_sample()
         np.copyto(self._last, buf[0])
         if not self._last_all:
             self._has_last[:] = True
@@ -250,6 +246,15 @@ class SegmentFusion:
             upd(g, a, m)
         return (np.array([get() for get in self._get6]),
                 np.array([get() for get in self._get9]), present.copy())
+
+    def _clean_sample(self) -> None:
+        """The fast paths' bookkeeping: no re-initialisation, rejection or absence at this
+        sample."""
+        if self._reset_flag:
+            self.reset_now[:] = False
+            self._reset_flag = False
+        self.rejected = None
+        self.absent_now = None
 
     def _update_subset(self, present: np.ndarray, lt: np.ndarray):
         """:meth:`update` when some segments are not present: if none of them is tracked
@@ -277,11 +282,7 @@ class SegmentFusion:
                 return self._update_checked(present, lt)
             buf = self._buf
             buf[2][_any(np.isnan(a[2]), axis=1)] = 0.0    # whole rows, as in batch
-        if self._reset_flag:
-            self.reset_now[:] = False
-            self._reset_flag = False
-        self.rejected = None
-        self.absent_now = None
+        self._clean_sample()
         np.copyto(self._last, self._buf[0], where=self._pcol)
         for upd, g, a, m in self._pfeeds:
             upd(g, a, m)

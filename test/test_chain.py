@@ -341,6 +341,24 @@ def test_command_time_stamps_gaps_and_faults(tmp_path, capsys):
     full = json.loads((tmp_path / 'full.json').read_text())
     for k, v in full['rmse_deg'].items():          # a 0.12 s gap costs little
         assert js['rmse_deg'][k] < v + 1.0, (k, js['rmse_deg'][k], v)
+    # a 2 s gap: not bridged (no rate is made up over seconds), counted, said; the rows
+    # after it are the recording's again and the corrector goes on
+    rate = 1.0 / float(np.median(np.diff(d['t'])))
+    cut = np.r_[0:500, 500 + int(2 * rate):len(d['t'])]
+    np.savez(tmp_path / 'long.npz', **dict(d, t=d['t'][cut], gyr=d['gyr'][cut],
+                                           acc=d['acc'][cut], quat_ref=d['quat_ref'][cut]))
+    rec = chain_run.load_recording(tmp_path / 'long.npz', chain)
+    assert rec['long_gaps'] == 1 and rec['missing'] == int(2 * rate)
+    assert np.isnan(rec['bridge']).all() and not rec['valid'][500:500 + int(2 * rate)].any()
+    assert rec['valid'][500 + int(2 * rate):].all()
+    assert chain_run.main([str(tmp_path / 'long.npz'), '--chain', str(out / 'chain.yaml'),
+                           '--json', str(tmp_path / 'long.json'),
+                           '--out', str(tmp_path / 'long_out.npz')]) == 0
+    assert '1 gaps longer than 0.5 s not bridged' in capsys.readouterr().out
+    assert json.loads((tmp_path / 'long.json').read_text())['long_gaps'] == 1
+    with np.load(tmp_path / 'long_out.npz') as z:
+        np.testing.assert_array_equal(z['valid'], rec['valid'])
+        assert np.isfinite(z['heading']).all()
     t = d['t']
     for name, bad, what in (('stuck', np.r_[t[:300], t[299], t[301:]], 'sample 300'),
                             ('back', np.r_[t[:300], t[298], t[301:]], 'sample 300'),

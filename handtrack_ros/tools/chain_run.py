@@ -66,12 +66,17 @@ def time_grid(t: np.ndarray) -> tuple[float, np.ndarray]:
     return 1.0 / step, row
 
 
+MAX_BRIDGE_S = 0.5       # longest gap the fusion integrates an interpolated rate through
+
+
 def _on_grid(out: dict, row: np.ndarray) -> dict:
     """The recording's arrays on the full time grid: rows without a sample are NaN and
-    invalid (``missing`` counts them). ``bridge`` holds, for those rows only, the gyroscope
-    rate interpolated linearly between the samples either side of the gap: what the 6D
-    fusion integrates through the gap so that the orientation does not stand still while
-    the chain moves (the rows stay invalid: no constraint, no score uses them)."""
+    invalid (``missing`` counts them). ``bridge`` holds, for the rows of a gap up to
+    :data:`MAX_BRIDGE_S` long, the gyroscope rate interpolated linearly between the samples
+    either side: what the 6D fusion integrates through the gap so that the orientation
+    does not stand still while the chain moves (the rows stay invalid: no constraint, no
+    score uses them). A longer gap is not bridged (a rate made up over seconds would be a
+    guess): the fusion holds the orientation and ``long_gaps`` counts it."""
     n = int(row[-1]) + 1
     gyr = out['gyr']
     bridge = np.full((n,) + gyr.shape[1:], np.nan)
@@ -93,6 +98,11 @@ def _on_grid(out: dict, row: np.ndarray) -> dict:
         out['valid'] = v
     gap = np.ones(n, dtype=bool)
     gap[row] = False
+    steps = np.diff(row)
+    long_ = np.flatnonzero(steps - 1 > MAX_BRIDGE_S * out['rate'])
+    for i in long_:                            # rows row[i]+1 .. row[i+1]-1
+        gap[row[i] + 1:row[i + 1]] = False
+    out['long_gaps'] = len(long_)
     out['bridge'] = np.where(gap[:, None, None], bridge, np.nan)
     out['missing'] = n - len(row)
     out['gaps'] = int(np.count_nonzero(np.diff(row) > 1))
@@ -174,7 +184,7 @@ def load_recording(path: Path, chain: Chain) -> dict:
     out['valid'] = out['valid'] & np.isfinite(out['gyr']).all(-1) & \
         np.isfinite(out['acc']).all(-1)
     if row is None:
-        out['missing'] = out['gaps'] = 0
+        out['missing'] = out['gaps'] = out['long_gaps'] = 0
         return out
     return _on_grid(out, row)
 
@@ -319,14 +329,19 @@ def main(argv: list[str] | None = None) -> int:
     if rec['missing']:
         print(f'time stamps: {rec["missing"]} samples missing in {rec["gaps"]} gaps (rows '
               'without data: invalid; the fusion integrates the interpolated gyro rate)')
+    if rec['long_gaps']:
+        print(f'time stamps: {rec["long_gaps"]} gaps longer than {MAX_BRIDGE_S:g} s not '
+              'bridged: the orientation is held through them, so the headings after them '
+              'carry what the chain turned meanwhile until the constraints take it up')
     print(table(chain, res))
     if args.out is not None:
         np.savez_compressed(args.out, heading=res['heading'], quat=res['quat'],
-                            quat6d=res['quat6d'], rest=res['rest'],
+                            quat6d=res['quat6d'], rest=res['rest'], valid=rec['valid'],
                             segments=np.array(chain.segments))
     if args.json is not None:
         js = {'chain': chain.name, 'samples': int(n), 'rate': rec['rate'],
               'missing_samples': int(rec['missing']), 'gaps': int(rec['gaps']),
+              'long_gaps': int(rec['long_gaps']),
               'joints': res['summary'],
               'rate_estimate_deg_s': [float(v / DEG) for v in res['rate_estimate']]}
         if 'rmse' in res:

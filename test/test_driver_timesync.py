@@ -152,3 +152,20 @@ def test_the_applied_offset_grows_only_by_the_slew():
     st2 = run(TimeSync(), dev, recv2)
     assert (recv2[3500] - st2[3500]) * 1e-9 == pytest.approx(0.0, abs=1e-3)   # not 8 ms
     assert np.all(np.diff(st2) > 0)
+
+
+def test_stream_stops_and_comes_back_stamps_follow_the_device_time():
+    """The stream stops for 2 s (the device keeps its clock running, nothing arrives), then
+    comes back: the frames after the outage are stamped at their true times (within 1 ms)
+    with the steps of the device clock, no slew lag and no step at the resumption."""
+    dev, true, recv = simulate(n=3000, skew=50e-6, jitter=2e-3)
+    keep = np.r_[0:1000, 1200:3000]                    # frames 1000..1199 never arrive
+    ts = TimeSync()
+    st = np.array([ts.update(int(dev[k]), int(recv[k]), int(k) & 0xFFFF) for k in keep])
+    err = (st - true[keep]) * 1e-9
+    assert np.abs(err[200:]).max() < 1e-3
+    after = np.flatnonzero(keep >= 1200)
+    assert np.abs(err[after]).max() < 1e-3
+    step = np.diff(st[after]) * 1e-9
+    assert np.abs(step - 0.01).max() < 0.5e-3
+    assert (st[after[0]] - st[after[0] - 1]) * 1e-9 == pytest.approx(2.01, abs=1e-3)

@@ -169,3 +169,18 @@ def test_stream_stops_and_comes_back_stamps_follow_the_device_time():
     step = np.diff(st[after]) * 1e-9
     assert np.abs(step - 0.01).max() < 0.5e-3
     assert (st[after[0]] - st[after[0] - 1]) * 1e-9 == pytest.approx(2.01, abs=1e-3)
+
+
+def test_host_clock_stepping_forward_is_followed_not_slewed():
+    """The host clock steps forward by 2 s (e.g. NTP at start-up): that is the time line
+    moving, not estimation noise, so the stamps take it up as the fit follows (within
+    5 ms 10 s later) instead of slewing at slew_ppm for an hour; they never go back."""
+    dev, true, recv = simulate(n=6000, skew=0.0, jitter=2e-3)
+    recv, true = recv.copy(), true.copy()
+    recv[3000:] += 2_000_000_000
+    true[3000:] += 2_000_000_000
+    ts = TimeSync()
+    st = np.array([ts.update(int(dev[k]), int(recv[k]), k & 0xFFFF) for k in range(6000)])
+    assert np.all(np.diff(st) > 0)
+    assert abs((st[4000] - true[4000]) * 1e-9) < 5e-3
+    assert abs((st[5999] - true[5999]) * 1e-9) < 1e-3

@@ -18,7 +18,8 @@ And the offset applied to the stamps may grow by at most ``slew_ppm`` (plus the 
 device time elapsed: a fit pulled up by a reader held up for a whole bin, or the switch from
 the running minimum to the first fit, is taken up as a slew of the stamps' rate (0.05 % at
 the default), never as a jump. A lower offset (a lower latency seen) is taken at once, as
-before; the stamps stay strictly increasing.
+before; the stamps stay strictly increasing. A rise of more than ``reset_threshold_s`` is
+the host clock stepping forward (not an estimate's noise): it is taken at once.
 
 Stamps are strictly increasing (each at least 1 ns after the previous one). The uint32
 wrap (every 71.6 min) is unwrapped. If the *host* clock jumps backwards by more than
@@ -247,7 +248,11 @@ class TimeSync:
         if self._applied is not None:          # grows at most by the slew (module doc)
             d0, off0 = self._applied
             b = abs(self._fit[1]) if self._fit is not None else 0.0
-            off = min(off, off0 + (b + self.slew) * max(d - d0, 0.0))
+            lim = off0 + (b + self.slew) * max(d - d0, 0.0)
+            # a rise beyond reset_threshold_s is the host time line moving (a clock
+            # stepped forward), not estimation noise: taken at once
+            if off - lim <= self.reset_threshold_s:
+                off = min(off, lim)
         self._applied = (d, off)
         stamp = self._ref_host + int(round((d + off) * 1e9)) - self.fixed_delay_ns
         if self._last_stamp is not None and stamp <= self._last_stamp:

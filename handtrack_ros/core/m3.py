@@ -52,11 +52,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import compiled
-from .model import FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
+from .constraints import quat_from_euler_zxy
+from .model import DOF_NAMES, FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
 
 __all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration', 'hand_up_estimate',
-           'pose_prior_correction', 'rotvec']
+           'pose_prior_correction', 'rotvec', 'unobservable_pose_part', 'POSE_GIVEN']
 
 NJ = len(JOINTS)
 EZ = np.array([0.0, 0.0, 1.0])
@@ -129,6 +130,14 @@ class M3Params:
     # an exact pose is not made worse by the priors; 0: always the tilted/deviating models
     flat_prior: float = 0.5
     exact_pose_prior: float = 0.1
+    # which parts of the initial-pose deviation the calibration takes as given (its prior
+    # correction set to zero there, as the pose-exact calibration does; see
+    # unobservable_pose_part and POSE_GIVEN): 'none' (every component corrected by the
+    # priors), 'unobservable' (not the finger hinges' flexion and the thumb CMC's turn
+    # about the thumb's hinge axis, which no data can tell from a mounting), 'flexion'
+    # (nor the MCP flexion of F2-F5, which only the MCP's abduction moving shows). The
+    # priors' correction is the better guess where nothing measures (docs/results.md)
+    pose_given: str = 'none'
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
@@ -159,6 +168,61 @@ def rotvec(q: np.ndarray) -> np.ndarray:
     s_ = np.linalg.norm(q[..., 1:], axis=-1, keepdims=True)
     ang = 2.0 * np.arctan2(s_, q[..., :1])
     return np.where(s_ > 1e-12, q[..., 1:] * ang / np.maximum(s_, 1e-300), 2.0 * q[..., 1:])
+
+
+_HINGES = tuple(j.name for j in JOINTS if len(j.axes) == 1)
+# (joint, axis of the child segment's frame) of the initial-pose deviation that the
+# calibration takes as given, per M3Params.pose_given
+POSE_GIVEN: dict[str, frozenset] = {
+    'none': frozenset(),
+    'unobservable': frozenset([(n, 'z') for n in _HINGES] + [('F1_cmc', 'z')]),
+}
+POSE_GIVEN['flexion'] = POSE_GIVEN['unobservable'] | frozenset(
+    (f + '_mcp', 'z') for f in FINGERS[1:])
+
+
+def unobservable_pose_part(dev: np.ndarray, cmc0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The part of an initial-pose deviation ``dev`` (23,) rad, DOF_NAMES order, that no
+    sensor data can show, as rotations per joint (left, right), each (16, 4): the pose
+    whose relative orientations are ``left_j* ⊗ rel_j ⊗ right_j*`` at every instant gives
+    the same IMU orientations (hence rates and gravity) as the true one when the IMUs'
+    mountings absorb the difference; only the IMUs' positions, and with them the lever-arm
+    part of the accelerations, differ (by the angle times the lever arm).
+
+    * hinges (PIP, DIP, thumb MCP and IP): a deviation d about the hinge axis, the child
+      side's last (only) axis, turns the child and every segment distal to it about an
+      axis parallel to it (the finger's flexion axes are parallel): ``right = qz(d)``, and
+      a mounting ``qz(d) ⊗ m`` of each of these IMUs gives the same signals;
+    * the thumb CMC (three DoF, any rotation a valid pose): the twist about the thumb's
+      hinge axis (F1p's z) of its deviation ``E(cmc0)* ⊗ E(cmc0 + dev_cmc)`` (Eqs.
+      (20)-(22)), for the same reason (its other parts tilt the MCP hinge axis: seen);
+    * the wrist's flexion, its parent side's first axis: ``left = qz(d)``, absorbed by the
+      forearm IMU's mounting (the forearm frame is the root; the hand's orientation is
+      unchanged, the fingertips in the forearm frame are not).
+
+    Not here: an MCP (F2-F5) flexion offset is seen whenever its abduction moves, an MCP
+    abduction offset through the PIP hinge, the wrist's deviation through the MCP's
+    no-axial-rotation constraint; a hand resting tilted is a rotation of the forearm frame
+    (fingertips in it unchanged)."""
+    dev = np.asarray(dev, dtype=float)
+    left = np.tile([1.0, 0.0, 0.0, 0.0], (NJ, 1))
+    right = left.copy()
+    k = {n: i for i, n in enumerate(DOF_NAMES)}
+    for j, jt in enumerate(JOINTS):
+        if jt.name in _HINGES:
+            right[j] = _qz(dev[k[jt.name.lower() + '_flexion']])
+    j = [jt.name for jt in JOINTS].index('F1_cmc')
+    c = np.asarray(cmc0, dtype=float)
+    d = dev[[k['f1_cmc_flexion'], k['f1_cmc_abduction'], k['f1_cmc_rotation']]]
+    q = qmul(qconj(quat_from_euler_zxy(*c)), quat_from_euler_zxy(*(c + d)))
+    tw = np.array([q[0], 0.0, 0.0, q[3]])
+    right[j] = tw / np.linalg.norm(tw)
+    left[[jt.name for jt in JOINTS].index('wrist')] = _qz(dev[k['wrist_flexion']])
+    return left, right
+
+
+def _qz(a: float) -> np.ndarray:
+    return np.array([np.cos(0.5 * a), 0.0, 0.0, np.sin(0.5 * a)])
 
 
 def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray | None,
@@ -238,7 +302,8 @@ def _gauss_loglik(r: np.ndarray, C: np.ndarray) -> float:
 def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_sd: float,
                           cmc_factor: float = 2.0, expected: np.ndarray | None = None,
                           up: np.ndarray | None = None, exact_prior: float = 0.0,
-                          info: dict | None = None, llr_extra: float = 0.0) -> np.ndarray:
+                          info: dict | None = None, llr_extra: float = 0.0,
+                          given: frozenset | str = frozenset()) -> np.ndarray:
     """The finger calibrations c (17, 4) of a pose taken as exact, corrected by what the
     priors and the data say of the pose actually held (a new array).
 
@@ -262,8 +327,18 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
     ``p d^`` (``info['p_pose']`` gets p). ``llr_extra``, other evidence of a deviating
     pose (the hand tilt's log likelihood ratio, see :func:`mounting_calibration`), is added
     to the log ratio. Each segment frame becomes ``qa ⊗ c ⊗ exp(p d^)``. With pose_sd = 0
-    this is c itself (p = 0)."""
+    this is c itself (p = 0).
+
+    ``given``, (joint, axis) pairs or a key of POSE_GIVEN: components of the pose
+    deviation taken as given (prior 0: no correction there, the calibration's exact-pose
+    value, as M2 takes the pose); for the components no data can show (see
+    :func:`unobservable_pose_part`) this keeps M3 where M2 is, instead of where the prior
+    would put it."""
     out = c.copy()
+    if isinstance(given, str):
+        if given not in POSE_GIVEN:
+            raise ValueError(f'pose_given must be one of {", ".join(POSE_GIVEN)}, got {given!r}')
+        given = POSE_GIVEN[given]
     if info is not None:
         info['p_pose'] = 0.0
     if pose_sd <= 0.0:
@@ -280,7 +355,8 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
         joints = [next(j for j in JOINTS if j.child == sg) for sg in FINGER_SEGMENTS[f]]
         for a, name in enumerate('xyz'):
             sd = np.array([pose_sd * (cmc_factor if j.name == 'F1_cmc' else 1.0)
-                           if name in j.axes else 0.0 for j in joints])
+                           if name in j.axes and (j.name, name) not in given else 0.0
+                           for j in joints])
             S = (L @ np.diag(sd ** 2) @ L.T)[np.ix_(use, use)]
             idx = list(range(len(rows), len(rows) + use.size))
             rows += [(segs[u], a) for u in use]
@@ -333,7 +409,8 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
                          pose_sd: float = 0.0, mount_sd: float = 0.09,
                          rest_tilt_sd: float = 0.17, cmc_factor: float = 2.0,
                          flat_prior: float = 0.0, exact_pose_prior: float = 0.0,
-                         info: dict | None = None) -> np.ndarray:
+                         info: dict | None = None,
+                         pose_given: frozenset | str = frozenset()) -> np.ndarray:
     """Body-frame corrections c (17, 4) from the aligned orientations qa (17, 4) at the
     initial pose: ``qa_j ⊗ c_j = qa_hand ⊗ expected_j`` for the finger segments, identity
     for the forearm, the hand and segments without data.
@@ -356,7 +433,8 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
     ``exact_pose_prior``, is one hypothesis; the hand tilt's evidence counts towards a
     deviating pose, as a hand that does not lie flat is not held in a jig). ``info``, a
     dict, gets the posterior probabilities ``p_tilt`` (hand tilted) and ``p_pose`` (pose
-    deviating)."""
+    deviating). ``pose_given``: the components of the deviation taken as given (the
+    ``given`` of :func:`pose_prior_correction`; default none)."""
     c = np.zeros((NSEG_ALL, 4))
     c[:, 0] = 1.0
     hand = SEG_INDEX['hand']
@@ -380,7 +458,7 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
     c[ok] = np.where(cal[ok, :1] < 0, -cal[ok], cal[ok])
     llr_tilt = 0.0 if info is None else info.get('llr_tilt', 0.0)
     return pose_prior_correction(c, ok, pose_sd, mount_sd, cmc_factor, expected, up_used,
-                                 exact_pose_prior, info, llr_tilt)
+                                 exact_pose_prior, info, llr_tilt, pose_given)
 
 
 class HeadingCorrector:

@@ -338,7 +338,7 @@ class FusionStage:
                 self.mount = mounting_calibration(
                     qa, self.expected, ev.segments, acc, up, p.flat_tolerance, p.hand_tilt,
                     p.pose_sd, p.mount_sd, p.rest_tilt_sd, p.pose_sd_cmc, p.flat_prior,
-                    p.exact_pose_prior, cal)
+                    p.exact_pose_prior, cal, p.pose_given)
             else:
                 self.mount = np.tile(IDENTITY, (NSEG, 1))
             self._mount_right = _right_matrices(self.mount)

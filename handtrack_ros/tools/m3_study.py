@@ -131,12 +131,82 @@ def _run(session: Session, rows, m3: dict) -> dict:
     return res
 
 
+def _floor_relative(session: Session, whole: bool = False):
+    """(model, truth relative orientations (n, 16, 4), the same with the unobservable part
+    of the initial-pose deviation taken out; ``whole``: the whole deviation, i.e. the joint
+    angles minus it), or None without the deviation in the meta."""
+    from ..core.constraints import quat_from_euler_zxy
+    from ..core.model import DOF_NAMES, JOINTS
+    from ..core.m3 import unobservable_pose_part
+    from ..core.quaternion import qconj, qmul
+    dev = (session.meta or {}).get('initial_pose_deviation_deg')
+    ang = session.truth.joint_angles if session.truth is not None else None
+    if not dev or ang is None:
+        return None
+    model = subject_from_dict(session.subject)
+    dev = np.radians([dev[n] for n in DOF_NAMES])
+    left, right = unobservable_pose_part(dev, model.thumb_initial_pose)
+    cols = [3 * j + 'zxy'.index(a) for j, jt in enumerate(JOINTS) for a in jt.axes]
+
+    def relative(a: np.ndarray) -> np.ndarray:
+        e = np.zeros(a.shape[:-1] + (len(JOINTS) * 3,))
+        e[..., cols] = a
+        e = e.reshape(a.shape[:-1] + (len(JOINTS), 3))
+        return quat_from_euler_zxy(e[..., 0], e[..., 1], e[..., 2])
+    rel = relative(ang)
+    if whole:
+        return model, rel, relative(ang - dev)
+    return model, rel, qmul(qmul(qconj(left), rel), qconj(right))
+
+
+def pose_floor(session: Session, whole: bool = False) -> np.ndarray | None:
+    """Fingertip error (n, 5) m that the unobservable part of the session's initial-pose
+    deviation (``meta['initial_pose_deviation_deg']``, see ``unobservable_pose_part``)
+    implies: the fingertips of the truth's joint angles with that part taken out, against
+    the truth's. The two poses give the same IMU orientations, rates and gravity (they
+    differ only by lever-arm accelerations), so an estimator that takes that part of the
+    pose as given has this error, and any causal estimator, which gives the same output
+    for both, has at least half of it on one of the two. None without the deviation.
+    ``whole``: the whole deviation taken out instead (row "nominal": what taking the
+    initial pose as exactly nominal costs with everything else exact; the part above the
+    floor is observable in principle, from motion, but not estimated online by M3)."""
+    from ..core.kinematics import Kinematics
+    got = _floor_relative(session, whole)
+    if got is None:
+        return None
+    model, rel, alt = got
+    kin = Kinematics(model)
+    out = np.empty(rel.shape[:-2] + (5,))
+    for a in range(0, len(rel), 20000):       # in blocks (memory of a long session)
+        b = slice(a, a + 20000)
+        out[b] = np.linalg.norm(Kinematics.fingertips(kin.forward(alt[b]))
+                                - Kinematics.fingertips(kin.forward(rel[b])), axis=-1)
+    return out
+
+
+class _FloorResult:
+    """The floor's pose as a method's result, for the evaluation."""
+
+    def __init__(self, poses: np.ndarray) -> None:
+        from ..core.kinematics import Kinematics
+        self.poses = poses
+        self.fingertips = Kinematics.fingertips(poses)
+        self.valid = np.ones(len(poses), dtype=bool)
+        self.aligned = self.valid
+
+
 def study(session: Session, window: float, lever_error: float = 0.0, rows=ROWS,
           m3: dict | None = None) -> dict:
     res = _run(session, rows, {**(m3 or {}), 'lever_arm_error': lever_error})
     t = session.imu.t
     truth = session.truth.fingertips
     out = {'windows': {}, 'rests': {}}
+    for name, whole in (('nominal', True), ('floor', False)):
+        floor = pose_floor(session, whole)
+        if floor is not None and np.nanmax(floor) > 0.0:
+            out['windows'][name] = [
+                [_rms(floor[(t >= a) & (t < a + window), f]) for f in range(5)]
+                for a in np.arange(0.0, t[-1], window)]
     for m in rows:
         r = res[m]
         ev = r.fingertips - truth
@@ -159,22 +229,37 @@ def study(session: Session, window: float, lever_error: float = 0.0, rows=ROWS,
     return out
 
 
-def short_study(session: Session, m3: dict | None = None) -> list[tuple[str, float, float]]:
-    """(row, M2, M3) per finger (fingertip RMSE of the evaluation) and per contact pair
-    (RMSE of the Eq. (32) distance error), metres."""
-    from ..evaluation.scoring import evaluate_results
+def short_study(session: Session, m3: dict | None = None
+                ) -> list[tuple[str, float, float, float]]:
+    """(row, M2, M3, floor) per finger (fingertip RMSE of the evaluation) and per contact
+    pair (RMSE of the Eq. (32) distance error), metres; floor: the same score of the pose
+    with the unobservable part of the initial-pose deviation taken out (see pose_floor;
+    the lab's optical time offset as M3's; NaN without the deviation in the meta)."""
+    from ..core.kinematics import Kinematics
+    from ..evaluation.scoring import EvalOptions, evaluate_results
     model = subject_from_dict(session.subject)
     res = _run(session, ('M2', 'M3'), m3 or {})
     ev = evaluate_results(session, res, model, ['M2', 'M3'])
+    got = _floor_relative(session)
+    fl = None
+    if got is not None:
+        opts = EvalOptions(sync_offset=ev.sync.offset) if ev.sync is not None else None
+        fl = evaluate_results(session, {'floor': _FloorResult(Kinematics(model).forward(
+            got[2]))}, model, ['floor'], opts)
+    nan = float('nan')
     out = []
     for f in ev.focus or ev.fingers:
         a, b = ev.positions.get('M2', {}).get(f), ev.positions.get('M3', {}).get(f)
+        c = None if fl is None else fl.positions.get('floor', {}).get(f)
         if a is not None and b is not None and a.ok and b.ok:
-            out.append((f'{f} position', a.rmse, b.rmse))
-    for d in ev.distances:
+            out.append((f'{f} position', a.rmse, b.rmse,
+                        c.rmse if c is not None and c.ok else nan))
+    for i, d in enumerate(ev.distances):
         a, b = d.stats.get('M2'), d.stats.get('M3')
+        c = None if fl is None else fl.distances[i].stats.get('floor')
         if a is not None and b is not None and a.ok and b.ok:
-            out.append((f'{d.kind} {d.pair} distance', a.rmse, b.rmse))
+            out.append((f'{d.kind} {d.pair} distance', a.rmse, b.rmse,
+                        c.rmse if c is not None and c.ok else nan))
     return out
 
 
@@ -205,19 +290,25 @@ def main_short(args, seeds, m3: dict) -> int:
     for seed in seeds:
         for s in _short_sessions(seed, args.cache, args.pose_sd, args.acc_bias,
                                  _pair(args.rest_tilt), _pair(args.misalign)):
-            for row, a, b in short_study(s, m3):
+            for row, a, b, c in short_study(s, m3):
                 name = f'{s.meta["name"]} {row}'
                 print(f'  {name:44s}  M2 {100 * a:5.2f}  M3 {100 * b:5.2f}  '
-                      f'M3-M2 {100 * (b - a):+5.2f} cm')
-                rows_all.append((a, b))
+                      f'M3-M2 {100 * (b - a):+5.2f}  floor {100 * c:5.2f} cm')
+                rows_all.append((a, b, c))
                 if b > a + 1e-3:
                     worse.append(name)
             sys.stdout.flush()
     if rows_all:
-        a, b = np.array(rows_all).T
+        a, b, c = np.array(rows_all).T
         print(f'\n{len(rows_all)} rows; M3 worse than M2 by more than 0.1 cm in {len(worse)}; '
               f'largest M3-M2 {100 * np.max(b - a):+.2f} cm; mean M2 {100 * a.mean():.2f}, '
               f'M3 {100 * b.mean():.2f} cm')
+        if np.isfinite(c).any():
+            k = np.isfinite(c)
+            print(f'floor: mean {100 * np.mean(c[k]):.2f} cm; M2 below the floor minus 0.1 cm '
+                  f'in {np.sum(a[k] < c[k] - 1e-3)} of {k.sum()} rows, M3 in '
+                  f'{np.sum(b[k] < c[k] - 1e-3)}; M3 - floor at most '
+                  f'{100 * np.max(b[k] - c[k]):+.2f} cm, mean {100 * np.mean(b[k] - c[k]):+.2f}')
         for w in worse:
             print(f'  worse: {w}')
     return 0
@@ -280,20 +371,29 @@ def main(argv: list[str] | None = None) -> int:
                          f'{int(min((i + 1) * args.window, span) / 60):<3d}min'
                          for i in range(nwin))
         print(f'  method  {head}')
-        for m in rows:
+        for m in rows + tuple(k for k in ('nominal', 'floor') if k in r['windows']):
             cells = '  '.join('/'.join(f'{100 * v:.1f}' for v in w) for w in r['windows'][m])
-            print(f'  {m:6s}  {cells}')
-            worst[m].append(np.array(r['windows'][m]))
+            print(f'  {m:7s} {cells}')
+            worst.setdefault(m, []).append(np.array(r['windows'][m]))
         for kind, per in r['rests'].items():
             dur = next(iter(per.values()))[1]
             print(f'  drift during {kind} ({dur:.0f} s), cm: '
                   + '  '.join(f'{m} {100 * v[0]:.2f}' for m, v in per.items()))
             drift.append((kind, {m: v[0] for m, v in per.items()}))
     print('\nover all seeds and windows, F1-F5: worst window / windows <= 1.0 cm / mean')
-    for m in rows:
+    for m in worst:
         w = np.concatenate(worst[m]) * 100
-        print(f'  {m:6s}  {np.nanmax(w):.1f} cm / {np.sum(w <= 1.0)} of {w.size} / '
+        print(f'  {m:7s} {np.nanmax(w):.1f} cm / {np.sum(w <= 1.0)} of {w.size} / '
               f'{np.nanmean(w):.2f} cm')
+    if 'floor' in worst and len(worst['floor']) == len(seeds):
+        fl = np.concatenate(worst['floor']) * 100
+        print(f'\nfloor (the unobservable part of the pose deviation, see pose_floor): over '
+              f'1.0 cm in {np.sum(fl > 1.0)} of {fl.size} windows; method minus floor, '
+              'worst / mean / windows within +0.5 cm of it:')
+        for m in rows:
+            d = np.concatenate(worst[m]) * 100 - fl
+            print(f'  {m:6s}  {np.nanmax(d):+.1f} / {np.nanmean(d):+.2f} cm / '
+                  f'{np.sum(d <= 0.5)} of {d.size}')
     if drift and 'M2' in rows and 'M3' in rows:
         print('\nrests: M3 drifted no more than M2 (+0.1 mm tolerance) in '
               f'{sum(d["M3"] <= d["M2"] + 1e-4 for _, d in drift)} of {len(drift)} rests; '

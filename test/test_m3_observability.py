@@ -165,3 +165,38 @@ def test_pose_given_leaves_the_unobservable_part_as_the_pose_exact_calibration()
     assert POSE_GIVEN['unobservable'] < POSE_GIVEN['flexion']
     with pytest.raises(ValueError):
         _calibrate(seg, expected, 'all')
+
+
+def test_simulated_twin_sessions_give_the_same_data_and_the_same_estimates():
+    """The simulator's twin of a session held within 3 deg (``simulate(twin=True)``: the
+    same motion without the unobservable part of the deviation, the mountings taking it
+    up): the gyroscope and magnetometer streams are the original's to rounding, the
+    accelerometers' differ by the lever-arm part only, the truths' fingertips by
+    millimetres to centimetres; M2 and M3 give the same fingertips for both (within
+    0.1 mm; observed 2 µm), so one of the two sessions has at least half the floor as
+    error.
+    The twin's own floor is zero."""
+    from handtrack_ros.core.pipeline import run_batch
+    from handtrack_ros.sim.virtual_hand import SimulationError, simulate
+    from handtrack_ros.tools.m3_study import pose_floor
+    kw = dict(seed=1, pose_sd_deg=3.0, optical=False, rest_tilt_deg=6.0,
+              sensors=SensorParams(misalignment_deg=(8.0, 10.0)))
+    a = simulate('F-F2', 'lab', **kw)
+    b = simulate('F-F2', 'lab', twin=True, **kw)
+    assert b.meta['unobservable_twin'] and not a.meta['unobservable_twin']
+    np.testing.assert_allclose(a.imu.gyr, b.imu.gyr, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(a.imu.mag, b.imu.mag, rtol=0, atol=1e-15)
+    da = np.linalg.norm(a.imu.acc - b.imu.acc, axis=-1)
+    sd = SensorParams().acc_noise_density * np.sqrt(a.imu.rate / 2.0)
+    assert np.sqrt(np.mean(da ** 2)) < sd and 1e-4 < np.max(da) < 0.1
+    dt = np.linalg.norm(a.truth.fingertips - b.truth.fingertips, axis=-1)
+    assert np.max(dt) > 0.004, dt.max(0)
+    np.testing.assert_allclose(pose_floor(a), dt, rtol=0, atol=1e-5)    # subject rounding
+    assert np.max(pose_floor(b)) < 1e-5          # the meta's deviation: 0.001 deg
+    model = load_subject()
+    for m in ('M2', 'M3'):
+        ra, rb = (run_batch(s.imu, model, (m,), ipa_window=s.initial_pose)[m] for s in (a, b))
+        de = np.linalg.norm(ra.fingertips - rb.fingertips, axis=-1)
+        assert np.nanmax(de) < 1e-4, (m, np.nanmax(de), np.max(dt))     # 0.1 mm
+    with pytest.raises(SimulationError):
+        simulate('F-F2', 'lab', seed=1, twin=True, optical=True)

@@ -13,8 +13,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.constraints import euler_zxy
 from ..core.kinematics import Kinematics
-from ..core.model import DOF_NAMES, SEGMENTS, HandModel, load_subject
+from ..core.m3 import unobservable_pose_part
+from ..core.model import DOF_NAMES, JOINTS, SEGMENTS, HandModel, load_subject
 from ..core.quaternion import (dq_translation_part, qconj, qmul, qrotate)
 from ..core.session import GroundTruth, ImuStreams, OpticalReference, Session
 from .field import FieldModel, clinic_field, lab_field
@@ -27,7 +29,7 @@ from .sensors import (SensorParams, gyro_from_quats, mag_rows, random_misalignme
 
 __all__ = ['simulate', 'simulate_suite', 'list_protocols', 'SimulationError', 'SUITES',
            'initial_pose_deviation', 'POSE_SD_DEG', 'rest_tilt',
-           'truth_at', 'sensor_poses']
+           'truth_at', 'sensor_poses', 'twin_truth']
 
 NSEG = len(SEGMENTS)
 SETTINGS = ('lab', 'clinic')
@@ -69,10 +71,31 @@ def sensor_poses(kin: Kinematics, poses: np.ndarray, wcs_quat: np.ndarray,
     return q, p
 
 
-def _imu_positions_enu(motion: Motion, hand: VirtualHand, t: np.ndarray) -> np.ndarray:
-    poses = hand.poses(motion.angles(t))
-    wq, wp = motion.wcs_pose(t)
+def _imu_positions_enu(motion: Motion, hand: VirtualHand, t: np.ndarray,
+                       twin: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    if twin is None:
+        poses = hand.poses(motion.angles(t))
+        wq, wp = motion.wcs_pose(t)
+    else:
+        tr = twin_truth(truth_at(motion, hand, t), hand, twin)
+        poses, wq, wp = tr['poses'], tr['wcs_quat'], tr['wcs_pos']
     return wp[:, None, :] + qrotate(wq[:, None, :], hand.kin.imu_positions(poses))
+
+
+def twin_truth(tr: dict[str, np.ndarray], hand: VirtualHand,
+               rot: tuple[np.ndarray, np.ndarray]) -> dict[str, np.ndarray]:
+    """The truth ``tr`` (of :func:`truth_at`) of the twin pose: relative orientations
+    ``left* ⊗ rel ⊗ right*`` per joint (``rot`` = (left, right), each (16, 4), see
+    ``core.m3.unobservable_pose_part``), the forearm (WCS) turned by the wrist's left
+    part so that the hand keeps its orientation in the world; joint angles from the new
+    relative orientations (Eqs. (20)-(22))."""
+    left, right = rot
+    rel = hand.relative(tr['angles'])
+    alt = qmul(qmul(qconj(left), rel), qconj(right))
+    e = euler_zxy(alt).reshape(alt.shape[:-2] + (-1,))
+    angles = e[..., [3 * j + 'zxy'.index(a) for j, jt in enumerate(JOINTS) for a in jt.axes]]
+    return {'angles': angles, 'poses': hand.kin.forward(alt),
+            'wcs_quat': qmul(tr['wcs_quat'], left[0]), 'wcs_pos': tr['wcs_pos']}
 
 
 # ====================================================================== optical reference
@@ -183,7 +206,7 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
              sensors: SensorParams | None = None, field: FieldModel | None = None,
              trial: int = 1, optical: bool | None = None,
              optical_gaps: bool = True, pose_sd_deg: float | None = None,
-             rest_tilt_deg: float | tuple[float, float] = 0.0) -> Session:
+             rest_tilt_deg: float | tuple[float, float] = 0.0, twin: bool = False) -> Session:
     """Simulate one recording of ``protocol`` and return it as a Session.
 
     protocol: one of :func:`list_protocols`; setting: 'lab' (homogeneous field; forearm
@@ -198,7 +221,14 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     ``POSE_SD_DEG``; see :func:`initial_pose_deviation`; 0: exactly the nominal pose);
     rest_tilt_deg: the hand (with the forearm) rests this far from flat, the whole session
     (initial pose included), in a random direction of pitch and roll; a (low, high) pair
-    draws the angle uniformly in it (see :func:`rest_tilt`; 0: flat).
+    draws the angle uniformly in it (see :func:`rest_tilt`; 0: flat); twin: the session
+    whose truth is the same motion without the unobservable part of the initial-pose
+    deviation (``core.m3.unobservable_pose_part``: hinge flexions, the thumb CMC's twist,
+    the wrist's flexion) and whose IMUs' mountings take up the difference (every random
+    draw the same): its IMU orientations, rates, gravity and magnetic field (in the lab's
+    homogeneous field) are the original's to rounding, its accelerations differ by the
+    lever-arm part only; the truth differs (``meta['initial_pose_deviation_deg']`` is the
+    twin's); no optical reference.
     """
     if protocol not in PROTOCOLS:
         raise SimulationError(f'unknown protocol {protocol!r} (known: {", ".join(PROTOCOLS)})')
@@ -244,12 +274,22 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     tg = np.arange(-1, n) * ts
     tr = truth_at(motion, hand, tg)
     mis = random_misalignment(r_sensor, NSEG, sensors.misalignment_deg)
+    rot = None
+    if twin:
+        rot = unobservable_pose_part(deviation, model.thumb_initial_pose)
+        tr0 = {k: v[:1] for k, v in tr.items()}
+        tr = twin_truth(tr, hand, rot)
+        # the mountings that make the twin's IMU orientations the original's
+        seg = qmul(tr0['wcs_quat'][0], tr0['poses'][0, :, :4])
+        seg_twin = qmul(tr['wcs_quat'][0], tr['poses'][0, :, :4])
+        mis = qmul(qmul(qconj(seg_twin), seg), mis)
+        deviation = tr['angles'][1] - hand.initial_angles()
     q_s, p_s = sensor_poses(kin, tr['poses'], tr['wcs_quat'], tr['wcs_pos'], mis)
     gyr_true = gyro_from_quats(q_s, ts)
     q_s, p_s = q_s[1:], p_s[1:]
     h = min(1e-3, ts / 4.0)
-    p_minus = _imu_positions_enu(motion, hand, t - h)
-    p_plus = _imu_positions_enu(motion, hand, t + h)
+    p_minus = _imu_positions_enu(motion, hand, t - h, rot)
+    p_plus = _imu_positions_enu(motion, hand, t + h, rot)
     acc_true = specific_force(q_s, p_minus, p_s, p_plus, h)
     rows = mag_rows(n, rate, sensors.mag_rate)
     mag_true = np.full((n, NSEG, 3), np.nan)
@@ -287,7 +327,7 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
         'imu_misalignment_wxyz': mis.tolist(), 'gyr_bias_rad_s': b_gyr.tolist(),
         'acc_bias_m_s2': b_acc.tolist(), 'mag_bias_T': b_mag.tolist(),
         'gyr_bias_final_rad_s': (b_gyr + rw[-1] + warm[-1] * k_temp).tolist(),
-        'sync_event_s': motion.sync_event,
+        'sync_event_s': motion.sync_event, 'unobservable_twin': bool(twin),
         'rest_tilt_deg': [round(float(np.degrees(v)), 3) for v in motion.tilt],
         'initial_pose_deviation_deg': dict(zip(DOF_NAMES, np.degrees(deviation).round(3)
                                                .tolist())),
@@ -295,7 +335,9 @@ def simulate(protocol: str, setting: str | None = None, seed: int = 0,
     meta.update(motion.extra)
     opt = None
     if optical is None:
-        optical = setting == 'lab' and protocol in LAB_PROTOCOLS
+        optical = setting == 'lab' and protocol in LAB_PROTOCOLS and not twin
+    if optical and twin:
+        raise SimulationError('a twin session has no optical reference (optical=False)')
     if optical:
         opt, info = _optical(motion, hand, r_opt, motion.duration, optical_gaps)
         meta['optical'] = info

@@ -200,3 +200,22 @@ def test_simulated_twin_sessions_give_the_same_data_and_the_same_estimates():
         assert np.nanmax(de) < 1e-4, (m, np.nanmax(de), np.max(dt))     # 0.1 mm
     with pytest.raises(SimulationError):
         simulate('F-F2', 'lab', seed=1, twin=True, optical=True)
+
+
+def test_study_tool_reports_the_floor():
+    """m3_study: a short lab trial gets a floor per row (the twin pose scored by the same
+    evaluation: against the optical reference, whose own error it then carries: under
+    1 mm with an exact pose, well above that with the pose held within 3 deg); a long
+    session's windows get rows 'floor' and 'nominal', zero for an exact pose."""
+    from handtrack_ros.sim.virtual_hand import simulate
+    from handtrack_ros.tools.m3_study import short_study, study
+    exact = short_study(simulate('F-F2', 'lab', seed=1))
+    off = short_study(simulate('F-F2', 'lab', seed=1, pose_sd_deg=3.0))
+    assert [r[0] for r in exact] == [r[0] for r in off] == ['F2 position']
+    assert exact[0][3] < 1e-3 and off[0][3] > exact[0][3] + 2e-3, (exact, off)
+    s = simulate('LONG', seed=0, duration=60.0, pose_sd_deg=3.0)
+    r = study(s, 30.0, rows=('M3',))
+    assert set(r['windows']) == {'M3', 'floor', 'nominal'}
+    assert np.shape(r['windows']['floor']) == (2, 5) and np.min(r['windows']['floor']) > 0
+    assert 'floor' not in study(simulate('LONG', seed=0, duration=60.0), 30.0,
+                                rows=('M3',))['windows']

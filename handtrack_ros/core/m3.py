@@ -133,10 +133,10 @@ class M3Params:
     # which parts of the initial-pose deviation the calibration takes as given (its prior
     # correction set to zero there, as the pose-exact calibration does; see
     # unobservable_pose_part and POSE_GIVEN): 'none' (every component corrected by the
-    # priors), 'unobservable' (not the finger hinges' flexion and the thumb CMC's turn
-    # about the thumb's hinge axis, which no data can tell from a mounting), 'flexion'
-    # (nor the MCP flexion of F2-F5, which only the MCP's abduction moving shows). The
-    # priors' correction is the better guess where nothing measures (docs/results.md)
+    # priors), 'unobservable' (the hinges' flexion and the thumb CMC's twist about the
+    # thumb's hinge axis given: no data can tell them from a mounting), 'flexion' (also
+    # the MCP flexion of F2-F5, which only the MCP's abduction moving shows). The priors'
+    # correction is the better guess where nothing measures (docs/results.md)
     pose_given: str = 'none'
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
@@ -330,10 +330,10 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
     this is c itself (p = 0).
 
     ``given``, (joint, axis) pairs or a key of POSE_GIVEN: components of the pose
-    deviation taken as given (prior 0: no correction there, the calibration's exact-pose
-    value, as M2 takes the pose); for the components no data can show (see
-    :func:`unobservable_pose_part`) this keeps M3 where M2 is, instead of where the prior
-    would put it."""
+    deviation taken as given (prior 0: no correction there, the pose-exact calibration's
+    value, the held pose taken as the nominal one); for the components no data can show
+    (see :func:`unobservable_pose_part`) that is one of the two answers between which the
+    priors take their share (the mounting taken as exact, M2's, is the other)."""
     out = c.copy()
     if isinstance(given, str):
         if given not in POSE_GIVEN:

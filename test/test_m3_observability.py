@@ -65,9 +65,9 @@ def test_unobservable_part_of_the_pose_gives_the_same_imu_signals():
     assert np.max(qangle(qmul(qconj(q), q2))) < 1e-9
     gyr, gyr2 = gyro_from_quats(q, 1.0 / RATE), gyro_from_quats(q2, 1.0 / RATE)
     assert np.max(np.abs(gyr - gyr2)) < 1e-7                       # rad/s
-    # the accelerations: only the lever-arm part differs (the IMUs sit up to 5 mm apart
-    # on the fingers, 12 mm on the forearm), about the accelerometer noise (0.02 m/s^2
-    # per axis at 100 Hz) in this brisk motion, below the simulator's default bias
+    # the accelerations: only the lever-arm part differs (in this draw the IMUs sit up to
+    # 4 mm apart on the fingers, 12 mm on the forearm), about the accelerometer noise
+    # (0.02 m/s^2 per axis at 100 Hz) in this brisk motion, below the default bias
     da = np.linalg.norm(_acc(q, p) - _acc(q2, p2), axis=-1)
     sd = SensorParams().acc_noise_density * np.sqrt(RATE / 2.0)
     assert np.sqrt(np.mean(da ** 2)) < sd and np.max(da) < SensorParams().acc_bias_max * 1.5

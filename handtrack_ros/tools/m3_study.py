@@ -15,6 +15,13 @@ Row ``M3-nc`` is M3 without the mounting calibration of the initial pose
 correction's. ``--pose-sd DEG`` simulates a subject who holds the initial pose only within
 N(0, DEG) per joint angle (see ``sim.virtual_hand.initial_pose_deviation``).
 
+With an imperfect pose (``--pose-sd``) two more rows: ``floor``, the fingertip error that
+the unobservable part of the drawn pose deviation implies (``pose_floor``: hinge flexions,
+the thumb CMC's twist, the wrist's flexion; no estimator can see it, see
+``core.m3.unobservable_pose_part`` and ``simulate(twin=True)``), and ``nominal``, the same
+for the whole deviation; the summary gives each method's excess over the floor. The short
+trials get the floor per row.
+
 M3's computational cost is reported by ``handtrack-bench-core``.
 
 ``--acc-bias M_S2`` simulates accelerometer biases within ±M_S2 per axis (default the

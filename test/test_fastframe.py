@@ -17,9 +17,11 @@ from handtrack_ros.core import _fastframe, compiled
 from handtrack_ros.core import pipeline as P
 from handtrack_ros.core.m3 import NJ
 from handtrack_ros.core.model import load_subject
+from handtrack_ros.core.fusion import SegmentFusion
 from handtrack_ros.core.pipeline import HandTracker, SolverStage, run_batch
 from handtrack_ros.tools.bench_core import bench_input
 from test_batch_stream import synthetic_imu
+from test_fusion_subset import _session as subset_session
 
 MODEL = load_subject()
 TOL = 1e-12
@@ -415,3 +417,132 @@ def test_environment_variable_forces_pure_python():
     assert flags == ['False'] * 5 and active.startswith('compiled')
     flags, _ = _active('0')
     assert flags == ['False'] * 5
+
+
+# ---------------------------------------------------------------- the fusion's clean sample
+def _fusion(kernels, **kw):
+    """A SegmentFusion built with ``kernels`` (None: pure Python)."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(compiled, 'kernels', kernels)
+    try:
+        return SegmentFusion(100.0, 50.0, **kw)
+    finally:
+        mp.undo()
+
+
+def _switching_session():
+    """Segments absent from the start, appearing, going missing after being tracked (short
+    gaps bridged, a long one re-initialising), NaN and inf rows on absent segments, NaN
+    magnetometer rows on present ones, rejected samples and a few inputs of another
+    dtype, in that order of samples."""
+    gyr, acc, mag, present = subset_session(n=420)
+    gyr[30, 9] = np.inf                     # absent segments' rows are not looked at
+    acc[40, 10, 1] = -np.inf
+    mag[50, 11] = 1e9
+    mag[60, 2, 0] = np.nan                  # one NaN component: the whole row is no sample
+    acc[330, 4, 2] = 1e3                    # a rejected acc, a rejected mag
+    mag[340, 1] = np.inf
+    return gyr, acc, mag, present
+
+
+def _state(f):
+    """The counters and tracking state after a sample (what the fault paths look at)."""
+    names = ('counts', 'held', 'missed', 'resets', 'reset_now', '_has_last', '_last', '_run')
+    rej, miss = f.rejected, f.absent_now
+    return ([getattr(f, n).copy() for n in names]
+            + [None if rej is None else np.array(rej), None if miss is None else miss.copy()])
+
+
+def test_fusion_sample_compiled_equals_pure():
+    gyr, acc, mag, present = _switching_session()
+    fast, pure = _fusion(_fastframe), _fusion(None)
+    assert fast._sample is not None and pure._sample is None
+    taken = np.full(len(gyr), -2)           # -2: not called (a run of rejected samples)
+    sample = fast._sample
+    now = [0]
+
+    def counted(*a):
+        taken[now[0]] = r = sample(*a)
+        return r
+    fast._sample = counted
+    for k in range(len(gyr)):
+        now[0] = k
+        args = (gyr[k], acc[k], mag[k], present[k])
+        if k in (80, 81, 260):              # float32 rows: the Python path converts them
+            args = tuple(v.astype(np.float32) for v in args[:3]) + args[3:]
+        fo, po = fast.update(*args), pure.update(*args)
+        for i in range(3):
+            np.testing.assert_array_equal(fo[i], po[i], err_msg=f'sample {k} output {i}')
+        for i, (a, b) in enumerate(zip(_state(fast), _state(pure))):
+            assert (a is None) == (b is None), (k, i)
+            if a is not None:
+                np.testing.assert_array_equal(a, b, err_msg=f'sample {k} state {i}')
+    # the compiled sample ran for most samples, fed exactly the present segments when it
+    # did, and left the others (faults, missing tracked segments, float32) to Python
+    fed = taken >= 0
+    assert fed.sum() > 0.8 * len(gyr) and (taken == -1).sum() >= 6 and (taken == -2).any()
+    np.testing.assert_array_equal(taken[fed], present[fed].sum(1))
+    assert (taken[[80, 81, 260, 320, 330, 340]] == -1).all()
+    assert pure.held[2] == 3 and pure.resets[7] == 1 and pure.counts.sum() >= 3
+
+
+def test_fusion_sample_absent_segments_cost_nothing():
+    """16 of 17 absent from the start, NaN rows: the compiled sample does everything (the
+    Python paths are never entered) and the absent filters are never touched."""
+    gyr, acc, mag, present = subset_session()
+    gyr[320, 0] = 0.1                       # no rejection: clean samples only
+    present[:] = False
+    present[:, 1] = True
+    for v in (gyr, acc, mag):
+        v[:, 2:] = np.nan
+        v[:, 0] = np.nan
+    fast, fresh = _fusion(_fastframe), _fusion(None)
+
+    def boom(*_):
+        raise AssertionError('the Python path ran')
+    fast._update_subset = fast._update_checked = boom
+    pure = _fusion(None)
+    for k in range(len(gyr)):
+        fo = fast.update(gyr[k], acc[k], mag[k], present[k])
+        po = pure.update(gyr[k], acc[k], mag[k], present[k])
+        for i in range(3):
+            np.testing.assert_array_equal(fo[i], po[i], err_msg=f'sample {k} output {i}')
+        assert np.isnan(fo[0][present[k] == 0]).all() and np.isfinite(fo[0][1]).all()
+    for s in [0] + list(range(2, 17)):
+        np.testing.assert_array_equal(fast.filters[s].getQuat6D(),
+                                      fresh.filters[s].getQuat6D())
+    assert not fast.counts.any() and not fast.missed.any()
+    assert fast._has_last.tolist() == [s == 1 for s in range(17)]
+
+
+def test_fusion_kernel_bad_arguments_raise():
+    f = _fusion(_fastframe)
+    good = (f._buf, np.ascontiguousarray(f._fast), f._has_last, f._last, f._feeds, f._get6,
+            f._get9)
+    with pytest.raises(ValueError):                 # has_last must be bool
+        _fastframe.FusionKernel(*good[:2], np.zeros(17), *good[3:])
+    with pytest.raises(ValueError):
+        _fastframe.FusionKernel(np.zeros((2, 17, 3)), *good[1:])
+    with pytest.raises(TypeError):
+        _fastframe.FusionKernel(*good[:4], good[4][:16], *good[5:])
+    k = _fastframe.FusionKernel(*good)
+    z3, pres, out = np.zeros((17, 3)), np.ones(17, dtype=bool), np.empty((17, 4))
+    with pytest.raises(TypeError):
+        k.sample(z3, z3, z3, pres)
+    ro = np.empty((17, 4))
+    ro.flags.writeable = False
+    acc = np.tile([0.0, 0.0, 9.81], (17, 1))
+    with pytest.raises(TypeError):                  # read-only output
+        k.sample(z3, acc, z3, pres, ro, out)
+    # what the Python path takes (no error): a list, another dtype, another size
+    assert k.sample(z3.tolist(), acc, z3, pres, out, out) == -1
+    assert k.sample(z3, acc, z3, pres.astype(np.int8), out, out) == -1
+    assert k.sample(z3[:16], acc, z3, pres, out, out) == -1
+    assert k.sample(z3, acc, z3, pres, out, out.copy()) == 17
+
+    def boom(*_):
+        raise RuntimeError('filter failed')
+    feeds = [(boom,) + t[1:] for t in f._feeds]
+    k = _fastframe.FusionKernel(*good[:4], feeds, *good[5:])
+    with pytest.raises(RuntimeError, match='filter failed'):
+        k.sample(z3, acc, z3, pres, out, out.copy())

@@ -10,6 +10,9 @@
  *   chain, Eq. (27) poses, fingertips and angles.
  * feed: SegmentFusion's per-frame loop over the filters (update, then both getters),
  *   copying the getters' quaternions into two (17, 4) outputs.
+ * FusionKernel.sample: SegmentFusion.update's clean sample whole (copy into the fixed
+ *   buffer, the gates' fast thresholds, tracking bookkeeping, the present segments'
+ *   filters, NaN rows for the absent ones), so an absent segment costs nothing.
  * rotate_heading: pipeline.rotate_heading, qz(h) * q from cos, sin of h / 2 (the same
  *   operations, so the same bits as numpy's; built without FP contraction).
  * heading_mounted: FusionStage._heading_mounted's per-segment bilinear form of
@@ -385,6 +388,250 @@ done:
     PyBuffer_Release(&o9);
     return ret;
 }
+
+/* ---------------------------------------------------------------- FusionKernel */
+
+/* SegmentFusion.update's clean sample (see fusion.py): the inputs copied into the fixed
+ * buffer, the gates' fast thresholds checked (|v| < fast, NaN fails) for the present
+ * segments, and, when every present segment passes and no tracked segment (one with a
+ * last good rate) is missing, the present segments' filters fed (update, then both
+ * getters) and the others' output rows NaN. The fixed arrays (buffer, thresholds,
+ * tracking state) and the filters' bound methods are taken once, at construction. */
+typedef struct {
+    PyObject_HEAD
+    Py_buffer buf;          /* (3, 17, 3) float64: gyr, acc, mag as fed */
+    Py_buffer fast;         /* (3, 17) float64: fast thresholds per sensor and segment */
+    Py_buffer has_last;     /* (17,) bool: tracked (a last good rate is known) */
+    Py_buffer last;         /* (17, 3) float64: last good rate */
+    int nbuf;               /* buffers held (in the order above) */
+    PyObject *feeds[NSEG];  /* (update, gyr row, acc row, mag row) per segment */
+    PyObject *get6[NSEG];
+    PyObject *get9[NSEG];
+} FusionKernel;
+
+static void
+FusionKernel_clear(FusionKernel *self)
+{
+    Py_buffer *b[4] = {&self->buf, &self->fast, &self->has_last, &self->last};
+    for (int i = 0; i < self->nbuf; i++)
+        PyBuffer_Release(b[i]);
+    self->nbuf = 0;
+    for (int s = 0; s < NSEG; s++) {
+        Py_CLEAR(self->feeds[s]);
+        Py_CLEAR(self->get6[s]);
+        Py_CLEAR(self->get9[s]);
+    }
+}
+
+static void
+FusionKernel_dealloc(FusionKernel *self)
+{
+    FusionKernel_clear(self);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int
+FusionKernel_init(FusionKernel *self, PyObject *args, PyObject *kwds)
+{
+    static char *kw[] = {"buf", "fast", "has_last", "last", "feeds", "get6", "get9", NULL};
+    PyObject *o[7];
+    if (!PyArg_ParseTupleAndKeywords(args, kwds, "OOOOOOO", kw, &o[0], &o[1], &o[2], &o[3],
+                                     &o[4], &o[5], &o[6]))
+        return -1;
+    FusionKernel_clear(self);
+    Py_buffer *b[4] = {&self->buf, &self->fast, &self->has_last, &self->last};
+    static const Py_ssize_t size[4] = {3 * NSEG * 3, 3 * NSEG, NSEG, NSEG * 3};
+    static const char fmt[4] = {'d', 'd', '?', 'd'};
+    static const int writable[4] = {1, 0, 1, 1};
+    static const char *name[4] = {"buf", "fast", "has_last", "last"};
+    for (int i = 0; i < 4; i++) {
+        if (get_buf(o[i], b[i], size[i], fmt[i], writable[i], name[i]) < 0) {
+            FusionKernel_clear(self);
+            return -1;
+        }
+        self->nbuf = i + 1;
+    }
+    for (int i = 4; i < 7; i++) {
+        if (!PyList_Check(o[i]) || PyList_GET_SIZE(o[i]) != NSEG) {
+            PyErr_Format(PyExc_TypeError, "FusionKernel: %s must be a list of %d items",
+                         kw[i], NSEG);
+            FusionKernel_clear(self);
+            return -1;
+        }
+    }
+    for (int s = 0; s < NSEG; s++) {
+        PyObject *item = PyList_GET_ITEM(o[4], s);
+        if (!PyTuple_Check(item) || PyTuple_GET_SIZE(item) != 4) {
+            PyErr_SetString(PyExc_TypeError, "FusionKernel: feeds items (update, gyr, acc, mag)");
+            FusionKernel_clear(self);
+            return -1;
+        }
+        self->feeds[s] = Py_NewRef(item);
+        self->get6[s] = Py_NewRef(PyList_GET_ITEM(o[5], s));
+        self->get9[s] = Py_NewRef(PyList_GET_ITEM(o[6], s));
+    }
+    return 0;
+}
+
+/* an input that sample() can take (0), or not (1: the Python path takes it; no error) */
+static int
+input_buf(PyObject *obj, Py_buffer *view, Py_ssize_t n, char fmt)
+{
+    if (PyObject_GetBuffer(obj, view, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) {
+        PyErr_Clear();
+        return 1;
+    }
+    const char *f = view->format ? view->format : "B";
+    if (f[0] == '<' || f[0] == '=' || f[0] == '@')
+        f++;
+    Py_ssize_t isz = fmt == 'd' ? (Py_ssize_t)sizeof(double) : 1;
+    if (f[0] != fmt || f[1] != '\0' || view->itemsize != isz || view->len != n * isz) {
+        PyBuffer_Release(view);
+        return 1;
+    }
+    return 0;
+}
+
+/* the checks: 1 if every present segment passes and no tracked one is missing */
+static int
+clean_sample(const double *b, const double *fast, const char *p, const char *tracked)
+{
+    for (int s = 0; s < NSEG; s++) {
+        if (!p[s]) {
+            if (tracked[s])
+                return 0;
+            continue;
+        }
+        for (int k = 0; k < 2; k++) {
+            const double *v = b + k * NSEG * 3 + 3 * s;
+            double lim = fast[k * NSEG + s];
+            if (!(fabs(v[0]) < lim && fabs(v[1]) < lim && fabs(v[2]) < lim))
+                return 0;
+        }
+        const double *m = b + 2 * NSEG * 3 + 3 * s;
+        double lim = fast[2 * NSEG + s];
+        if (fabs(m[0]) >= lim || fabs(m[1]) >= lim || fabs(m[2]) >= lim)
+            return 0;
+    }
+    return 1;
+}
+
+static PyObject *
+FusionKernel_sample(FusionKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "sample(gyr, acc, mag, present, q6, q9)");
+        return NULL;
+    }
+    if (self->nbuf != 4) {
+        PyErr_SetString(PyExc_RuntimeError, "FusionKernel: not initialised");
+        return NULL;
+    }
+    Py_buffer in[4];
+    int got = 0;
+    for (; got < 4; got++)
+        if (input_buf(args[got], &in[got], got < 3 ? NSEG * 3 : NSEG, got < 3 ? 'd' : '?'))
+            break;
+    double *b = self->buf.buf;
+    const char *p = got == 4 ? in[3].buf : NULL;
+    int clean = 0;
+    if (got == 4) {
+        for (int k = 0; k < 3; k++)
+            memcpy(b + k * NSEG * 3, in[k].buf, NSEG * 3 * sizeof(double));
+        clean = clean_sample(b, self->fast.buf, p, self->has_last.buf);
+    }
+    char pres[NSEG];
+    if (clean)
+        memcpy(pres, p, NSEG);
+    for (int i = 0; i < got; i++)
+        PyBuffer_Release(&in[i]);
+    if (!clean)
+        return PyLong_FromLong(-1);
+    Py_buffer o6, o9;
+    if (get_buf(args[4], &o6, NSEG * 4, 'd', 1, "q6") < 0)
+        return NULL;
+    if (get_buf(args[5], &o9, NSEG * 4, 'd', 1, "q9") < 0) {
+        PyBuffer_Release(&o6);
+        return NULL;
+    }
+    /* NaN rows of the magnetometer are "no sample" (a slower magnetometer): zero for VQF,
+     * whole rows, as in batch */
+    double *m = b + 2 * NSEG * 3;
+    for (int s = 0; s < NSEG; s++)
+        if (isnan(m[3 * s]) || isnan(m[3 * s + 1]) || isnan(m[3 * s + 2]))
+            m[3 * s] = m[3 * s + 1] = m[3 * s + 2] = 0.0;
+    char *tracked = self->has_last.buf;
+    double *last = self->last.buf;
+    int nfed = 0;
+    for (int s = 0; s < NSEG; s++) {
+        if (pres[s]) {
+            memcpy(last + 3 * s, b + 3 * s, 3 * sizeof(double));
+            tracked[s] = 1;
+            nfed++;
+        }
+    }
+    PyObject *ret = NULL;
+    for (int s = 0; s < NSEG; s++) {
+        if (!pres[s])
+            continue;
+        PyObject *item = self->feeds[s];
+        Py_INCREF(item);
+        PyObject *r = PyObject_Vectorcall(PyTuple_GET_ITEM(item, 0),
+                                          &PyTuple_GET_ITEM(item, 1), 3, NULL);
+        Py_DECREF(item);
+        if (r == NULL)
+            goto done;
+        Py_DECREF(r);
+    }
+    for (int which = 0; which < 2; which++) {  /* all 6D getters, then all 9D ones */
+        double *dst = which ? o9.buf : o6.buf;
+        for (int s = 0; s < NSEG; s++) {
+            if (!pres[s]) {
+                dst[4 * s] = dst[4 * s + 1] = dst[4 * s + 2] = dst[4 * s + 3] = NAN;
+                continue;
+            }
+            PyObject *get = which ? self->get9[s] : self->get6[s];
+            Py_INCREF(get);
+            PyObject *r = PyObject_CallNoArgs(get);
+            Py_DECREF(get);
+            if (r == NULL)
+                goto done;
+            int bad = take_quat(r, dst + 4 * s);
+            Py_DECREF(r);
+            if (bad)
+                goto done;
+        }
+    }
+    ret = PyLong_FromLong(nfed);
+done:
+    PyBuffer_Release(&o6);
+    PyBuffer_Release(&o9);
+    return ret;
+}
+
+static PyMethodDef FusionKernel_methods[] = {
+    {"sample", (PyCFunction)(void (*)(void))FusionKernel_sample, METH_FASTCALL,
+     "sample(gyr (17, 3), acc, mag, present (17,) bool, q6 (17, 4), q9 (17, 4)) -> n: "
+     "one clean sample of SegmentFusion.update: the n present segments' filters fed, "
+     "their quaternions into q6 and q9 (NaN rows for the others); -1 (nothing done but "
+     "the copy into the buffer) when a present sample is above a fast threshold (or NaN), "
+     "a tracked segment is missing, or an input is not a C-contiguous float64 (bool) "
+     "array of that size: the Python path decides then."},
+    {NULL, NULL, 0, NULL}
+};
+
+static PyTypeObject FusionKernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0)
+    .tp_name = "handtrack_ros.core._fastframe.FusionKernel",
+    .tp_basicsize = sizeof(FusionKernel),
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "FusionKernel(buf, fast, has_last, last, feeds, get6, get9): SegmentFusion's "
+              "fixed arrays and filters; sample() runs one clean sample.",
+    .tp_new = PyType_GenericNew,
+    .tp_init = (initproc)FusionKernel_init,
+    .tp_dealloc = (destructor)FusionKernel_dealloc,
+    .tp_methods = FusionKernel_methods,
+};
 
 /* ---------------------------------------------------------------- M3 rotations */
 
@@ -773,7 +1020,7 @@ static struct PyModuleDef fastframe_module = {
 PyMODINIT_FUNC
 PyInit__fastframe(void)
 {
-    if (PyType_Ready(&FrameKernelType) < 0)
+    if (PyType_Ready(&FrameKernelType) < 0 || PyType_Ready(&FusionKernelType) < 0)
         return NULL;
     PyObject *m = PyModule_Create(&fastframe_module);
     if (m == NULL)
@@ -781,6 +1028,12 @@ PyInit__fastframe(void)
     Py_INCREF(&FrameKernelType);
     if (PyModule_AddObject(m, "FrameKernel", (PyObject *)&FrameKernelType) < 0) {
         Py_DECREF(&FrameKernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    Py_INCREF(&FusionKernelType);
+    if (PyModule_AddObject(m, "FusionKernel", (PyObject *)&FusionKernelType) < 0) {
+        Py_DECREF(&FusionKernelType);
         Py_DECREF(m);
         return NULL;
     }

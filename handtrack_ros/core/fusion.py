@@ -197,6 +197,11 @@ class SegmentFusion:
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
         self._has_last = np.zeros(NSEG, dtype=bool)
         self._last_all = False
+        # compiled: a clean sample whole in one call (the fixed arrays above, made once)
+        kern = self.kernels
+        self._sample = None if kern is None else kern.FusionKernel(
+            self._buf, np.ascontiguousarray(self._fast, dtype=float), self._has_last,
+            self._last, self._feeds, self._get6, self._get9).sample
 
     def _reinit(self, s: int) -> None:
         """Re-initialise segment s's filter; its gyroscope bias estimate is kept."""
@@ -212,6 +217,16 @@ class SegmentFusion:
 
         Returns (quat6d (17, 4), quat9d (17, 4), valid (17,)).
         """
+        sample = self._sample
+        if sample is not None and not self._in_run:
+            # compiled: a clean sample (every present segment below the fast thresholds,
+            # no tracked segment missing) is done whole in C, the others fall through
+            q6 = np.empty((NSEG, 4))
+            q9 = np.empty((NSEG, 4))
+            if sample(gyr, acc, mag, present, q6, q9) >= 0:
+                self._clean_sample()
+                self._pkey = b''        # the tracking state may have changed
+                return q6, q9, present.copy()
         buf = self._buf
         buf[0] = gyr
         buf[1] = acc

@@ -57,6 +57,7 @@ HAND = SEG_INDEX['hand']
 _SLOT_PARENT = JOINT_PARENT[LEVEL_ORDER]
 _SLOT_CHILD = JOINT_CHILD[LEVEL_ORDER]
 _any = np.logical_or.reduce          # ndarray.any() without its Python wrapper
+_NONE = bytes(NSEG)                  # the bytes of a (17,) bool array with none set
 _all = np.logical_and.reduce
 _SMALL_N = 4        # up to this many samples _solve uses the forms with fewer numpy calls
 _CONJ_COL = np.array([1.0, -1.0, -1.0, -1.0])[:, None, None]
@@ -434,7 +435,7 @@ class FusionStage:
                     self._win_done = True
         else:
             ev = self.detector.update(k, gyr, acc, valid)
-        if _any(self.pending):
+        if self.pending.tobytes() != _NONE:     # _any(pending) at a twentieth of its cost
             if ev is not None:
                 self._reanchor(ev, q6)
                 if _any(self.pending):

@@ -224,7 +224,10 @@ class SegmentFusion:
             q6 = np.empty((NSEG, 4))
             q9 = np.empty((NSEG, 4))
             if sample(gyr, acc, mag, present, q6, q9) >= 0:
-                self._clean_sample()
+                if self._reset_flag:    # _clean_sample, inline
+                    self.reset_now[:] = False
+                    self._reset_flag = False
+                self.rejected = self.absent_now = None
                 self._pkey = b''        # the tracking state may have changed
                 return q6, q9, present.copy()
         buf = self._buf

@@ -404,12 +404,16 @@ class FusionStage:
                present: np.ndarray):
         """One sample. Returns (q6, q9, q_m3 (17, 4) each, valid (17,), event or None);
         q_m3 is None when M3 is off."""
-        gap = self._gap(t)
-        if gap > 0:             # whole samples missing: the fusion sees them as absent
-            lost = self.fusion.missing(gap)
-            if lost.any():
-                self.pending |= lost
-                self._rearm()
+        tp = self._t_prev
+        if tp is None or t - tp > 1.5 / self.rate:       # the first sample, or a gap
+            gap = self._gap(t)
+            if gap > 0:         # whole samples missing: the fusion sees them as absent
+                lost = self.fusion.missing(gap)
+                if lost.any():
+                    self.pending |= lost
+                    self._rearm()
+        else:
+            self._t_prev = t
         q6, q9, valid = self.fusion.update(gyr, acc, mag, present)
         rej = self.fusion.rejected
         if rej is not None:     # the detector and M3 see NaN for a rejected sample
@@ -433,7 +437,7 @@ class FusionStage:
                     ev = _window_event(k, self._win_start, self._win_sum, self._win_n,
                                        self.params)
                     self._win_done = True
-        else:
+        elif self.detector.armed:
             ev = self.detector.update(k, gyr, acc, valid)
         if self.pending.tobytes() != _NONE:     # _any(pending) at a twentieth of its cost
             if ev is not None:

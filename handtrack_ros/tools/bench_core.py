@@ -36,6 +36,9 @@ from handtrack_ros.core.session import ImuStreams
 
 WARM = 500          # frames before the timed ones (the initial pose is at 3 s)
 TARGET = {'M2': 2.5, 'M3': 3.0}
+# 16 of 17 segments absent: the stage against one plain VQF (absent segments cost nothing)
+ABSENT_STAGE, ABSENT_FRAME = 'fusion stage, 16 of 17 absent', 'frame M2, 16 of 17 absent'
+TARGET_ABSENT = {ABSENT_STAGE: 1.5}
 
 
 def bench_input(minutes: float, rate: float = 100.0, seed: int = 0) -> ImuStreams:
@@ -195,6 +198,8 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     tm = _Timers()
     fs = tr.fusion
     tm.wrap(fs.fusion, 'update', 'seg')
+    kern = tm.wrap(fs.fusion, '_sample', 'kern')        # compiled clean sample (if any)
+    tm.wrap(fs.detector, 'update', 'detector')
     if fs.m3 is not None:
         tm.wrap(fs.m3, 'update', 'm3')
         tm.wrap(fs.m3, 'track', 'm3')
@@ -224,20 +229,24 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     lines = [f'  {method}{" (M3 corrector on)" if m3 and method != "M3" else ""}: '
              f'{total:6.1f} us per frame instrumented (fastest chunk of {CHUNK} frames)']
     seg = us['seg']
-    lines.append(f'    fusion: gates + 17 VQF (SegmentFusion.update) {seg:6.1f}  '
+    lines.append(f'    fusion: {"gates + 17 VQF (SegmentFusion.update)":40s} {seg:6.1f}  '
                  f'(VQF calls alone, best chunk: {plain_both:.1f})')
+    if kern:
+        lines.append(f'    fusion: {"  of which the compiled sample":40s} {us["kern"]:6.1f}  '
+                     f'(FusionKernel.sample: gates, tracking, VQF calls)')
     if 'm3' in us:
-        lines.append(f'    fusion: M3 corrector (m3.update / track)         {us["m3"]:6.1f}  '
+        lines.append(f'    fusion: {"M3 corrector (m3.update / track)":40s} {us["m3"]:6.1f}  '
                      f'(mean over all frames, its window blocks included: '
                      f'{tm.ns["m3"] / n / 1e3:.1f})')
-    rest = us['stage'] - seg - us.get('m3', 0.0)
-    lines.append(f'    fusion: stage bookkeeping, detector, M3 rotation {rest:6.1f}')
+    lines.append(f'    fusion: {"initial-pose detector (update)":40s} {us["detector"]:6.1f}')
+    rest = us['stage'] - seg - us.get('m3', 0.0) - us['detector']
+    lines.append(f'    fusion: {"stage bookkeeping, M3 rotations":40s} {rest:6.1f}')
     for s, label in labels:
         if s in steps:
             lines.append(f'    solver: {label:40s} {us[s]:6.1f}')
     srest = us['solver'] - sum(us[s] for s in steps)
     lines.append(f'    solver: {"(whole)" if not steps else "dispatch, result":40s} {srest:6.1f}')
-    lines.append(f'    HandTracker.update around the stages            '
+    lines.append(f'    {"HandTracker.update around the stages":48s} '
                  f'{total - us["stage"] - us["solver"]:6.1f}')
     return lines
 
@@ -271,8 +280,8 @@ def main(argv: list[str] | None = None) -> int:
         configs.append((m, m, m == 'M3', imu, False))
         if m == 'M2':
             configs.append(('M2 + M3 corrector (nodes)', 'M2', True, imu, False))
-    configs.append(('fusion stage, 16 of 17 absent', 'M2', False, lone, True))
-    configs.append(('frame M2, 16 of 17 absent', 'M2', False, lone, False))
+    configs.append((ABSENT_STAGE, 'M2', False, lone, True))
+    configs.append((ABSENT_FRAME, 'M2', False, lone, False))
     res: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
     base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': []}
     ratio: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
@@ -301,11 +310,17 @@ def main(argv: list[str] | None = None) -> int:
     show('plain VQF, 17 x (update + both gets)', base['both'])
     show('plain VQF, 1 IMU (update + get9D)', base['one'])
     for label, m, _, data, _ in configs:
-        tgt = TARGET.get(label) if data is not lone else None
+        tgt = TARGET.get(label) if data is not lone else TARGET_ABSENT.get(label)
         ref = '1 plain VQF' if data is lone else '17 plain VQF'
         show(f'{label} us/frame', res[label])
         show(f'  ratio to {ref}', ratio[label], '6.2f',
              f'   target <= {tgt:g}x' if tgt else '')
+    if 'M2' in res:             # the absent segments' share of a whole frame
+        full = [x[1] for x in res['M2']]
+        part = [x[1] for x in res[ABSENT_FRAME]]
+        print(f'{"  " + ABSENT_FRAME + " / frame M2":36s} best '
+              f'{_mmm([p / f for p, f in zip(part, full)], "6.2f")}   (far below 1: '
+              f'the 16 absent segments cost nothing)')
     print(f'\nwhere a streaming frame spends its time (us per frame; one instrumented run of '
           f'{n} frames, its fastest chunk; {load()}):')
     both = statistics.median(x[1] for x in base['both'])
@@ -315,7 +330,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(line)
     one = statistics.median(x[1] for x in base['one'])
     for line in breakdown(model, lone, 'M2', False, n, one):
-        print(line.replace('M2:', 'M2, 16 of 17 absent:').replace('17 VQF', '1 VQF'))
+        line = line.replace('17 VQF (SegmentFusion.update) ', '1 VQF (SegmentFusion.update)  ')
+        print(line.replace('M2:', 'M2, 16 of 17 absent:'))
     print(f'\nM3 corrector sub-blocks (the frames that pay for a window\'s measurements; '
           f'{load()}):')
     for line in m3_blocks(model, imu, n):

@@ -33,6 +33,14 @@ sensor, counted per reason in ``counts``), then
 Batch (:meth:`SegmentFusion.batch`, gates planned by :meth:`SegmentFusion.plan`) and
 streaming (:meth:`SegmentFusion.update`) drive the same C++ filters with the same samples
 in the same order, so they give identical numbers.
+
+Streaming with the compiled kernels (:mod:`.compiled`): a clean sample (no run of rejected
+samples going on, every present segment's values below the gates' fast thresholds, no
+tracked segment missing: no gate can apply) is done whole by
+``_fastframe.FusionKernel.sample``, the present segments' filters only; any other sample
+goes to the Python paths below, which are the reference (same calls, same bits:
+``test/test_fastframe.py``). The filter of a segment absent from the start (or since its
+re-initialisation) is not touched in either.
 """
 from __future__ import annotations
 

@@ -5,8 +5,9 @@
   ``updateBatch``) on the same input, measured in the same run;
 * streaming: cost per frame (all 17 IMUs, ``HandTracker.update``) in microseconds, as a
   ratio to 17 plain VQF per-sample updates (``VQF.update`` + ``getQuat9D`` per IMU in a
-  Python loop) timed in the same repeat; with 16 of the 17 segments absent, against one
-  plain VQF; and where a frame's time goes, stage by stage.
+  Python loop) timed in the same repeat; with 16 of the 17 segments absent, the fusion
+  stage against one plain VQF (target 1.5x: absent segments cost nothing) and the whole
+  frame against a full one; and where a frame's time goes, stage by stage.
 
 Every streaming configuration is timed ``--repeat`` times (baseline first, in the same
 repeat); min / median / max over the repeats and the load average are printed.
@@ -283,7 +284,8 @@ def main(argv: list[str] | None = None) -> int:
     configs.append((ABSENT_STAGE, 'M2', False, lone, True))
     configs.append((ABSENT_FRAME, 'M2', False, lone, False))
     res: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
-    base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': []}
+    base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': [],
+                                                  'one both': []}
     ratio: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
     loads = []
     print(f'\nstreaming: {n} frames per timing after {WARM} warm-up frames, '
@@ -295,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind in ('9d', '6d', 'both'):
             base[kind].append(plain_vqf(imu, n, kind=kind))
         base['one'].append(plain_vqf(imu, n, segments=[hand]))
+        base['one both'].append(plain_vqf(imu, n, segments=[hand], kind='both'))
         for label, m, m3, data, stage in configs:
             us = streaming(model, data, m, m3, n, stage_only=stage)
             res[label].append(us)
@@ -309,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     show('plain VQF, 17 x (update 6D + get6D)', base['6d'])
     show('plain VQF, 17 x (update + both gets)', base['both'])
     show('plain VQF, 1 IMU (update + get9D)', base['one'])
+    show('plain VQF, 1 IMU (update + both gets)', base['one both'])
     for label, m, _, data, _ in configs:
         tgt = TARGET.get(label) if data is not lone else TARGET_ABSENT.get(label)
         ref = '1 plain VQF' if data is lone else '17 plain VQF'
@@ -328,7 +332,7 @@ def main(argv: list[str] | None = None) -> int:
         if data is imu:
             for line in breakdown(model, data, m, m3, n, both):
                 print(line)
-    one = statistics.median(x[1] for x in base['one'])
+    one = statistics.median(x[1] for x in base['one both'])
     for line in breakdown(model, lone, 'M2', False, n, one):
         line = line.replace('17 VQF (SegmentFusion.update) ', '1 VQF (SegmentFusion.update)  ')
         print(line.replace('M2:', 'M2, 16 of 17 absent:'))

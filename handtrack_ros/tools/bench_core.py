@@ -319,6 +319,11 @@ def main(argv: list[str] | None = None) -> int:
         show(f'{label} us/frame', res[label])
         show(f'  ratio to {ref}', ratio[label], '6.2f',
              f'   target <= {tgt:g}x' if tgt else '')
+        # the least disturbed figures of all repeats against each other (on a loaded
+        # machine a repeat's baseline can be disturbed while its configuration is not)
+        low = min(x[1] for x in res[label]) / min(
+            x[1] for x in base['one' if data is lone else '9d'])
+        print(f'{"":36s} fastest chunk of all repeats / that of the baseline: {low:.2f}')
     if 'M2' in res:             # the absent segments' share of a whole frame
         full = [x[1] for x in res['M2']]
         part = [x[1] for x in res[ABSENT_FRAME]]

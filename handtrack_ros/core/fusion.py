@@ -205,9 +205,10 @@ class SegmentFusion:
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
         self._has_last = np.zeros(NSEG, dtype=bool)
         self._last_all = False
-        # compiled: a clean sample whole in one call (the fixed arrays above, made once)
-        kern = self.kernels
-        self._sample = None if kern is None else kern.FusionKernel(
+        # compiled: a clean sample whole in one call (the fixed arrays above, made once;
+        # an extension built from an older source has no FusionKernel: the Python paths)
+        make = getattr(self.kernels, 'FusionKernel', None)
+        self._sample = None if make is None else make(
             self._buf, np.ascontiguousarray(self._fast, dtype=float), self._has_last,
             self._last, self._feeds, self._get6, self._get9).sample
 

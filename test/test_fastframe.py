@@ -546,3 +546,17 @@ def test_fusion_kernel_bad_arguments_raise():
     k = _fastframe.FusionKernel(*good[:4], feeds, *good[5:])
     with pytest.raises(RuntimeError, match='filter failed'):
         k.sample(z3, acc, z3, pres, out, out.copy())
+
+
+def test_fusion_with_an_older_extension_takes_the_python_paths():
+    """An extension built from an older source (``feed`` but no ``FusionKernel``): the
+    fusion still runs, with the same numbers."""
+    class Older:
+        feed = staticmethod(_fastframe.feed)
+    gyr, acc, mag, present = _switching_session()
+    old, pure = _fusion(Older), _fusion(None)
+    assert old._sample is None and old.kernels is Older
+    for k in range(0, 200):
+        args = (gyr[k], acc[k], mag[k], present[k])
+        for a, b in zip(old.update(*args), pure.update(*args)):
+            np.testing.assert_array_equal(a, b, err_msg=f'sample {k}')

@@ -33,6 +33,14 @@ sensor, counted per reason in ``counts``), then
 Batch (:meth:`SegmentFusion.batch`, gates planned by :meth:`SegmentFusion.plan`) and
 streaming (:meth:`SegmentFusion.update`) drive the same C++ filters with the same samples
 in the same order, so they give identical numbers.
+
+Streaming with the compiled kernels (:mod:`.compiled`): a clean sample (no run of rejected
+samples going on, every present segment's values below the gates' fast thresholds, no
+tracked segment missing: no gate can apply) is done whole by
+``_fastframe.FusionKernel.sample``, the present segments' filters only; any other sample
+goes to the Python paths below, which are the reference (same calls, same bits:
+``test/test_fastframe.py``). The filter of a segment absent from the start (or since its
+re-initialisation) is not touched in either.
 """
 from __future__ import annotations
 
@@ -197,6 +205,12 @@ class SegmentFusion:
         self._last = np.zeros((NSEG, 3))                 # last good rate per segment
         self._has_last = np.zeros(NSEG, dtype=bool)
         self._last_all = False
+        # compiled: a clean sample whole in one call (the fixed arrays above, made once;
+        # an extension built from an older source has no FusionKernel: the Python paths)
+        make = getattr(self.kernels, 'FusionKernel', None)
+        self._sample = None if make is None else make(
+            self._buf, np.ascontiguousarray(self._fast, dtype=float), self._has_last,
+            self._last, self._feeds, self._get6, self._get9).sample
 
     def _reinit(self, s: int) -> None:
         """Re-initialise segment s's filter; its gyroscope bias estimate is kept."""
@@ -212,6 +226,19 @@ class SegmentFusion:
 
         Returns (quat6d (17, 4), quat9d (17, 4), valid (17,)).
         """
+        sample = self._sample
+        if sample is not None and not self._in_run:
+            # compiled: a clean sample (every present segment below the fast thresholds,
+            # no tracked segment missing) is done whole in C, the others fall through
+            q6 = np.empty((NSEG, 4))
+            q9 = np.empty((NSEG, 4))
+            if sample(gyr, acc, mag, present, q6, q9) >= 0:
+                if self._reset_flag:    # _clean_sample, inline
+                    self.reset_now[:] = False
+                    self._reset_flag = False
+                self.rejected = self.absent_now = None
+                self._pkey = b''        # the tracking state may have changed
+                return q6, q9, present.copy()
         buf = self._buf
         buf[0] = gyr
         buf[1] = acc

@@ -5,8 +5,9 @@
   ``updateBatch``) on the same input, measured in the same run;
 * streaming: cost per frame (all 17 IMUs, ``HandTracker.update``) in microseconds, as a
   ratio to 17 plain VQF per-sample updates (``VQF.update`` + ``getQuat9D`` per IMU in a
-  Python loop) timed in the same repeat; with 16 of the 17 segments absent, against one
-  plain VQF; and where a frame's time goes, stage by stage.
+  Python loop) timed in the same repeat; with 16 of the 17 segments absent, the fusion
+  stage against one plain VQF (target 1.5x: absent segments cost nothing) and the whole
+  frame against a full one; and where a frame's time goes, stage by stage.
 
 Every streaming configuration is timed ``--repeat`` times (baseline first, in the same
 repeat); min / median / max over the repeats and the load average are printed.
@@ -36,6 +37,9 @@ from handtrack_ros.core.session import ImuStreams
 
 WARM = 500          # frames before the timed ones (the initial pose is at 3 s)
 TARGET = {'M2': 2.5, 'M3': 3.0}
+# 16 of 17 segments absent: the stage against one plain VQF (absent segments cost nothing)
+ABSENT_STAGE, ABSENT_FRAME = 'fusion stage, 16 of 17 absent', 'frame M2, 16 of 17 absent'
+TARGET_ABSENT = {ABSENT_STAGE: 1.5}
 
 
 def bench_input(minutes: float, rate: float = 100.0, seed: int = 0) -> ImuStreams:
@@ -195,6 +199,8 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     tm = _Timers()
     fs = tr.fusion
     tm.wrap(fs.fusion, 'update', 'seg')
+    kern = tm.wrap(fs.fusion, '_sample', 'kern')        # compiled clean sample (if any)
+    tm.wrap(fs.detector, 'update', 'detector')
     if fs.m3 is not None:
         tm.wrap(fs.m3, 'update', 'm3')
         tm.wrap(fs.m3, 'track', 'm3')
@@ -224,20 +230,24 @@ def breakdown(model, imu: ImuStreams, method: str, m3: bool, n: int,
     lines = [f'  {method}{" (M3 corrector on)" if m3 and method != "M3" else ""}: '
              f'{total:6.1f} us per frame instrumented (fastest chunk of {CHUNK} frames)']
     seg = us['seg']
-    lines.append(f'    fusion: gates + 17 VQF (SegmentFusion.update) {seg:6.1f}  '
+    lines.append(f'    fusion: {"gates + 17 VQF (SegmentFusion.update)":40s} {seg:6.1f}  '
                  f'(VQF calls alone, best chunk: {plain_both:.1f})')
+    if kern:
+        lines.append(f'    fusion: {"  of which the compiled sample":40s} {us["kern"]:6.1f}  '
+                     f'(FusionKernel.sample: gates, tracking, VQF calls)')
     if 'm3' in us:
-        lines.append(f'    fusion: M3 corrector (m3.update / track)         {us["m3"]:6.1f}  '
+        lines.append(f'    fusion: {"M3 corrector (m3.update / track)":40s} {us["m3"]:6.1f}  '
                      f'(mean over all frames, its window blocks included: '
                      f'{tm.ns["m3"] / n / 1e3:.1f})')
-    rest = us['stage'] - seg - us.get('m3', 0.0)
-    lines.append(f'    fusion: stage bookkeeping, detector, M3 rotation {rest:6.1f}')
+    lines.append(f'    fusion: {"initial-pose detector (update)":40s} {us["detector"]:6.1f}')
+    rest = us['stage'] - seg - us.get('m3', 0.0) - us['detector']
+    lines.append(f'    fusion: {"stage bookkeeping, M3 rotations":40s} {rest:6.1f}')
     for s, label in labels:
         if s in steps:
             lines.append(f'    solver: {label:40s} {us[s]:6.1f}')
     srest = us['solver'] - sum(us[s] for s in steps)
     lines.append(f'    solver: {"(whole)" if not steps else "dispatch, result":40s} {srest:6.1f}')
-    lines.append(f'    HandTracker.update around the stages            '
+    lines.append(f'    {"HandTracker.update around the stages":48s} '
                  f'{total - us["stage"] - us["solver"]:6.1f}')
     return lines
 
@@ -271,10 +281,11 @@ def main(argv: list[str] | None = None) -> int:
         configs.append((m, m, m == 'M3', imu, False))
         if m == 'M2':
             configs.append(('M2 + M3 corrector (nodes)', 'M2', True, imu, False))
-    configs.append(('fusion stage, 16 of 17 absent', 'M2', False, lone, True))
-    configs.append(('frame M2, 16 of 17 absent', 'M2', False, lone, False))
+    configs.append((ABSENT_STAGE, 'M2', False, lone, True))
+    configs.append((ABSENT_FRAME, 'M2', False, lone, False))
     res: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
-    base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': []}
+    base: dict[str, list[tuple[float, float]]] = {'9d': [], '6d': [], 'both': [], 'one': [],
+                                                  'one both': []}
     ratio: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
     loads = []
     print(f'\nstreaming: {n} frames per timing after {WARM} warm-up frames, '
@@ -286,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
         for kind in ('9d', '6d', 'both'):
             base[kind].append(plain_vqf(imu, n, kind=kind))
         base['one'].append(plain_vqf(imu, n, segments=[hand]))
+        base['one both'].append(plain_vqf(imu, n, segments=[hand], kind='both'))
         for label, m, m3, data, stage in configs:
             us = streaming(model, data, m, m3, n, stage_only=stage)
             res[label].append(us)
@@ -300,12 +312,24 @@ def main(argv: list[str] | None = None) -> int:
     show('plain VQF, 17 x (update 6D + get6D)', base['6d'])
     show('plain VQF, 17 x (update + both gets)', base['both'])
     show('plain VQF, 1 IMU (update + get9D)', base['one'])
+    show('plain VQF, 1 IMU (update + both gets)', base['one both'])
     for label, m, _, data, _ in configs:
-        tgt = TARGET.get(label) if data is not lone else None
+        tgt = TARGET.get(label) if data is not lone else TARGET_ABSENT.get(label)
         ref = '1 plain VQF' if data is lone else '17 plain VQF'
         show(f'{label} us/frame', res[label])
         show(f'  ratio to {ref}', ratio[label], '6.2f',
              f'   target <= {tgt:g}x' if tgt else '')
+        # the least disturbed figures of all repeats against each other (on a loaded
+        # machine a repeat's baseline can be disturbed while its configuration is not)
+        low = min(x[1] for x in res[label]) / min(
+            x[1] for x in base['one' if data is lone else '9d'])
+        print(f'{"":36s} fastest chunk of all repeats / that of the baseline: {low:.2f}')
+    if 'M2' in res:             # the absent segments' share of a whole frame
+        full = [x[1] for x in res['M2']]
+        part = [x[1] for x in res[ABSENT_FRAME]]
+        print(f'{"  " + ABSENT_FRAME + " / frame M2":36s} best '
+              f'{_mmm([p / f for p, f in zip(part, full)], "6.2f")}   (far below 1: '
+              f'the 16 absent segments cost nothing)')
     print(f'\nwhere a streaming frame spends its time (us per frame; one instrumented run of '
           f'{n} frames, its fastest chunk; {load()}):')
     both = statistics.median(x[1] for x in base['both'])
@@ -313,9 +337,10 @@ def main(argv: list[str] | None = None) -> int:
         if data is imu:
             for line in breakdown(model, data, m, m3, n, both):
                 print(line)
-    one = statistics.median(x[1] for x in base['one'])
+    one = statistics.median(x[1] for x in base['one both'])
     for line in breakdown(model, lone, 'M2', False, n, one):
-        print(line.replace('M2:', 'M2, 16 of 17 absent:').replace('17 VQF', '1 VQF'))
+        line = line.replace('17 VQF (SegmentFusion.update) ', '1 VQF (SegmentFusion.update)  ')
+        print(line.replace('M2:', 'M2, 16 of 17 absent:'))
     print(f'\nM3 corrector sub-blocks (the frames that pay for a window\'s measurements; '
           f'{load()}):')
     for line in m3_blocks(model, imu, n):

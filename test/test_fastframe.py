@@ -560,3 +560,18 @@ def test_fusion_with_an_older_extension_takes_the_python_paths():
         args = (gyr[k], acc[k], mag[k], present[k])
         for a, b in zip(old.update(*args), pure.update(*args)):
             np.testing.assert_array_equal(a, b, err_msg=f'sample {k}')
+
+
+def test_bench_presence_scaling_fits_the_stage_cost():
+    """bench_core's scaling section: the subset input has exactly the named segments
+    present, and the fit sees 17 present segments cost more than 1 (about 6x the work)."""
+    from handtrack_ros.tools.bench_core import presence_scaling, subset_input
+    imu = bench_input(0.13)     # minutes: the 500 warm-up frames and 200 timed
+    sub = subset_input(imu, [0, 5])
+    assert sub.present[:, [0, 5]].all() and sub.present.sum() == 2 * len(imu.t)
+    assert np.isnan(sub.gyr[:, 1]).all() and np.isfinite(sub.gyr[:, 5]).all()
+    lines = presence_scaling(load_subject(), imu, 200, 1, counts=(1, 17))
+    assert len(lines) == 3 and lines[-1].lstrip().startswith('fit:')
+    one = float(lines[0].split(':')[1].split()[0])
+    full = float(lines[1].split(':')[1].split()[0])
+    assert full > 2 * one

@@ -139,6 +139,11 @@ def streaming(model, imu: ImuStreams, method: str, m3: bool, n: int,
 
 def absent_input(imu: ImuStreams, keep: int) -> ImuStreams:
     """The same session with every segment but ``keep`` absent (NaN, not present)."""
+    return subset_input(imu, [keep])
+
+
+def subset_input(imu: ImuStreams, keep: list[int]) -> ImuStreams:
+    """The same session with only the segments ``keep`` present."""
     gone = np.ones(17, dtype=bool)
     gone[keep] = False
     g, a, m = imu.gyr.copy(), imu.acc.copy(), imu.mag.copy()
@@ -147,6 +152,36 @@ def absent_input(imu: ImuStreams, keep: int) -> ImuStreams:
     p = np.zeros_like(imu.present)
     p[:, keep] = True
     return ImuStreams(imu.t, g, a, m, p)
+
+
+PRESENT_COUNTS = (1, 2, 4, 8, 12, 17)
+
+
+def presence_scaling(model, imu: ImuStreams, n: int, repeat: int,
+                     counts: tuple[int, ...] = PRESENT_COUNTS) -> list[str]:
+    """The fusion stage's cost against the number of present segments: a line fit
+    ``cost = fixed + per_segment * k`` over the fastest chunks (best of ``repeat``), and
+    ``per_segment`` against one plain VQF (update + both getters, the fusion's calls) timed
+    in the same repeats. Absent segments cost nothing when the fit's slope is one VQF's
+    cost: what remains is the frame's fixed cost, whatever is absent."""
+    hand = SEG_INDEX['hand']
+    order = [hand] + [s for s in range(17) if s != hand]
+    best = {k: float('inf') for k in counts}
+    one = float('inf')
+    for _ in range(repeat):
+        one = min(one, plain_vqf(imu, n, segments=[hand], kind='both')[1])
+        for k in counts:
+            data = subset_input(imu, order[:k])
+            best[k] = min(best[k], streaming(model, data, 'M2', False, n, stage_only=True)[1])
+    ks = np.array(counts, dtype=float)
+    cost = np.array([best[k] for k in counts])
+    slope, fixed = np.polyfit(ks, cost, 1)
+    lines = [f'  {k:2d} present: {best[k]:6.1f} us' for k in counts]
+    lines.append(f'  fit: {fixed:.1f} us per frame + {slope:.2f} us per present segment '
+                 f'(1 plain VQF, update + both gets: {one:.2f} us; per segment / VQF '
+                 f'{slope / one:.2f}); an absent segment costs what the fit leaves of it: '
+                 f'{best[1] - (fixed + slope):+.1f} us at 16 absent')
+    return lines
 
 
 # ---------------------------------------------------------------- where the time goes
@@ -330,6 +365,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f'{"  " + ABSENT_FRAME + " / frame M2":36s} best '
               f'{_mmm([p / f for p, f in zip(part, full)], "6.2f")}   (far below 1: '
               f'the 16 absent segments cost nothing)')
+    print(f'\nfusion stage against the number of present segments (best chunk of '
+          f'{args.repeat} repeats; {load()}):')
+    for line in presence_scaling(model, imu, n, args.repeat):
+        print(line)
     print(f'\nwhere a streaming frame spends its time (us per frame; one instrumented run of '
           f'{n} frames, its fastest chunk; {load()}):')
     both = statistics.median(x[1] for x in base['both'])

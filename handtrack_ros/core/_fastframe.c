@@ -17,6 +17,9 @@
  * m3_measure: m3.HeadingCorrector._measure_numpy, one sub-block of M3's window (its
  *   information, gradient and excursion per joint) as loops over samples and joints, the
  *   numpy forms' operations in their order (sums of rounding differences: ~1e-16).
+ * chain_measure: chain_corrector.ChainCorrector._measure_numpy, one block of a window
+ *   of the generic chain corrector (per constraint and joint: information, gradient,
+ *   residual sum and count; the excursion), the same way (~1e-16).
  *
  * Only the C compiler and the Python headers are needed: arrays come through the buffer
  * protocol (C-contiguous, float64 'd', bool '?'), their sizes are checked.
@@ -746,6 +749,221 @@ fast_m3_measure(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
+/* ---------------------------------------------------------------- chain measurements */
+
+/* w * H H^T, w * H f, w f^2 and the count of one used sample into constraint c's sums */
+static inline void
+chain_add(double *Y, double *y, double *r, double *cnt, int k, double w, double f,
+          const double *H)
+{
+    for (int a = 0; a < k; a++) {
+        for (int b = 0; b < k; b++)
+            Y[k * a + b] += w * H[a] * H[b];
+        y[a] += w * H[a] * f;
+    }
+    *r += w * f * f;
+    *cnt += 1.0;
+}
+
+enum { CH_NB = 19 };
+
+static PyObject *
+fast_chain_measure(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != 23) {
+        PyErr_SetString(PyExc_TypeError,
+                        "chain_measure(qa, gyr, acc, prev, valid, tau, x, table, ax_p, ax_c, "
+                        "n_imu, cos2, r_p, r_c, ref, params, Y, y, r, cnt, ex, n, shape)");
+        return NULL;
+    }
+    Py_ssize_t n = PyLong_AsSsize_t(args[21]);
+    PyObject *shape = args[22];
+    if (n < 1 || !PyTuple_Check(shape) || PyTuple_GET_SIZE(shape) != 2) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError, "chain_measure: n or shape (S, J) out of range");
+        return NULL;
+    }
+    const long S = PyLong_AsLong(PyTuple_GET_ITEM(shape, 0));
+    const long J = PyLong_AsLong(PyTuple_GET_ITEM(shape, 1));
+    if (PyErr_Occurred())
+        return NULL;
+    if (S < 2 || S > 64 || J < 1 || J > 64 || n > PY_SSIZE_T_MAX / (S * 4 * 8)) {
+        PyErr_SetString(PyExc_ValueError, "chain_measure: n or shape (S, J) out of range");
+        return NULL;
+    }
+    /* params: min_rate, min_horizontal, sigma_hinge, sigma_2d, sigma_acc, min_acc,
+     * rate / d, rate_state, beta_on */
+    PyObject *pt = args[15];
+    if (!PyTuple_Check(pt) || PyTuple_GET_SIZE(pt) != 9) {
+        PyErr_SetString(PyExc_TypeError, "chain_measure: params must be a tuple of 9 floats");
+        return NULL;
+    }
+    double par[9];
+    for (int i = 0; i < 9; i++) {
+        par[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(pt, i));
+        if (par[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    const int k = par[8] != 0.0 ? 4 : 2;
+    const int has_ref = args[14] != Py_None;
+    /* buffers: inputs 0-14 (ref: 14), outputs Y, y, r, cnt, ex (15-19 -> args 16-20) */
+    static const char *name[CH_NB + 1] = {"qa", "gyr", "acc", "prev", "valid", "tau", "x",
+                                          "table", "ax_p", "ax_c", "n_imu", "cos2", "r_p",
+                                          "r_c", "ref", "Y", "y", "r", "cnt", "ex"};
+    const Py_ssize_t size[CH_NB + 1] = {n * S * 4, n * S * 3, n * S * 3, n * S * 3, n * S,
+                                        n * J, J * 2, J * 5, J * 3, J * 3, S * 3, J, J * 3,
+                                        J * 3, S * 4, 3 * J * k * k, 3 * J * k, 3 * J, 3 * J,
+                                        J};
+    Py_buffer b[CH_NB + 1];
+    char got[CH_NB + 1] = {0};
+    int fail = 0;
+    for (int i = 0; i <= CH_NB && !fail; i++) {
+        const int arg = i < 15 ? i : i + 1;
+        if (i == 14 && !has_ref)
+            continue;
+        fail = get_buf(args[arg], &b[i], size[i], i == 4 ? '?' : 'd', i >= 15, name[i]) < 0;
+        got[i] = !fail;
+    }
+    int pi[64], ci[64];
+    char en[64][3];
+    if (!fail) {
+        const double *tab = b[7].buf;       /* per joint: parent, child, hinge, 2d, acc */
+        for (long j = 0; j < J && !fail; j++) {
+            const double *row = tab + 5 * j;
+            for (int c = 0; c < 5; c++) {
+                const double bound = c < 2 ? (double)S : 2.0;
+                if (!(row[c] >= 0 && row[c] < bound) || row[c] != floor(row[c]))
+                    fail = 1;
+            }
+            if (fail) {
+                PyErr_SetString(PyExc_ValueError, "chain_measure: table out of range");
+                break;
+            }
+            pi[j] = (int)row[0];
+            ci[j] = (int)row[1];
+            for (int c = 0; c < 3; c++)
+                en[j][c] = row[2 + c] != 0.0;
+        }
+    }
+    if (!fail) {
+        const double *qa = b[0].buf, *gyr = b[1].buf, *acc = b[2].buf, *prev = b[3].buf;
+        const char *valid = b[4].buf;
+        const double *tau = b[5].buf, *x = b[6].buf, *ax_p = b[8].buf, *ax_c = b[9].buf;
+        const double *n_imu = b[10].buf, *cos2 = b[11].buf, *r_p = b[12].buf;
+        const double *r_c = b[13].buf;
+        double *Y = b[15].buf, *yv = b[16].buf, *rr = b[17].buf, *cnt = b[18].buf;
+        double *ex = b[19].buf;
+        const double min_rate = par[0], mh = par[1], mh2 = par[1] * par[1];
+        const double s_h = par[2] * par[2], w_2d = 1.0 / (par[3] * par[3]);
+        const double s_a = par[4] * par[4], min_acc = par[5], rd = par[6];
+        const int rate_state = par[7] != 0.0, beta_on = k == 4;
+        memset(Y, 0, sizeof(double) * (size_t)(3 * J * k * k));
+        memset(yv, 0, sizeof(double) * (size_t)(3 * J * k));
+        memset(rr, 0, sizeof(double) * (size_t)(3 * J));
+        memset(cnt, 0, sizeof(double) * (size_t)(3 * J));
+        double best[64][2];
+        for (long s = 0; s < S; s++) {
+            best[s][0] = 0.0;
+            best[s][1] = 1.0;
+        }
+        for (Py_ssize_t t = 0; t < n; t++) {
+            const double *q_t = qa + t * S * 4, *g_t = gyr + t * S * 3;
+            const double *a_t = acc + t * S * 3, *p_t = prev + t * S * 3;
+            const char *v_t = valid + t * S;
+            if (has_ref)
+                for (long s = 0; s < S; s++)
+                    max_angle(q_t + 4 * s, (const double *)b[14].buf + 4 * s, best[s]);
+            for (long j = 0; j < J; j++) {
+                const int ip = pi[j], ic = ci[j];
+                const double *qp = q_t + 4 * ip, *qc = q_t + 4 * ic;
+                const double tj = tau[t * J + j];
+                const double d = x[2 * j] + x[2 * j + 1] * tj;
+                const double cz = cos(d), sz = sin(d);
+                const int ok = v_t[ip] && v_t[ic] && isfinite(qp[0]) && isfinite(qc[0]);
+                if (!ok)
+                    continue;
+                const double *gp = g_t + 3 * ip, *gc = g_t + 3 * ic;
+                const double np_ = sqrt(gp[0] * gp[0] + gp[1] * gp[1] + gp[2] * gp[2]);
+                const double nc_ = sqrt(gc[0] * gc[0] + gc[1] * gc[1] + gc[2] * gc[2]);
+                const int moving = np_ + nc_ > min_rate;
+                double u[3], v[3];
+                q_rotate(qp, ax_p + 3 * j, u);
+                q_rotate(qc, ax_c + 3 * j, v);
+                rot_z(cz, sz, v);
+                double jb = 0.0, jp = 0.0, jb2 = 0.0, jp2 = 0.0;
+                if (beta_on && moving && (en[j][0] || en[j][1])) {
+                    double N[3], Np[3], m[3], mp[3];
+                    q_rotate(qc, n_imu + 3 * ic, N);
+                    rot_z(cz, sz, N);
+                    v_cross(N, v, m);
+                    q_rotate(qp, n_imu + 3 * ip, Np);
+                    v_cross(Np, u, mp);
+                    jb = -(u[0] * m[1] - u[1] * m[0]);
+                    jp = -(mp[0] * v[1] - mp[1] * v[0]);
+                    jb2 = -(u[0] * m[0] + u[1] * m[1] + u[2] * m[2]);
+                    jp2 = -(mp[0] * v[0] + mp[1] * v[1] + mp[2] * v[2]);
+                }
+                if (moving && en[j][0]) {           /* hinge */
+                    const double f = u[0] * v[1] - u[1] * v[0];
+                    const double Jd = u[0] * v[0] + u[1] * v[1];
+                    const double mag = hypot(u[0], u[1]) * hypot(v[0], v[1]);
+                    if (Jd > mh2 && mag > mh2) {
+                        const double w = 1.0 / (s_h * (mag > 1e-9 ? mag : 1e-9));
+                        const double H[4] = {Jd, rate_state ? Jd * tj : 0.0, jb, jp};
+                        const long o = j;
+                        chain_add(Y + o * k * k, yv + o * k, rr + o, cnt + o, k, w, f, H);
+                    }
+                }
+                if (moving && en[j][1]) {           /* 2d: no axial rotation */
+                    const double f2 = u[0] * v[0] + u[1] * v[1] + u[2] * v[2] - cos2[j];
+                    const double J2 = -u[0] * v[1] + u[1] * v[0];
+                    if (fabs(J2) > mh) {
+                        const double H[4] = {J2, rate_state ? J2 * tj : 0.0, jb2, jp2};
+                        const long o = J + j;
+                        chain_add(Y + o * k * k, yv + o * k, rr + o, cnt + o, k, w_2d, f2, H);
+                    }
+                }
+                if (en[j][2]) {                     /* joint-centre acceleration */
+                    const double *pp = p_t + 3 * ip, *pc = p_t + 3 * ic;
+                    double dgp[3], dgc[3], ap[3], ac[3], ua[3], va[3];
+                    for (int c = 0; c < 3; c++) {
+                        dgp[c] = (gp[c] - pp[c]) * rd;
+                        dgc[c] = (gc[c] - pc[c]) * rd;
+                    }
+                    centre_acc(a_t + 3 * ip, gp, dgp, r_p + 3 * j, ap);
+                    centre_acc(a_t + 3 * ic, gc, dgc, r_c + 3 * j, ac);
+                    q_rotate(qp, ap, ua);
+                    q_rotate(qc, ac, va);
+                    rot_z(cz, sz, va);
+                    const double fa = ua[0] * va[1] - ua[1] * va[0];
+                    const double Ja = ua[0] * va[0] + ua[1] * va[1];
+                    const double nu = hypot(ua[0], ua[1]), nv = hypot(va[0], va[1]);
+                    if (isfinite(fa) && isfinite(Ja) && nu > min_acc && nv > min_acc
+                            && Ja > 0.0) {
+                        const double nn = nu * nv;
+                        const double w3 = 1.0 / (s_a * (nn > 1e-9 ? nn : 1e-9));
+                        const double H[4] = {Ja, rate_state ? Ja * tj : 0.0, 0.0, 0.0};
+                        const long o = 2 * J + j;
+                        chain_add(Y + o * k * k, yv + o * k, rr + o, cnt + o, k, w3, fa, H);
+                    }
+                }
+            }
+        }
+        for (long j = 0; j < J; j++) {
+            const double ep = 2.0 * atan2(best[pi[j]][0], best[pi[j]][1]);
+            const double ec = 2.0 * atan2(best[ci[j]][0], best[ci[j]][1]);
+            ex[j] = has_ref ? (ep > ec ? ep : ec) : 0.0;
+        }
+    }
+    for (int i = 0; i <= CH_NB; i++)
+        if (got[i])
+            PyBuffer_Release(&b[i]);
+    if (fail)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef module_methods[] = {
     {"rotate_heading", (PyCFunction)(void (*)(void))fast_rotate_heading, METH_FASTCALL,
      "rotate_heading(c (n,), s (n,), q (n, 4), out (n, 4), n): qz(h) * q into out."},
@@ -757,6 +975,11 @@ static PyMethodDef module_methods[] = {
      "delta (16,), ref_p, ref_c (16, 4) or None, mount (17, 4), wcs (4,), n_c, n_p, axis_p, "
      "axis_c, r_par, r_chi (16, 3), table (16, 5), params (7 floats), A (16, 3, 3), "
      "B (16, 3), Aa, Ba, ex (16,), n): HeadingCorrector._measure_numpy into A .. ex."},
+    {"chain_measure", (PyCFunction)(void (*)(void))fast_chain_measure, METH_FASTCALL,
+     "chain_measure(qa (n, S, 4), gyr, acc, prev (n, S, 3), valid (n, S) bool, tau (n, J), "
+     "x (J, 2), table (J, 5), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), r_p, r_c (J, 3), "
+     "ref (S, 4) or None, params (9 floats), Y (3, J, k, k), y (3, J, k), r, cnt (3, J), "
+     "ex (J,), n, (S, J)): ChainCorrector._measure_numpy into Y .. ex."},
     {"feed", (PyCFunction)(void (*)(void))fast_feed, METH_FASTCALL,
      "feed(feeds, get6, get9, q6 (n, 4), q9 (n, 4)): calls update(gyr, acc, mag) of every "
      "(update, gyr, acc, mag) in feeds, then every 6D and every 9D getter, and copies "

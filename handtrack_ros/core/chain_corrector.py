@@ -57,9 +57,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import chi2
 
+from . import compiled
 from .chain import Chain, ChainError
 from .m3 import HeadingCorrector
-from .quaternion import cross, qmul, qrotate, qz
+from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate, qz
 
 __all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
            'apply_headings', 'initial_headings']
@@ -99,6 +100,11 @@ class ChainParams:
     #                                 rejected (see the module docstring)
     rate_state: bool = True        # False: random-walk heading only (M3's model)
     gates: bool = True             # False: no consistency gates (studies only)
+    # rad, prior std of the heading part of each IMU's mounting misalignment, a state per
+    # segment from :meth:`ChainCorrector.on_initial_pose` on (0: none; see the class)
+    mount_heading_prior: float = 0.0
+    min_excursion: float = 0.0     # rad, a window counts only if the joint's segments
+    #                                 turned this far within it (0: off)
 
 
 def fuse_6d(gyr: np.ndarray, acc: np.ndarray, rate: float,
@@ -146,7 +152,21 @@ class ChainCorrector:
     forces acc (S, 3) in the IMU frames, VQF's rest flags (S,) and validity (S,). ``mount``
     (S, 4) is the fixed rotation from each IMU frame to its segment frame (the frame of
     the chain's axes and lever arms; default identity). ``initial_heading`` (S,) is each
-    segment's heading offset at the start (e.g. from an initial-pose alignment)."""
+    segment's heading offset at the start (e.g. from an initial-pose alignment).
+
+    Mounting headings (``mount_heading_prior`` > 0, after :meth:`on_initial_pose`): an
+    initial pose fixes each segment's whole orientation but not how it splits between the
+    6D heading (left) and the IMU's mounting (right); a misalignment about the axis n_s
+    that was vertical there shows once the segment turns away. Each segment then has a
+    state beta_s (constant, prior N(0, mount_heading_prior^2), independent per IMU), its
+    frame is ``q6_s ⊗ rot(n_s, -beta_s) ⊗ mount_s`` (n_s in the IMU frame), and since both
+    rotations cancel at the initial pose, ``delta_j - (beta_child - beta_parent)`` starts
+    at zero there (within ``heading_prior``). The rotational constraints see the betas
+    (dv/dbeta = -N x v for a vector v of the segment, N the global direction of n); the
+    joints then share states and one filter over (delta, rho, beta) takes every window
+    (the gates stay per constraint and joint). A joint not (or no longer) trusted keeps
+    plain 6D's relative heading at the initial-pose orientation: ``delta0 + beta_child -
+    beta_parent``."""
 
     def __init__(self, chain: Chain, rate: float, params: ChainParams | None = None,
                  mount: np.ndarray | None = None, initial_heading: np.ndarray | None = None):
@@ -160,6 +180,9 @@ class ChainCorrector:
         self.d = max(1, int(round(rate / mr))) if mr > 0 else 1
         self.W = max(1, int(round(p.window * rate / self.d)))
         self.span = self.W * self.d
+        # measured samples taken together: streaming measures each such block as soon as
+        # it is buffered (no frame pays for a whole window), batch the same blocks
+        self.sub = max(1, min(self.W, 50))
         js = chain.joints
         if not js:
             raise ChainError(f'{chain.name}: no joints, nothing to correct')
@@ -204,7 +227,26 @@ class ChainCorrector:
                 root[s] = chain.parent[root[s]]
         self.h_root = self.h0[root]
         self._q_innov = chi2.ppf(1.0 - p.gate_alpha, 1)
+        # the compiled _measure (None: the numpy one; .compiled)
+        self.kernels = compiled.kernels
+        # mounting headings (on_initial_pose): off until then
+        self.beta_on = False
+        self.n_imu = np.tile(ez, (S, 1))
+        self._ax_p0, self._ax_c0 = self.ax_p, self.ax_c
         self.reset()
+
+    def on_initial_pose(self, q6: np.ndarray) -> None:
+        """The initial pose: q6 (S, 4) the IMUs' 6D orientations there (with the headings
+        given at construction). Starts afresh (state, counters; the ring of rates is kept)
+        and, with ``mount_heading_prior`` > 0, adds the mounting-heading states (see the
+        class): n_s, each IMU's axis that is vertical here."""
+        ring, g = self._ring, self._g
+        n = qrotate(qconj(np.asarray(q6, dtype=float)), np.array([0.0, 0.0, 1.0]))
+        ok = np.isfinite(n).all(axis=-1)
+        self.n_imu = np.where(ok[:, None], n, np.array([0.0, 0.0, 1.0]))
+        self.beta_on = self.p.mount_heading_prior > 0
+        self.reset()
+        self._ring, self._g = ring, g
 
     # ------------------------------------------------------------------ state
     def _p0(self) -> np.ndarray:
@@ -214,12 +256,33 @@ class ChainCorrector:
         P[:, 1, 1] = 2.0 * p.bias_stability ** 2 if p.rate_state else 0.0
         return P
 
+    def _p0_full(self) -> np.ndarray:
+        """Initial covariance of (delta (J), rho (J), beta (S)): delta_j = beta_child -
+        beta_parent within ``heading_prior`` at the initial pose."""
+        p = self.p
+        J, S = self.J, self.S
+        M = np.zeros((J, S))
+        M[np.arange(J), self.chi] = 1.0
+        M[np.arange(J), self.par] = -1.0
+        s2 = p.mount_heading_prior ** 2
+        P = np.zeros((2 * J + S, 2 * J + S))
+        P[:J, :J] = s2 * (M @ M.T) + p.heading_prior ** 2 * np.eye(J)
+        P[:J, 2 * J:] = s2 * M
+        P[2 * J:, :J] = s2 * M.T
+        P[2 * J:, 2 * J:] = s2 * np.eye(S)
+        if p.rate_state:
+            P[J:2 * J, J:2 * J] = 2.0 * p.bias_stability ** 2 * np.eye(J)
+        return P
+
     def reset(self) -> None:
         J = self.J
         self.delta0 = self.h0[self.chi] - self.h0[self.par]
         self.x = np.zeros((J, 2))
         self.x[:, 0] = self.delta0
-        self.P = self._p0()
+        self.beta = np.zeros(self.S)
+        self.P = self._p0_full() if self.beta_on else self._p0()
+        self.windows_done = 0
+        self._axes()
         self.t_moving = np.zeros(J)                # moving time since the start (per joint)
         self.counts = {c: {k: np.zeros(J, dtype=int) for k in COUNT_KEYS} for c in _CONS}
         self.enabled = {c: self.uses[c].copy() for c in _CONS}
@@ -236,6 +299,24 @@ class ChainCorrector:
         W, S = self.W, self.S
         self._buf = (np.empty((W, S, 4)), np.empty((W, S, 3)), np.empty((W, S, 3)),
                      np.empty((W, S, 3)), np.zeros((W, S), dtype=bool), np.zeros((W, J)))
+
+    def _axes(self) -> None:
+        """The axes in the IMU frames, turned by the mounting headings beta."""
+        if not self.beta_on:
+            self.ax_p, self.ax_c = self._ax_p0, self._ax_c0
+            self._plain = self.delta0
+            return
+        # plain 6D's relative heading at the initial-pose orientation (see the class)
+        self._plain = self.delta0 + self.beta[self.chi] - self.beta[self.par]
+        turn = qfrom_axis_angle(self.n_imu, -self.beta)
+        self.ax_p = qrotate(turn[self.par], self._ax_p0)
+        self.ax_c = qrotate(turn[self.chi], self._ax_c0)
+
+    def _var_delta(self) -> np.ndarray:
+        """(J,) the variance of each joint's heading offset."""
+        if self.beta_on:
+            return np.diagonal(self.P)[:self.J].copy()
+        return self.P[:, 0, 0].copy()
 
     @property
     def disable_windows(self) -> int:
@@ -255,7 +336,7 @@ class ChainCorrector:
         """The joint offsets applied to samples at moving time tau (..., J) into the
         window: the estimate for joints whose constraints have passed probation, plain 6D
         (the initial offset) for the others."""
-        return np.where(self.trusted, self.x[:, 0] + self.x[:, 1] * tau, self.delta0)
+        return np.where(self.trusted, self.x[:, 0] + self.x[:, 1] * tau, self._plain)
 
     def headings(self, delta: np.ndarray) -> np.ndarray:
         """Segment headings (..., S) from joint offsets (..., J): each root's initial
@@ -271,10 +352,42 @@ class ChainCorrector:
         """(..., J) the joint is not at rest (a joint rests when both its IMUs do)."""
         return ~(rest[..., self.par] & rest[..., self.chi])
 
-    def _measure(self, qa, gyr, acc, prev, valid, tau):
-        """Per constraint: information Y (J, 2, 2), gradient y (J, 2), weighted residual
-        sum r (J,) and count n (J,) over the window's measured samples (n, ...), with the
-        correction ``delta + rho tau`` of each sample."""
+    def _measure(self, qa, gyr, acc, prev, valid, tau, ref):
+        """One block's measurements (see :meth:`_measure_numpy`), by the compiled kernel
+        when it is built (streaming and batch both come here: the same numbers)."""
+        if self.kernels is None:
+            return self._measure_numpy(qa, gyr, acc, prev, valid, tau, ref)
+        return self._measure_compiled(self.kernels, qa, gyr, acc, prev, valid, tau, ref)
+
+    def _measure_compiled(self, kern, qa, gyr, acc, prev, valid, tau, ref):
+        """:meth:`_measure_numpy` by ``kern.chain_measure`` (within rounding, ~1e-16)."""
+        p = self.p
+        J = self.J
+        k = 4 if self.beta_on else 2
+        c = np.ascontiguousarray
+        Y, y = np.empty((3, J, k, k)), np.empty((3, J, k))
+        r, cnt, ex = np.empty((3, J)), np.empty((3, J)), np.empty(J)
+        table = c(np.stack([self.par, self.chi, self.enabled['hinge'], self.enabled['2d'],
+                            self.enabled['acc']], -1), dtype=float)
+        use_ref = p.min_excursion > 0
+        kern.chain_measure(
+            c(qa, float), c(gyr, float), c(acc, float), c(prev, float), c(valid, bool),
+            c(tau, float), c(self.x, float), table, c(self.ax_p, float), c(self.ax_c, float),
+            c(self.n_imu, float), c(self.cos2, float), c(self.r_p, float),
+            c(self.r_c, float), c(ref, float) if use_ref else None,
+            (float(p.min_rate), float(p.min_horizontal), float(p.sigma_hinge),
+             float(p.sigma_2d), float(p.sigma_acc), float(p.min_acc), self.rate / self.d,
+             float(p.rate_state), float(self.beta_on)),
+            Y, y, r, cnt, ex, qa.shape[0], (self.S, J))
+        out = {name: (Y[i], y[i], r[i], cnt[i].astype(int)) for i, name in enumerate(_CONS)}
+        return out, (ex if use_ref else None)
+
+    def _measure_numpy(self, qa, gyr, acc, prev, valid, tau, ref):
+        """Per constraint: information Y (J, k, k), gradient y (J, k), weighted residual
+        sum r (J,) and count n (J,) over measured samples (n, ...) of a window (one block
+        of it), with the correction ``delta + rho tau`` of each sample; and the excursion
+        (J,) from ``ref`` (S, 4), the window's first measured sample (None without the
+        excursion gate)."""
         p = self.p
         d = self.x[:, 0] + self.x[:, 1] * tau                    # (n, J)
         cz, sz = np.cos(d), np.sin(d)
@@ -291,6 +404,15 @@ class ChainCorrector:
         u = qrotate(qp, self.ax_p)
         v = rz(qrotate(qc, self.ax_c))
         out = {}
+        jb = jp = jb2 = jp2 = None
+        if self.beta_on:
+            # a change of beta turns the segment's vectors about its n (global N)
+            m = cross(rz(qrotate(qc, self.n_imu[self.chi])), v)
+            mp = cross(qrotate(qp, self.n_imu[self.par]), u)
+            jb = -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0])
+            jp = -(mp[..., 0] * v[..., 1] - mp[..., 1] * v[..., 0])
+            jb2 = -np.sum(u * m, -1)
+            jp2 = -np.sum(mp * v, -1)
         # hinge
         f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
         Jd = u[..., 0] * v[..., 0] + u[..., 1] * v[..., 1]
@@ -298,13 +420,13 @@ class ChainCorrector:
         use = (ok & moving & self.enabled['hinge'] & (Jd > p.min_horizontal ** 2)
                & (mag > p.min_horizontal ** 2))
         w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
-        out['hinge'] = self._sums(w, f, Jd, tau)
+        out['hinge'] = self._sums(w, f, Jd, tau, jb, jp)
         # 2d: no axial rotation
         f2 = np.sum(u * v, -1) - self.cos2
         J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
         use2 = ok & moving & self.enabled['2d'] & (np.abs(J2) > p.min_horizontal)
         w2 = np.where(use2, 1.0 / p.sigma_2d ** 2, 0.0)
-        out['2d'] = self._sums(w2, f2, J2, tau)
+        out['2d'] = self._sums(w2, f2, J2, tau, jb2, jp2)
         # joint-centre acceleration
         en = self.enabled['acc']
         if en.any():
@@ -323,19 +445,32 @@ class ChainCorrector:
             out['acc'] = self._sums(w3, np.where(use3, fa, 0.0), np.where(use3, Ja, 0.0), tau)
         else:
             out['acc'] = self._sums(np.zeros_like(f), f, f, tau)
-        return out
+        ex = self._excursion(qa, ref) if p.min_excursion > 0 else None
+        return out, ex
 
     @staticmethod
     def _centre(acc, w, dw, r):
         return acc + cross(dw, r) + cross(w, cross(w, r))
 
-    def _sums(self, w, f, Jd, tau):
+    def _excursion(self, qa: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        """(J,) the largest turn (rad) of either of each joint's IMUs away from its
+        orientation at the window's first measured sample ``ref`` (invalid: 0)."""
+        ang = qangle(qmul(qa, qconj(ref[None])))
+        ang = np.max(np.where(np.isfinite(ang), ang, 0.0), axis=0)
+        return np.maximum(ang[self.par], ang[self.chi])
+
+    def _sums(self, w, f, Jd, tau, jb=None, jp=None):
         """Sums over the samples (n, J) with weight w > 0 (the others, NaN included, are
-        zeroed first)."""
+        zeroed first); with the mounting headings, on (delta, rho, beta_child, beta_parent)
+        (jb, jp: the slopes on the betas; None: zero)."""
         used = w > 0
         f = np.where(used, f, 0.0)
         Jd = np.where(used, Jd, 0.0)
-        H = np.stack([Jd, Jd * tau if self.p.rate_state else 0.0 * tau], -1)   # (n, J, 2)
+        cols = [Jd, Jd * tau if self.p.rate_state else 0.0 * tau]
+        if self.beta_on:
+            cols += [0.0 * tau if jb is None else np.where(used, jb, 0.0),
+                     0.0 * tau if jp is None else np.where(used, jp, 0.0)]
+        H = np.stack(cols, -1)                                        # (n, J, 2 or 4)
         Y = np.einsum('nj,nja,njb->jab', w, H, H)
         y = np.einsum('nj,nja,nj->ja', w, H, f)
         r = np.einsum('nj,nj,nj->j', w, f, f)
@@ -343,12 +478,41 @@ class ChainCorrector:
         return Y, y, r, n
 
     # ------------------------------------------------------------------ window
-    def _window(self, qa, gyr, acc, prev, valid, tau, T, rest_t) -> None:
-        m = self._measure(qa, gyr, acc, prev, valid, tau)
+    def _measure_blocks(self, qa, gyr, acc, prev, valid, tau):
+        """A whole window's measured samples, in the blocks of ``sub`` samples that
+        streaming measures (the same sums in the same order)."""
+        tot = None
+        for a in range(0, qa.shape[0], self.sub):
+            b = min(qa.shape[0], a + self.sub)
+            part = self._measure(qa[a:b], gyr[a:b], acc[a:b], prev[a:b], valid[a:b],
+                                 tau[a:b], qa[0])
+            tot = part if tot is None else self._add(tot, part)
+        return tot
+
+    @staticmethod
+    def _add(tot, part):
+        m, ex = tot
+        m2, ex2 = part
+        out = {c: tuple(x + y for x, y in zip(m[c], m2[c])) for c in m}
+        return out, (None if ex is None else np.maximum(ex, ex2))
+
+    def _window(self, tot, T, rest_t) -> None:
+        """The window's measurements (:meth:`_measure` summed over its blocks): the
+        excursion gate, the consistency gates per constraint, the update and the
+        prediction through the window."""
+        m, ex = tot
         p = self.p
+        if ex is not None and self.W > 1:
+            # a window counts only if the joint's segments turned far enough in it
+            still = ~(ex > p.min_excursion)
+            if still.any():
+                m = {c: (np.where(still[:, None, None], 0.0, Y),
+                         np.where(still[:, None], 0.0, y), np.where(still, 0.0, r),
+                         np.where(still, 0, n)) for c, (Y, y, r, n) in m.items()}
         c = 1.0 / p.correlated
-        Ysum = np.zeros((self.J, 2, 2))
-        ysum = np.zeros((self.J, 2))
+        k = 4 if self.beta_on else 2
+        Ysum = np.zeros((self.J, k, k))
+        ysum = np.zeros((self.J, k))
         switched = np.zeros(self.J, dtype=bool)
         for name in _CONS:
             Y, y, r, n = m[name]
@@ -370,7 +534,7 @@ class ChainCorrector:
                 scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
                 cnt['downweighted'] += down
                 nu = -y[:, 0] / Y00
-                var = 1.0 / (c * scale * Y00) + self.P[:, 0, 0]
+                var = 1.0 / (c * scale * Y00) + self._var_delta()
                 bad_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
                 streak = np.where(bad_i, self._streak[name] + 1, 0)
                 relock = bad_i & (streak >= max(1, p.relock))
@@ -380,7 +544,11 @@ class ChainCorrector:
                 cnt['rejected_innovation'] += rej_i
                 cnt['relocked'] += relock
                 if relock.any():
-                    self.P[relock, 0, 0] += nu[relock] ** 2
+                    if self.beta_on:
+                        jr = np.flatnonzero(relock)
+                        self.P[jr, jr] += nu[relock] ** 2
+                    else:
+                        self.P[relock, 0, 0] += nu[relock] ** 2
             acc_ = inform & ~rej_r & ~rej_i
             cnt['used'] += acc_
             s = np.where(acc_, c * scale, 0.0)
@@ -390,8 +558,13 @@ class ChainCorrector:
         # a joint reset to 6D in this window takes none of it (linearised at the old state)
         Ysum[switched] = 0.0
         ysum[switched] = 0.0
-        self._update(Ysum, ysum)
-        self._predict(T, rest_t)
+        if self.beta_on:
+            self._update_full(Ysum, ysum)
+            self._predict_full(T, rest_t)
+        else:
+            self._update(Ysum, ysum)
+            self._predict(T, rest_t)
+        self.windows_done += 1
 
     def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> np.ndarray:
         """Remember the outcome of each informative window; switch a constraint off whose
@@ -416,13 +589,22 @@ class ChainCorrector:
             self.trusted = self.trusted & ~off
             self.enabled[name] = self.enabled[name] & ~off
             self.counts[name]['disabled'] += off
-            self.x[off, 0] = self.delta0[off]
+            self.x[off, 0] = self._plain[off]
             self.x[off, 1] = 0.0
             P0 = self._p0()
             # plain 6D's relative heading has drifted for t_moving (at most 1 rad std)
             P0[:, 0, 0] = np.minimum(P0[:, 0, 0] + 2.0 * p.bias_stability ** 2
                                      * self.t_moving ** 2, 1.0)
-            self.P[off] = P0[off]
+            if self.beta_on:       # the joint's rows start afresh, uncorrelated
+                J = self.J
+                for j in np.flatnonzero(off):
+                    for i in (j, J + j):
+                        self.P[i, :] = 0.0
+                        self.P[:, i] = 0.0
+                    self.P[j, j] = P0[j, 0, 0]
+                    self.P[J + j, J + j] = P0[j, 1, 1]
+            else:
+                self.P[off] = P0[off]
         return off
 
     def _update(self, Y: np.ndarray, y: np.ndarray) -> None:
@@ -446,6 +628,63 @@ class ChainCorrector:
             Pn[:, :, 1] = 0.0
         self.P[use] = Pn
         self.x[use] += dx
+
+    def _update_full(self, Y: np.ndarray, y: np.ndarray) -> None:
+        """:meth:`_update` on (delta, rho, beta) (Y (J, 4, 4), y (J, 4) per joint on
+        (delta_j, rho_j, beta_child, beta_parent))."""
+        p = self.p
+        J, S = self.J, self.S
+        if not (Y[:, 0, 0] > 0).any():
+            return
+        nx = 2 * J + S
+        ar = np.arange(J)
+        idx = np.stack([ar, J + ar, 2 * J + self.chi, 2 * J + self.par], -1)
+        Yf = np.zeros((nx, nx))
+        np.add.at(Yf, (idx[:, :, None], idx[:, None, :]), Y)
+        yf = np.zeros(nx)
+        np.add.at(yf, idx, y)
+        P = self.P.copy()
+        if not p.rate_state:
+            P[J:2 * J, J:2 * J] = np.eye(J)     # dummy rate variances; no information
+        Pn = np.linalg.inv(np.linalg.inv(P) + Yf)
+        Pn = 0.5 * (Pn + Pn.T)
+        dx = -Pn @ yf
+        lim = np.concatenate([np.full(J, p.max_step),
+                              np.full(J, p.max_step / max(p.window, 1e-9)),
+                              np.full(S, p.max_step)])
+        dx = np.clip(dx, -lim, lim)
+        if not p.rate_state:
+            dx[J:2 * J] = 0.0
+            Pn[J:2 * J, :] = 0.0
+            Pn[:, J:2 * J] = 0.0
+        self.P = Pn
+        self.x[:, 0] += dx[:J]
+        self.x[:, 1] += dx[J:2 * J]
+        self.beta = self.beta + dx[2 * J:]
+        self._axes()
+
+    def _predict_full(self, T: np.ndarray, rest_t: np.ndarray) -> None:
+        """:meth:`_predict` on (delta, rho, beta) (the betas are constant)."""
+        p = self.p
+        J = self.J
+        ar = np.arange(J)
+        F = np.eye(self.P.shape[0])
+        q = np.zeros(self.P.shape[0])
+        q[:J] = p.drift ** 2 * T
+        if p.rate_state:
+            F[ar, J + ar] = T
+            q[J:2 * J] = p.bias_rw ** 2 * T
+            if p.rest_forget > 0:
+                a = np.exp(-rest_t / p.rest_forget)
+                F[J + ar, J + ar] = a
+                q[J:2 * J] += (1.0 - a * a) * (p.bias_rw ** 2 * p.rest_forget)
+        if p.rate_state:
+            self.x[:, 0] = self.x[:, 0] + T * self.x[:, 1]
+            self.x[:, 1] = F[J + ar, J + ar] * self.x[:, 1]
+        P = F @ self.P @ F.T
+        P[np.arange(len(q)), np.arange(len(q))] += q
+        self.P = P
+        self.t_moving += T
 
     def _predict(self, T: np.ndarray, rest_t: np.ndarray) -> None:
         """Through the window: ``delta += rho T`` (T: moving time), rate forgetting at
@@ -476,26 +715,41 @@ class ChainCorrector:
     def update(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:
         """One sample; returns the segment headings h (S,) for it (``apply_headings``)."""
+        return self.headings(self.update_joints(q6, gyr, acc, rest, valid))
+
+    def update_joints(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
+                      rest: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`update`, returning the joint offsets delta (J,) of the sample."""
         valid = np.ones(self.S, dtype=bool) if valid is None else np.asarray(valid, bool)
         prev = self._push(np.asarray(gyr, dtype=float), valid)
-        mv = self._joint_moving(np.asarray(rest, dtype=bool))
+        rest = np.asarray(rest, dtype=bool)
+        mv = self._joint_moving(rest) if rest.any() else None     # None: every joint moves
         return self._sample(q6, gyr, acc, prev, valid, mv)
 
     def _sample(self, q6, gyr, acc, prev, valid, mv) -> np.ndarray:
-        """The correction of one sample, then buffer it (a full window is measured)."""
-        out = self.headings(self._delta_out(self._tau))
+        """The correction (joint offsets) of one sample, then buffer it (a full window is
+        measured)."""
+        out = self._delta_out(self._tau)
         i = self._n
         if i % self.d == 0:
             j = i // self.d
             bq, bg, ba, bp, bv, bt = self._buf
             bq[j], bg[j], ba[j], bp[j], bv[j], bt[j] = q6, gyr, acc, prev, valid, self._tau
+            k = j + 1
+            if k % self.sub == 0 or k == self.W:        # a block is complete: measure it
+                a = (k - 1) // self.sub * self.sub
+                part = self._measure(bq[a:k], bg[a:k], ba[a:k], bp[a:k], bv[a:k], bt[a:k],
+                                     bq[0])
+                self._tot = part if a == 0 else self._add(self._tot, part)
         dt = 1.0 / self.rate
-        self._tau = self._tau + dt * mv
-        self._rest_t = self._rest_t + dt * ~mv
+        if mv is None:
+            self._tau = self._tau + dt
+        else:
+            self._tau = self._tau + dt * mv
+            self._rest_t = self._rest_t + dt * ~mv
         self._n += 1
         if self._n == self.span:
-            bq, bg, ba, bp, bv, bt = self._buf
-            self._window(bq, bg, ba, bp, bv, bt, self._tau, self._rest_t)
+            self._window(self._tot, self._tau, self._rest_t)
             self._n = 0
             self._tau = np.zeros(self.J)
             self._rest_t = np.zeros(self.J)
@@ -507,6 +761,11 @@ class ChainCorrector:
         """The whole recording (N, S, ...) at once; returns the headings (N, S), the same
         numbers as :meth:`update` sample by sample (whole windows are measured as one
         block, a window begun before or left open at the end goes sample by sample)."""
+        return self.headings(self.batch_joints(q6, gyr, acc, rest, valid))
+
+    def batch_joints(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
+                     rest: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
+        """:meth:`batch`, returning the joint offsets (N, J)."""
         n = q6.shape[0]
         gyr = np.asarray(gyr, dtype=float)
         valid = (np.ones((n, self.S), dtype=bool) if valid is None
@@ -524,7 +783,7 @@ class ChainCorrector:
                 self._ring[(g0 + i) % d] = np.where(valid[i][:, None], gyr[i], np.nan)
         self._g = g0 + n
         dt = 1.0 / self.rate
-        out = np.zeros((n, self.S))
+        out = np.zeros((n, self.J))
         a = 0
         while a < n:
             if self._n or n - a < self.span:
@@ -537,10 +796,11 @@ class ChainCorrector:
             cum = np.cumsum(dt * mv[a:b], axis=0)
             rest_t = np.cumsum(dt * ~mv[a:b], axis=0)[-1]
             tau = np.concatenate([np.zeros((1, self.J)), cum[:-1]])
-            out[a:b] = self.headings(self._delta_out(tau))
+            out[a:b] = self._delta_out(tau)
             sel = slice(a, b, d)
             blk = [np.ascontiguousarray(v[sel]) for v in (q6, gyr, acc, prev, valid)]
-            self._window(*blk, np.ascontiguousarray(tau[::d]), cum[-1], rest_t)
+            tot = self._measure_blocks(*blk, np.ascontiguousarray(tau[::d]))
+            self._window(tot, cum[-1], rest_t)
             a = b
         return out
 

@@ -93,10 +93,13 @@ def _mag_for_vqf(mag: np.ndarray) -> np.ndarray:
 @dataclass
 class FusionOutput:
     """quat6d/quat9d: (N, 17, 4) sensor orientation relative to ENU, NaN where invalid;
-    valid: (N, 17) samples whose gyr and acc passed the gates (present segments)."""
+    valid: (N, 17) samples whose gyr and acc passed the gates (present segments); rest
+    (N, 17): VQF's rest detection after each fed sample (only when given an array to fill;
+    samples not fed: False)."""
     quat6d: np.ndarray
     quat9d: np.ndarray
     valid: np.ndarray
+    rest: np.ndarray | None = None
 
 
 @dataclass
@@ -246,6 +249,10 @@ class SegmentFusion:
             upd(g, a, m)
         return (np.array([get() for get in self._get6]),
                 np.array([get() for get in self._get9]), present.copy())
+
+    def rest_detected(self) -> np.ndarray:
+        """(17,) VQF's rest detection of each filter after its last sample."""
+        return np.array([f.getRestDetected() for f in self.filters], dtype=bool)
 
     def _clean_sample(self) -> None:
         """The fast paths' bookkeeping: no re-initialisation, rejection or absence at this
@@ -606,6 +613,7 @@ class SegmentFusion:
         # each segment's output goes to a contiguous (17, block, 4) buffer first, which
         # is then copied (transposed) into the (N, 17, 4) outputs at once.
         buf = np.empty((2, NSEG, min(self.BLOCK, max(stop - start, 1)), 4))
+        rbuf = None if out.rest is None else np.zeros((NSEG, buf.shape[2]), dtype=bool)
         for a0 in range(start, stop, self.BLOCK):
             b0 = min(stop, a0 + self.BLOCK)
             nb = b0 - a0
@@ -646,12 +654,17 @@ class SegmentFusion:
                     r = f.updateBatch(gs, as_, np.ascontiguousarray(m[a:b, s]))
                     buf[0, s, a:b] = r['quat6D']
                     buf[1, s, a:b] = r['quat9D']
+                    if rbuf is not None:
+                        rbuf[s, a:b] = r['restDetected']
                 if ol is not None:
                     ptr[s] = self._apply_ops(s, ol, ptr[s], b0)
             q6 = buf[0, :, :nb].transpose(1, 0, 2)
             q9 = buf[1, :, :nb].transpose(1, 0, 2)
             out.quat6d[blk] = q6
             out.quat9d[blk] = q9
+            if rbuf is not None:
+                out.rest[blk] = rbuf[:, :nb].T
+                rbuf[:] = False
             hidden = vb & ~valid[a0 - start:b0 - start]        # fed, but not valid
             if hidden.any():
                 out.quat6d[blk][hidden] = np.nan

@@ -132,6 +132,20 @@ class M3Params:
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
+    # which filter estimates the headings: 'chain' (the generic corrector of
+    # .chain_corrector on the hand's chain: drift-rate state, consistency gates) or
+    # 'joint' (the hand's own filter, kept for comparison)
+    corrector: str = 'chain'
+    # the chain corrector's own (see ChainParams; ``drift`` is its heading random walk):
+    # residual gyro bias about the vertical per IMU (rad/s), its random walk
+    # (rad/s/sqrt(s)), the rate's forgetting at rest (s), each joint heading's std at the
+    # initial pose (rad), the drift-rate state and the consistency gates
+    bias_stability: float = 0.5 * np.pi / 180.0
+    bias_rw: float = 0.01 * np.pi / 180.0
+    rest_forget: float = 10.0
+    heading_prior: float = 0.001
+    rate_state: bool = True
+    gates: bool = True
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
@@ -456,6 +470,10 @@ class HeadingCorrector:
         self.kernels = compiled.kernels
         self._table = np.ascontiguousarray(
             np.stack([PARENT, CHILD, HINGE, self.rot2, self.accj], -1), dtype=float)
+        if self.p.corrector not in ('chain', 'joint'):
+            raise ValueError(f'M3Params.corrector: expected chain or joint, got '
+                             f'{self.p.corrector!r}')
+        self.chain = None           # the chain corrector (corrector 'chain', from the pose)
         self.reset()
 
     def reset(self) -> None:
@@ -483,6 +501,7 @@ class HeadingCorrector:
                      np.zeros((self.W, 17), dtype=bool))
         self._g = 0                                      # samples seen in all
         self.informative = np.zeros(NJ, dtype=bool)
+        self.chain = None
 
     # ---------------------------------------------------------------- calibration
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
@@ -529,6 +548,94 @@ class HeadingCorrector:
         self.P = self._p0()
         self._n = 0
         self.active = True
+        if self.p.corrector == 'chain':
+            self._chain_start(qa, wcs)
+
+    # ---------------------------------------------------------------- chain corrector
+    def _chain_start(self, qa: np.ndarray, wcs: np.ndarray) -> None:
+        """The hand as a :class:`~.chain.Chain` (:func:`~.chain.hand_chain`) with what the
+        initial pose calibrated, on the generic corrector: the child axes seen through the
+        relative orientation there (``axis_c``), the lever arms (``r_par``, ``r_chi``),
+        the segment mountings ``c0`` with the wrist's parent frame the forearm's ⊗ wcs
+        (its lever arm stays in the forearm frame), a mounting-heading state per IMU
+        (``mount_heading_prior``) and the excursion gate (``min_excursion``)."""
+        from dataclasses import replace
+        from .chain import hand_chain
+        from .chain_corrector import ChainCorrector, ChainParams
+        p = self.p
+        base = hand_chain(self.model, p.acc_joints, p.two_dof_joints)
+        joints = []
+        for k, j in enumerate(base.joints):
+            lp = self.r_par[k]
+            if k == 0:                    # the wrist: forearm frame, not forearm ⊗ wcs
+                lp = qrotate(qconj(wcs), lp)
+            ac = self.axis_c[k] if j.kind != '3d' else None
+            joints.append(replace(j, axis_child=ac, lever_parent=lp.copy(),
+                                  lever_child=self.r_chi[k].copy()))
+        chain = replace(base, joints=tuple(joints))
+        mount = self.mount0.copy()
+        fa = SEG_INDEX['forearm']
+        mount[fa] = qmul(self.mount0[fa], wcs)
+        cp = ChainParams(window=p.window, measure_rate=p.measure_rate,
+                         sigma_hinge=p.sigma_hinge, sigma_2d=p.sigma_2dof,
+                         sigma_acc=p.sigma_acc, min_rate=p.min_rate, min_acc=p.min_acc,
+                         min_horizontal=p.min_horizontal, correlated=p.correlated,
+                         min_information=p.min_information, heading_prior=p.heading_prior,
+                         bias_stability=p.bias_stability, bias_rw=p.bias_rw,
+                         drift=p.drift, rest_forget=p.rest_forget,
+                         max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
+                         mount_heading_prior=p.mount_heading_prior,
+                         min_excursion=p.min_excursion)
+        old = self.chain
+        cc = ChainCorrector(chain, self.rate, cp, mount)
+        # the rates before the pose (for dω/dt): this corrector's ring, or the last one's
+        src = self if old is None else old
+        cc._ring, cc._g = src._ring.copy(), src._g
+        cc.on_initial_pose(qa)
+        self.chain = cc
+        self._windows = 0
+
+    def _chain_window(self) -> None:
+        """After a window of the chain corrector: its state, and the segment mountings
+        turned by the mounting headings it found."""
+        cc = self.chain
+        if cc.windows_done == self._windows:
+            return
+        self._windows = cc.windows_done
+        self.delta = cc.delta
+        if (cc.beta != self.beta).any():
+            self.beta = cc.beta.copy()
+            self._renew_mount()
+
+    def _chain_update(self, qa, gyr, acc, valid, rest) -> np.ndarray:
+        self.sample_mount = self.mount if self._first else self._out
+        self._first = False
+        rest = np.zeros(NSEG_ALL, dtype=bool) if rest is None else rest
+        out = self.chain.update_joints(qa, gyr, acc, rest, valid)
+        self._chain_window()
+        return out
+
+    def _chain_batch(self, qa, gyr, acc, valid, start, mounts, rest) -> np.ndarray:
+        """:meth:`batch` on the chain corrector, window by window (as streaming)."""
+        cc = self.chain
+        n = qa.shape[0]
+        for i in range(max(0, start - cc.d), start):     # the rates before the pose
+            cc._push(np.asarray(gyr[i], dtype=float), valid[i])
+        rest = np.zeros(valid.shape, dtype=bool) if rest is None else rest
+        out = np.zeros((n - start, NJ))
+        if mounts is not None:
+            mounts.append((0, self.mount))
+            if self._out is not self.mount and n - start > 1:
+                mounts.append((1, self._out))
+        self._first = False
+        for a in range(start, n, self.span):
+            b = min(n, a + self.span)
+            if mounts is not None and a > start and mounts[-1][1] is not self._out:
+                mounts.append((a - start, self._out))
+            out[a - start:b - start] = cc.batch_joints(qa[a:b], gyr[a:b], acc[a:b],
+                                                       rest[a:b], valid[a:b])
+            self._chain_window()
+        return out
 
     @property
     def bias(self) -> np.ndarray:
@@ -802,14 +909,18 @@ class HeadingCorrector:
 
     # ---------------------------------------------------------------- streaming
     def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
-               valid: np.ndarray) -> np.ndarray:
+               valid: np.ndarray, rest: np.ndarray | None = None) -> np.ndarray:
         """One sample after the initial pose; returns the Delta (16,) for this sample
         (and leaves the segment mounting for it in ``self.sample_mount``).
 
         The correction is constant within a window (``span`` samples) and each measured
         sample's contribution depends only on it, the rate d samples before and the
         correction, so measured samples are buffered and taken ``sub`` at a time (the same
-        vectorised code and blocks as batch, a fraction of the cost)."""
+        vectorised code and blocks as batch, a fraction of the cost). ``rest`` (17,):
+        VQF's rest flags of the sample (the chain corrector's drift rate is not
+        extrapolated while a joint rests; None: never at rest)."""
+        if self.chain is not None:
+            return self._chain_update(qa, gyr, acc, valid, rest)
         out = self.delta.copy()
         prev = self._push(gyr, valid)
         if not self.active:
@@ -851,11 +962,14 @@ class HeadingCorrector:
 
     # ---------------------------------------------------------------- batch
     def batch(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray, valid: np.ndarray,
-              start: int, mounts: list | None = None) -> np.ndarray:
+              start: int, mounts: list | None = None,
+              rest: np.ndarray | None = None) -> np.ndarray:
         """Samples ``start`` .. N-1 (the first one after the initial-pose sample); returns
         Delta (N - start, 16) applied to each of them. ``mounts``, if given a list, gets
         (row, mount (17, 4)) for each row (of the returned array) from which a segment
-        mounting holds."""
+        mounting holds; ``rest`` (N, 17): VQF's rest flags (see :meth:`update`)."""
+        if self.chain is not None:
+            return self._chain_batch(qa, gyr, acc, valid, start, mounts, rest)
         n = qa.shape[0]
         d = self.d
         prev = np.full(gyr.shape, np.nan)

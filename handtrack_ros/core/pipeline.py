@@ -247,6 +247,11 @@ class FusionStage:
         self._t_prev: float | None = None             # time of the last sample
         self.kernels = compiled.kernels                 # None: the numpy forms
 
+    @property
+    def _m3_chain(self) -> bool:
+        """M3 runs on the chain corrector (which takes VQF's rest flags)."""
+        return self.m3 is not None and self.m3.p.corrector == 'chain'
+
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
         self.ipa_window = None
@@ -451,7 +456,9 @@ class FusionStage:
         if self.m3 is not None:
             if self.m3.active:
                 al = self.alignment
-                corr = self.m3.update(self._aligned(al, q6), gyr, acc, valid)
+                rest = (self.fusion.rest_detected() & valid if self.m3.chain is not None
+                        else None)
+                corr = self.m3.update(self._aligned(al, q6), gyr, acc, valid, rest)
                 if self.m3.sample_mount is not self.mount:
                     self.mount = self.m3.sample_mount
                     self._mount_right = _right_matrices(self.mount)
@@ -488,7 +495,8 @@ class FusionStage:
         resets = plan.resets
         # every row is written by the runs below (NaN where not valid)
         out = FusionOutput(np.empty((n, NSEG, 4)), np.empty((n, NSEG, 4)),
-                           np.zeros((n, NSEG), dtype=bool))
+                           np.zeros((n, NSEG), dtype=bool),
+                           np.zeros((n, NSEG), dtype=bool) if self._m3_chain else None)
         events: list[IpaEvent] = []
         since = np.full(NSEG, -1)       # pending segments: from which sample
         hidden: list[tuple[int, int, int]] = []     # (segment, first, stop) not anchored
@@ -560,8 +568,9 @@ class FusionStage:
                 al = self.alignment
                 qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d[:end])
                 mounts: list = []
+                rest = out.rest[:end] & out.valid[:end] if out.rest is not None else None
                 corr = self.m3.batch(qa, g[:end], a[:end], out.valid[:end], start=k,
-                                     mounts=mounts)
+                                     mounts=mounts, rest=rest)
                 q3[k:end] = rotate_heading_by(chain_headings(corr), out.quat6d[k:end])
                 r_ends = [r for r, _ in mounts[1:]] + [end - k]
                 for (r0, mount), r1 in zip(mounts, r_ends):

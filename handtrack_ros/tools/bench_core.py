@@ -329,8 +329,12 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     measurement by its size (the per-call overhead is what a frame pays at once)."""
     tr = _tracker(model, imu, 'M2', True)
     hc = tr.fusion.m3
+    cc = getattr(hc, 'chain', None)         # M3 on the chain corrector: its blocks
+    end_name = '_finish'
+    if cc is not None:
+        hc, end_name = cc, '_window'
     calls = [0, 0]
-    measure, finish = hc._measure, hc._finish
+    measure, finish = hc._measure, getattr(hc, end_name)
 
     def counted(*a, **kw):
         calls[0] += 1
@@ -339,7 +343,8 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     def counted_finish(*a, **kw):
         calls[1] += 1
         return finish(*a, **kw)
-    hc._measure, hc._finish = counted, counted_finish
+    hc._measure = counted
+    setattr(hc, end_name, counted_finish)
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
     clock = time.perf_counter_ns
     us, block, ends = [], [], []
@@ -351,7 +356,8 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
         us.append((clock() - t0) / 1e3)
         block.append(calls[0] > c0)
         ends.append(calls[1] > f0)
-    hc._measure, hc._finish = measure, finish
+    del hc._measure
+    delattr(hc, end_name)       # the class's methods again
     us_a, bl, en = np.array(us), np.array(block), np.array(ends)
     lines = [f'  {bl.sum()} of {n} frames measure a sub-block of {hc.sub} samples '
              f'(window {hc.W} measured samples, every {hc.d} frame(s)): median '
@@ -362,13 +368,19 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
         lines.append(f'  of these, {mid.sum()} within a window: median '
                      f'{np.median(us_a[mid]):.0f} us; {end.sum()} ending one (its Kalman step, '
                      f'_finish): median {np.median(us_a[end]):.0f} us')
-    bq, bg, ba, bp, bv = hc._buf
     cost = []
     for size in (1, 10, hc.sub):
         reps = max(5, 200 // size)
         t0 = clock()
         for _ in range(reps):
-            measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], hc.delta, hc._ref)
+            if cc is not None:
+                bq, bg, ba, bp, bv, bt = cc._buf
+                measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], bt[:size],
+                        bq[0])
+            else:
+                bq, bg, ba, bp, bv = hc._buf
+                measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], hc.delta,
+                        hc._ref)
         cost.append(f'{size} samples {(clock() - t0) / reps / 1e3:.0f} us')
     lines.append('  one sub-block measurement (_measure) of ' + ', '.join(cost))
     return lines

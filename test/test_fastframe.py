@@ -15,7 +15,7 @@ import pytest
 from conftest import ROOT
 from handtrack_ros.core import _fastframe, compiled
 from handtrack_ros.core import pipeline as P
-from handtrack_ros.core.m3 import NJ
+from handtrack_ros.core.chain_corrector import ChainCorrector
 from handtrack_ros.core.model import load_subject
 from handtrack_ros.core.pipeline import HandTracker, SolverStage, run_batch
 from handtrack_ros.tools.bench_core import bench_input
@@ -246,24 +246,29 @@ def _tracker(kernels, *args, **kw):
         mp.undo()
 
 
-def _m3_blocks(imu, n, **kw):
-    """The corrector and the arguments of every sub-block measurement of a streaming M3 run
-    (numpy path) over the first n samples."""
+def _chain_blocks(imu, n, **kw):
+    """M3's chain corrector and, per block measurement of a streaming M3 run (numpy path)
+    over the first n samples, its arguments and the corrector's state then."""
     tr = _tracker(None, MODEL, imu.rate, method='M3', mag_rate=imu.mag_rate, **kw)
-    hc = tr.fusion.m3
-    assert hc.kernels is None
+    assert tr.fusion.m3.kernels is None
     calls = []
-    ref = hc._measure_numpy
+    ref = ChainCorrector._measure_numpy
 
-    def record(*a):
-        calls.append(tuple(x.copy() if isinstance(x, np.ndarray) else x for x in a))
-        return ref(*a)
-    hc._measure_numpy = record
-    for k in range(n):
-        tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
-    hc._measure_numpy = ref
-    assert calls
-    return hc, calls
+    def record(self, *a):
+        calls.append((tuple(x.copy() if isinstance(x, np.ndarray) else x for x in a),
+                      self.x.copy(), {c: e.copy() for c, e in self.enabled.items()},
+                      self.ax_p.copy(), self.ax_c.copy()))
+        return ref(self, *a)
+    mp = pytest.MonkeyPatch()
+    mp.setattr(ChainCorrector, '_measure_numpy', record)
+    try:
+        for k in range(n):
+            tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
+    finally:
+        mp.undo()
+    cc = tr.fusion.m3.chain
+    assert calls and cc.kernels is None
+    return cc, calls
 
 
 @pytest.fixture(scope='module')
@@ -274,46 +279,55 @@ def session():
 
 def _variants(rng, a):
     """The recorded arguments, and the same with invalid samples, NaN rates d samples
-    before, absent segments (NaN orientation, flagged or not), no reference, no rates."""
-    qa, gyr, acc, prev, valid, delta, ref = a
+    before, absent segments (NaN orientation, flagged or not), other moving times and
+    another reference sample."""
+    qa, gyr, acc, prev, valid, tau, ref = a
     n = qa.shape[0]
     yield a
     v = valid.copy()
     v[rng.random(v.shape) < 0.2] = False
-    yield qa, gyr, acc, prev, v, delta, ref
+    yield qa, gyr, acc, prev, v, tau, ref
     pv = prev.copy()
     pv[rng.random(pv.shape[:2]) < 0.3] = np.nan
-    yield qa, gyr, acc, pv, valid, delta, ref
+    yield qa, gyr, acc, pv, valid, tau, ref
     q, v = qa.copy(), valid.copy()
     gone = rng.choice(17, size=4, replace=False)
     q[:, gone] = np.nan
     v[:, gone[:2]] = False
     q[n // 2:, 0] = np.nan                      # the forearm lost mid-block
-    yield q, gyr, acc, prev, v, delta, ref
-    yield qa, gyr, acc, prev, valid, rng.uniform(-0.3, 0.3, NJ), None
-    yield qa, gyr, acc, None, valid, delta, ref
+    yield q, gyr, acc, prev, v, tau, ref
+    yield qa, gyr, acc, prev, valid, rng.uniform(0.0, 1.0, tau.shape), qa[n // 2]
+
+
+def _restore(cc, state):
+    cc.x, cc.enabled, cc.ax_p, cc.ax_c = state
 
 
 @pytest.mark.filterwarnings('ignore:invalid value:RuntimeWarning')
-def test_m3_measure_real_blocks(session):
-    """Compiled vs numpy _measure on the sub-blocks of two tracker runs (the benchmark's
-    input and a simulated session), and on variants of them: within 1e-12, and the blocks
-    did use each constraint."""
+def test_chain_measure_real_blocks(session):
+    """Compiled vs numpy block measurement of M3's chain corrector on the blocks of two
+    tracker runs (the benchmark's input and a simulated session), at the corrector's
+    state of each block, and on variants of them: within 1e-12, and the blocks did use
+    each constraint."""
     rng = np.random.default_rng(21)
     used = np.zeros(3)
-    runs = [_m3_blocks(bench_input(0.25), 1500),
-            _m3_blocks(session.imu, len(session.imu), ipa_window=session.initial_pose)]
-    for r, (hc, calls) in enumerate(runs):
-        for i, a in enumerate(calls):
+    runs = [_chain_blocks(bench_input(0.25), 1500),
+            _chain_blocks(session.imu, len(session.imu), ipa_window=session.initial_pose)]
+    for r, (cc, calls) in enumerate(runs):
+        for i, (a, *state) in enumerate(calls):
+            _restore(cc, state)
             for k, args in enumerate(_variants(rng, a)):
-                x = hc._measure_numpy(*args)
-                y = hc._measure_compiled(_fastframe, *args)
-                for name, u, w in zip(('A', 'B', 'Aa', 'Ba', 'ex'), x, y):
-                    _same(w, u, f'run {r} block {i} variant {k} {name}')
-                used += [x[0][:, 0, 0].sum() > 0, x[2].sum() > 0, x[4].max() > 0.15]
+                x, ex = cc._measure_numpy(*args)
+                y, ey = cc._measure_compiled(_fastframe, *args)
+                for c in x:
+                    for name, u, w in zip(('Y', 'y', 'r', 'n'), x[c], y[c]):
+                        _same(w, u, f'run {r} block {i} variant {k} {c} {name}')
+                if ex is not None:
+                    _same(ey, ex, f'run {r} block {i} variant {k} ex')
+                used += [x[c][0][:, 0, 0].sum() > 0 for c in ('hinge', '2d', 'acc')]
     assert (used > 10).all(), used
-    hc, calls = runs[1]
-    assert {c[0].shape[0] for c in calls} >= {hc.sub}
+    cc, calls = runs[1]
+    assert {c[0][0].shape[0] for c in calls} >= {cc.sub}
 
 
 def _m3_fingertips(imu, kernels, n, ipa_window):
@@ -351,40 +365,52 @@ def test_m3_pipeline_compiled_equals_pure(session):
         np.testing.assert_allclose(a[ok], b[ok], rtol=0, atol=1e-10)
 
 
-def test_m3_measure_bad_arguments_raise(session):
-    hc, calls = _m3_blocks(session.imu, 700, ipa_window=session.initial_pose)
-    qa, gyr, acc, prev, valid, delta, ref = calls[-1]
-    hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, ref)
+def test_chain_measure_bad_arguments_raise(session):
+    cc, calls = _chain_blocks(session.imu, 700, ipa_window=session.initial_pose)
+    a, *state = calls[-1]
+    _restore(cc, state)
+    qa, gyr, acc, prev, valid, tau, ref = a
+    cc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, tau, ref)
     with pytest.raises(ValueError):             # rows of 16 segments
-        hc._measure_compiled(_fastframe, qa[:, :16], gyr, acc, prev, valid, delta, ref)
+        cc._measure_compiled(_fastframe, qa[:, :16], gyr, acc, prev, valid, tau, ref)
     with pytest.raises(ValueError):
-        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta[:15], ref)
-    with pytest.raises(TypeError):              # one reference without the other
-        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, (ref[0], None))
-    hc._table = hc._table.copy()
-    hc._table[3, 1] = 17
+        cc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, tau[:, :15], ref)
+    par0 = cc.par
+    cc.par = cc.par.copy()
+    cc.par[3] = 17
     with pytest.raises(ValueError, match='table'):
-        hc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, delta, ref)
-    out = [np.empty((NJ, 3, 3)), np.empty((NJ, 3)), np.empty(NJ), np.empty(NJ), np.empty(NJ)]
+        cc._measure_compiled(_fastframe, qa, gyr, acc, prev, valid, tau, ref)
+    cc.par = par0
+    n, S, J, k = qa.shape[0], cc.S, cc.J, 4
+    table = np.stack([cc.par, cc.chi, cc.enabled['hinge'], cc.enabled['2d'],
+                      cc.enabled['acc']], -1).astype(float)
+    c = np.ascontiguousarray
+    args = [qa, gyr, acc, prev, valid, tau, c(cc.x), table, c(cc.ax_p), c(cc.ax_c),
+            c(cc.n_imu), c(cc.cos2), c(cc.r_p), c(cc.r_c), c(ref)]
+    par = (0.3, 0.2, 0.08, 0.08, 0.2, 0.3, 100.0, 1.0, 1.0)
+    out = [np.empty((3, J, k, k)), np.empty((3, J, k)), np.empty((3, J)), np.empty((3, J)),
+           np.empty(J)]
+    _fastframe.chain_measure(*args, par, *out, n, (S, J))
     out[2].flags.writeable = False
-    args = [qa, gyr, acc, prev, valid, delta, ref[0], ref[1], hc.mount, hc.wcs, hc.n_c,
-            hc.n_p, hc.axis_p, hc.axis_c, hc.r_par_imu, hc.r_chi_imu, hc._table]
-    par = (0.3, 0.2, 0.08, 0.08, 0.2, 0.3, 100.0)
     with pytest.raises(TypeError):              # read-only output
-        _fastframe.m3_measure(*args, par, *out, qa.shape[0])
+        _fastframe.chain_measure(*args, par, *out, n, (S, J))
+    out[2] = np.empty((3, J))
     with pytest.raises(ValueError):             # valid must be bool
-        _fastframe.m3_measure(*args[:4], valid * 1.0, *args[5:], par, *out, qa.shape[0])
-    out[2] = np.empty(NJ)
+        _fastframe.chain_measure(*args[:4], valid * 1.0, *args[5:], par, *out, n, (S, J))
+    with pytest.raises(ValueError):             # outputs sized for the mounting headings
+        _fastframe.chain_measure(*args, par[:8] + (0.0,), *out, n, (S, J))
     with pytest.raises(TypeError):
-        _fastframe.m3_measure(*args, par[:6], *out, qa.shape[0])
+        _fastframe.chain_measure(*args, par[:6], *out, n, (S, J))
     with pytest.raises(TypeError):
-        _fastframe.m3_measure(*args, ('x',) * 7, *out, qa.shape[0])
+        _fastframe.chain_measure(*args, ('x',) * 9, *out, n, (S, J))
     with pytest.raises(ValueError):
-        _fastframe.m3_measure(*args, par, *out, 0)
+        _fastframe.chain_measure(*args, par, *out, 0, (S, J))
     with pytest.raises(ValueError):             # n must match the arrays
-        _fastframe.m3_measure(*args, par, *out, qa.shape[0] + 1)
+        _fastframe.chain_measure(*args, par, *out, n + 1, (S, J))
+    with pytest.raises(ValueError):
+        _fastframe.chain_measure(*args, par, *out, n, (S, 0))
     with pytest.raises(TypeError):
-        _fastframe.m3_measure(*args)
+        _fastframe.chain_measure(*args)
 
 
 def _active(env_value):

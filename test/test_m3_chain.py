@@ -7,9 +7,8 @@ import pytest
 
 from test_m3 import corrupt, scene
 
-from handtrack_ros.core import _fastframe
 from handtrack_ros.core.m3 import HeadingCorrector, M3Params
-from handtrack_ros.core.model import JOINTS, SEG_INDEX, load_subject, subject_from_dict
+from handtrack_ros.core.model import JOINTS, SEG_INDEX, subject_from_dict
 from handtrack_ros.core.pipeline import FusionStage
 from handtrack_ros.core.quaternion import qfrom_axis_angle, qmul
 from handtrack_ros.sim.virtual_hand import simulate
@@ -31,7 +30,7 @@ def _fusion(session, params=None):
 
 
 def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
-    """FusionStage with M3 on the chain corrector (the default): the corrector's state
+    """FusionStage with M3 on the chain corrector: the corrector's state
     after batch and after streaming is the same bits (headings, rates, mounting headings,
     covariance, trust) and so are its counters, the M3 orientations agree; VQF's rest
     flags reached it (the still segments rest), and it corrected something."""
@@ -58,48 +57,6 @@ def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     assert np.abs(a.beta).max() > 0.01
     s = a.summary()
     assert s['F2_pip']['hinge']['used'] > 10 and s['F2_dip']['hinge']['used'] > 10
-
-
-def test_compiled_chain_measure_equals_numpy(session):
-    """The compiled block measurement of the chain corrector against the numpy one, on
-    the hand's blocks of a session (each constraint used) and on a NaN-riddled copy."""
-    fs = _fusion(session)
-    calls = []
-    from handtrack_ros.core.chain_corrector import ChainCorrector
-    orig = ChainCorrector._measure
-
-    def spy(self, *args):
-        calls.append((self, [None if v is None else np.array(v, copy=True) for v in args],
-                      self.x.copy(), {c: e.copy() for c, e in self.enabled.items()}))
-        return orig(self, *args)
-    ChainCorrector._measure = spy
-    try:
-        imu = session.imu
-        # hand and fingers also moving: a rotation of the whole recording's hand motion
-        fs.batch(imu)
-    finally:
-        ChainCorrector._measure = orig
-    assert len(calls) > 50
-    rng = np.random.default_rng(3)
-    used = np.zeros(3)
-    for self, args, x, en in calls:
-        self.x, self.enabled = x, en
-        variants = [args]
-        bad = [v.copy() if v is not None else None for v in args]
-        bad[0][rng.random(bad[0].shape[:2]) < 0.1] = np.nan
-        bad[1][rng.random(bad[1].shape[:2]) < 0.1] = np.nan
-        variants.append(bad)
-        for v in variants:
-            m1, e1 = self._measure_numpy(*v)
-            m2, e2 = self._measure_compiled(_fastframe, *v)
-            for c in m1:
-                for u, w in zip(m1[c], m2[c]):
-                    assert np.isfinite(w).all()
-                    np.testing.assert_allclose(w, u, rtol=1e-12, atol=1e-12)
-            if e1 is not None:
-                np.testing.assert_allclose(e2, e1, rtol=0, atol=1e-12)
-        used += [m1[c][0][:, 0, 0].sum() > 0 for c in ('hinge', '2d', 'acc')]
-    assert used[0] > 10 and used[1] > 0
 
 
 def _ramp_scene(n_move=6000, n_rest=3000):
@@ -203,11 +160,10 @@ def test_hand_gate_counts_an_inconsistent_hinge():
     for f in ('F2', 'F4', 'F5'):
         g = s[f + '_pip']['hinge']
         assert g['enabled'] and g['used'] > 20
-    # the joint filter of before has no gates: nothing to count
-    p = dataclasses.replace(M3Params(), corrector='joint')
-    assert HeadingCorrector(model, RATE, p).chain is None
-
-
-def test_unknown_corrector_is_an_error():
-    with pytest.raises(ValueError, match='corrector'):
-        HeadingCorrector(load_subject(), RATE, M3Params(corrector='kalman'))
+    # without the gates the wrong hinge keeps being used
+    hc0 = HeadingCorrector(model, RATE, dataclasses.replace(M3Params(), gates=False))
+    hc0.on_initial_pose(qq[40], np.array([1.0, 0, 0, 0]))
+    hc0.batch(qq, gyr, np.zeros((n, 17, 3)), np.ones((n, 17), dtype=bool), start=40)
+    s0 = hc0.chain.summary()['F3_pip']['hinge']
+    assert s0['enabled'] and s0['used'] > bad['used'] + 20
+    assert s0['rejected_residual'] + s0['rejected_innovation'] == 0

@@ -14,12 +14,11 @@
  *   operations, so the same bits as numpy's; built without FP contraction).
  * heading_mounted: FusionStage._heading_mounted's per-segment bilinear form of
  *   (cos, sin)(h / 2) and q6 (M3's qz(h) * q6 * c).
- * m3_measure: m3.HeadingCorrector._measure_numpy, one sub-block of M3's window (its
- *   information, gradient and excursion per joint) as loops over samples and joints, the
- *   numpy forms' operations in their order (sums of rounding differences: ~1e-16).
  * chain_measure: chain_corrector.ChainCorrector._measure_numpy, one block of a window
- *   of the generic chain corrector (per constraint and joint: information, gradient,
- *   residual sum and count; the excursion), the same way (~1e-16).
+ *   of the heading corrector (M3's, on the hand's chain, and any chain's; per constraint
+ *   and joint: information, gradient, residual sum and count; the excursion) as loops
+ *   over samples and joints, the numpy forms' operations in their order (sums of rounding
+ *   differences: ~1e-16).
  *
  * Only the C compiler and the Python headers are needed: arrays come through the buffer
  * protocol (C-contiguous, float64 'd', bool '?'), their sizes are checked.
@@ -459,7 +458,7 @@ fast_heading_mounted(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
-/* ---------------------------------------------------------------- M3 measurements */
+/* ---------------------------------------------------------------- heading corrector */
 
 /* the numpy forms of quaternion.py, in their order of operations */
 static inline void
@@ -535,218 +534,6 @@ centre_acc(const double *acc, const double *w, const double *dw, const double *r
     v_cross(w, b, c);
     for (int i = 0; i < 3; i++)
         o[i] = acc[i] + a[i] + c[i];
-}
-
-enum { M3_IN = 16, M3_OUT = 5 };
-
-static PyObject *
-fast_m3_measure(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
-{
-    (void)mod;
-    if (nargs != 24) {
-        PyErr_SetString(PyExc_TypeError,
-                        "m3_measure(qa, gyr, acc, prev, valid, delta, ref_p, ref_c, mount, "
-                        "wcs, n_c, n_p, axis_p, axis_c, r_par, r_chi, table, params, A, B, "
-                        "Aa, Ba, ex, n)");
-        return NULL;
-    }
-    Py_ssize_t n = PyLong_AsSsize_t(args[23]);
-    if (n < 1 || n > PY_SSIZE_T_MAX / (NSEG * 4 * 8)) {
-        if (!PyErr_Occurred())
-            PyErr_SetString(PyExc_ValueError, "m3_measure: n out of range");
-        return NULL;
-    }
-    /* params: min_rate, min_horizontal, sigma_hinge, sigma_2dof, sigma_acc, min_acc,
-     * rate / d */
-    PyObject *pt = args[17];
-    if (!PyTuple_Check(pt) || PyTuple_GET_SIZE(pt) != 7) {
-        PyErr_SetString(PyExc_TypeError, "m3_measure: params must be a tuple of 7 floats");
-        return NULL;
-    }
-    double par[7];
-    for (int i = 0; i < 7; i++) {
-        par[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(pt, i));
-        if (par[i] == -1.0 && PyErr_Occurred())
-            return NULL;
-    }
-    const int has_prev = args[3] != Py_None;
-    const int has_ref = args[6] != Py_None;
-    if (has_ref != (args[7] != Py_None)) {
-        PyErr_SetString(PyExc_TypeError, "m3_measure: ref_p and ref_c: both or neither");
-        return NULL;
-    }
-    /* inputs 0-15 and table (16), outputs A, B, Aa, Ba, ex (17-21) */
-    enum { NB = M3_IN + 1 + M3_OUT };
-    static const char *name[NB] = {"qa", "gyr", "acc", "prev", "valid", "delta", "ref_p",
-                                   "ref_c", "mount", "wcs", "n_c", "n_p", "axis_p",
-                                   "axis_c", "r_par", "r_chi", "table", "A", "B", "Aa",
-                                   "Ba", "ex"};
-    const Py_ssize_t size[NB] = {n * NSEG * 4, n * NSEG * 3, n * NSEG * 3, n * NSEG * 3,
-                                 n * NSEG, NJ, NJ * 4, NJ * 4, NSEG * 4, 4, NJ * 3, NJ * 3,
-                                 NJ * 3, NJ * 3, NJ * 3, NJ * 3, NJ * 5, NJ * 9, NJ * 3,
-                                 NJ, NJ, NJ};
-    Py_buffer b[NB];
-    char got[NB] = {0};
-    int fail = 0;
-    for (int i = 0; i < NB && !fail; i++) {
-        const int arg = i < 17 ? i : i + 1;
-        if ((i == 3 && !has_prev) || ((i == 6 || i == 7) && !has_ref))
-            continue;
-        fail = get_buf(args[arg], &b[i], size[i], i == 4 ? '?' : 'd', i > 16, name[i]) < 0;
-        got[i] = !fail;
-    }
-    int par_idx[NJ], chi_idx[NJ];
-    char hinge[NJ], rot2[NJ], accj[NJ];
-    if (!fail) {
-        const double *tab = b[16].buf;     /* per joint: parent, child, hinge, rot2, accj */
-        for (int j = 0; j < NJ && !fail; j++) {
-            const double *r = tab + 5 * j;
-            for (int k = 0; k < 5; k++) {
-                const double bound = k < 2 ? NSEG : 2;
-                if (!(r[k] >= 0 && r[k] < bound) || r[k] != floor(r[k]))
-                    fail = 1;
-            }
-            if (fail) {
-                PyErr_SetString(PyExc_ValueError, "m3_measure: table out of range");
-                break;
-            }
-            par_idx[j] = (int)r[0];
-            chi_idx[j] = (int)r[1];
-            hinge[j] = r[2] != 0.0;
-            rot2[j] = r[3] != 0.0;
-            accj[j] = r[4] != 0.0;
-        }
-    }
-    if (!fail) {
-        const double *qa = b[0].buf, *gyr = b[1].buf, *acc = b[2].buf;
-        const double *prev = has_prev ? b[3].buf : NULL;
-        const char *valid = b[4].buf;
-        const double *delta = b[5].buf, *mount = b[8].buf, *wcs = b[9].buf;
-        const double *n_c = b[10].buf, *n_p = b[11].buf, *axis_p = b[12].buf;
-        const double *axis_c = b[13].buf, *r_par = b[14].buf, *r_chi = b[15].buf;
-        double *A = b[17].buf, *B = b[18].buf, *Aa = b[19].buf, *Ba = b[20].buf;
-        double *ex = b[21].buf;
-        const double min_rate = par[0], mh = par[1], mh2 = par[1] * par[1];
-        const double w_hinge = par[2] * par[2], w_2dof = 1.0 / (par[3] * par[3]);
-        const double s_acc = par[4] * par[4], min_acc = par[5], rd = par[6];
-        double cz[NJ], sz[NJ], ex_p[NJ][2], ex_c[NJ][2], ref_p[NJ * 4], ref_c[NJ * 4];
-        for (int j = 0; j < NJ; j++) {
-            cz[j] = cos(delta[j]);
-            sz[j] = sin(delta[j]);
-            ex_p[j][0] = ex_c[j][0] = 0.0;        /* angle 0 */
-            ex_p[j][1] = ex_c[j][1] = 1.0;
-            Aa[j] = Ba[j] = 0.0;
-            for (int k = 0; k < 9; k++)
-                A[9 * j + k] = 0.0;
-            for (int k = 0; k < 3; k++)
-                B[3 * j + k] = 0.0;
-        }
-        for (Py_ssize_t t = 0; t < n; t++) {
-            const double *q_imu = qa + t * NSEG * 4;
-            const double *gy = gyr + t * NSEG * 3, *ac = acc + t * NSEG * 3;
-            const char *vd = valid + t * NSEG;
-            double seg[NSEG][4], rate[NSEG];
-            for (int s = 0; s < NSEG; s++) {        /* IMU -> segment frames, |gyr| */
-                q_mul(q_imu + 4 * s, mount + 4 * s, seg[s]);
-                const double *g = gy + 3 * s;
-                rate[s] = sqrt(g[0] * g[0] + g[1] * g[1] + g[2] * g[2]);
-            }
-            for (int j = 0; j < NJ; j++) {
-                double qp[4], qc[4];
-                memcpy(qc, seg[chi_idx[j]], sizeof qc);
-                if (j == 0)
-                    q_mul(seg[par_idx[j]], wcs, qp);
-                else
-                    memcpy(qp, seg[par_idx[j]], sizeof qp);
-                if (t == 0 && !has_ref) {
-                    memcpy(ref_p + 4 * j, qp, sizeof qp);
-                    memcpy(ref_c + 4 * j, qc, sizeof qc);
-                }
-                const double *rp = has_ref ? (const double *)b[6].buf + 4 * j : ref_p + 4 * j;
-                const double *rc = has_ref ? (const double *)b[7].buf + 4 * j : ref_c + 4 * j;
-                max_angle(qp, rp, ex_p[j]);
-                max_angle(qc, rc, ex_c[j]);
-                const int moving = rate[par_idx[j]] + rate[chi_idx[j]] > min_rate;
-                const int ok = vd[par_idx[j]] && vd[chi_idx[j]] && isfinite(qp[0])
-                    && isfinite(qc[0]);
-                if (ok && moving && (hinge[j] || rot2[j])) {
-                    double N[3], Np[3], a[3], v3[3], m[3], mp[3];
-                    q_rotate(qc, n_c + 3 * j, N);               /* glob(n_c) */
-                    rot_z(cz[j], sz[j], N);
-                    q_rotate(qp, n_p + 3 * j, Np);
-                    q_rotate(qp, axis_p + 3 * j, a);
-                    q_rotate(qc, axis_c + 3 * j, v3);           /* glob(axis_c) */
-                    rot_z(cz[j], sz[j], v3);
-                    v_cross(N, v3, m);
-                    v_cross(Np, a, mp);
-                    double f, J, Jb, Jp, w;
-                    int use = 0;
-                    if (hinge[j]) {
-                        f = a[0] * v3[1] - a[1] * v3[0];
-                        J = a[0] * v3[0] + a[1] * v3[1];
-                        Jb = -(a[0] * m[1] - a[1] * m[0]);
-                        Jp = -(mp[0] * v3[1] - mp[1] * v3[0]);
-                        const double mag = sqrt(a[0] * a[0] + a[1] * a[1])
-                            * sqrt(v3[0] * v3[0] + v3[1] * v3[1]);
-                        use = J > mh2 && mag > mh2;
-                        w = 1.0 / (w_hinge * (mag > 1e-9 ? mag : 1e-9));
-                    } else {
-                        f = a[0] * v3[0] + a[1] * v3[1] + a[2] * v3[2];
-                        J = -a[0] * v3[1] + a[1] * v3[0];
-                        Jb = -(a[0] * m[0] + a[1] * m[1] + a[2] * m[2]);
-                        Jp = -(mp[0] * v3[0] + mp[1] * v3[1] + mp[2] * v3[2]);
-                        use = fabs(J) > mh;
-                        w = w_2dof;
-                    }
-                    if (use) {
-                        const double g[3] = {J, Jb, Jp};
-                        for (int x = 0; x < 3; x++) {
-                            const double wg = w * g[x];
-                            for (int y = 0; y < 3; y++)
-                                A[9 * j + 3 * x + y] += wg * g[y];
-                            B[3 * j + x] += wg * f;
-                        }
-                    }
-                }
-                if (prev != NULL && accj[j] && ok && vd[par_idx[j]] && vd[chi_idx[j]]) {
-                    /* joint-centre accelerations in the IMU frames, as measured */
-                    const int ip = par_idx[j], ic = chi_idx[j];
-                    const double *pv = prev + t * NSEG * 3;
-                    double dgp[3], dgc[3], ap[3], acc_c[3], u[3], vc[3];
-                    for (int k = 0; k < 3; k++) {
-                        dgp[k] = (gy[3 * ip + k] - pv[3 * ip + k]) * rd;
-                        dgc[k] = (gy[3 * ic + k] - pv[3 * ic + k]) * rd;
-                    }
-                    centre_acc(ac + 3 * ip, gy + 3 * ip, dgp, r_par + 3 * j, ap);
-                    centre_acc(ac + 3 * ic, gy + 3 * ic, dgc, r_chi + 3 * j, acc_c);
-                    q_rotate(q_imu + 4 * ip, ap, u);
-                    q_rotate(q_imu + 4 * ic, acc_c, vc);
-                    rot_z(cz[j], sz[j], vc);
-                    const double fa = u[0] * vc[1] - u[1] * vc[0];
-                    const double Ja = u[0] * vc[0] + u[1] * vc[1];
-                    const double nu = sqrt(u[0] * u[0] + u[1] * u[1]);
-                    const double nv = sqrt(vc[0] * vc[0] + vc[1] * vc[1]);
-                    if (nu > min_acc && nv > min_acc && Ja > 0.0) {
-                        const double nn = nu * nv;
-                        const double w3 = 1.0 / (s_acc * (nn > 1e-9 ? nn : 1e-9));
-                        Aa[j] += w3 * Ja * Ja;
-                        Ba[j] += w3 * Ja * fa;
-                    }
-                }
-            }
-        }
-        for (int j = 0; j < NJ; j++) {
-            const double ep = 2.0 * atan2(ex_p[j][0], ex_p[j][1]);
-            const double ec = 2.0 * atan2(ex_c[j][0], ex_c[j][1]);
-            ex[j] = ep > ec ? ep : ec;
-        }
-    }
-    for (int i = 0; i < NB; i++)
-        if (got[i])
-            PyBuffer_Release(&b[i]);
-    if (fail)
-        return NULL;
-    Py_RETURN_NONE;
 }
 
 /* ---------------------------------------------------------------- chain measurements */
@@ -970,11 +757,6 @@ static PyMethodDef module_methods[] = {
     {"heading_mounted", (PyCFunction)(void (*)(void))fast_heading_mounted, METH_FASTCALL,
      "heading_mounted(cs (17, 2), q (17, 4), form (17, 8, 4), out (17, 4)): per segment "
      "outer(cs, q).ravel() @ form into out."},
-    {"m3_measure", (PyCFunction)(void (*)(void))fast_m3_measure, METH_FASTCALL,
-     "m3_measure(qa (n, 17, 4), gyr, acc, prev (n, 17, 3) or None, valid (n, 17) bool, "
-     "delta (16,), ref_p, ref_c (16, 4) or None, mount (17, 4), wcs (4,), n_c, n_p, axis_p, "
-     "axis_c, r_par, r_chi (16, 3), table (16, 5), params (7 floats), A (16, 3, 3), "
-     "B (16, 3), Aa, Ba, ex (16,), n): HeadingCorrector._measure_numpy into A .. ex."},
     {"chain_measure", (PyCFunction)(void (*)(void))fast_chain_measure, METH_FASTCALL,
      "chain_measure(qa (n, S, 4), gyr, acc, prev (n, S, 3), valid (n, S) bool, tau (n, J), "
      "x (J, 2), table (J, 5), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), r_p, r_c (J, 3), "

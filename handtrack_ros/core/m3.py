@@ -37,12 +37,15 @@ the joint headings, one Kalman state per IMU, and turns the segment's frame abou
 axis (see :class:`HeadingCorrector`). The correction's reference is the alignment, not the IMU's
 unknowable true heading.
 
-Estimation is causal: samples (every d-th one above ``measure_rate``) are gated (the
-joint must move / the joint centre must accelerate), accumulated over windows of
-``window`` seconds into Gauss-Newton information and gradient, and one Kalman filter in
-information form (random-walk model of the heading drift) takes them only when the window
-is informative enough. A hand held still gets no updates and keeps
-its estimate. The correction found in a window applies from the next sample on, in batch
+Estimation is the generic chain corrector's (:mod:`.chain_corrector`, docs/chain.md) on
+the hand's chain (:func:`.chain.hand_chain`), causal: samples (every d-th one above
+``measure_rate``) are gated (the joint must move / the joint centre must accelerate / a
+segment must turn by ``min_excursion`` within the window), accumulated over windows of
+``window`` seconds into Gauss-Newton information and gradient, checked by the consistency
+gates (counted), and one Kalman filter in information form over the headings, their drift
+rates (not extrapolated at rest: VQF's rest flags) and the mounting headings takes them
+when the window is informative enough. A hand held still gets no updates and keeps its
+estimate. The correction found in a window applies from the next sample on, in batch
 exactly as in streaming.
 """
 from __future__ import annotations
@@ -53,7 +56,7 @@ import numpy as np
 
 from . import compiled
 from .model import FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
-from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate
+from .quaternion import qconj, qfrom_axis_angle, qmul, qrotate
 
 __all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration', 'hand_up_estimate',
            'pose_prior_correction', 'rotvec']
@@ -69,12 +72,6 @@ NSEG_ALL = len(SEGMENTS)
 FINGER_SEGMENTS_MASK = np.array([s_[:1] == 'F' for s_ in SEGMENTS])
 PARENT = np.array([SEG_INDEX[j.parent] for j in JOINTS])
 CHILD = np.array([SEG_INDEX[j.child] for j in JOINTS])
-NX = NJ + NSEG_ALL                      # state: Delta per joint, beta per segment
-_M_CHAIN = np.zeros((NJ, NSEG_ALL))     # Delta_j = beta_child - beta_parent (+ drift)
-_M_CHAIN[np.arange(NJ), CHILD] = 1.0
-_M_CHAIN[np.arange(NJ), PARENT] = -1.0
-_IDX = np.stack([np.arange(NJ), NJ + CHILD, NJ + PARENT], -1)     # (16, 3) into x
-_DIAG_D = np.arange(NJ)
 
 
 @dataclass
@@ -94,7 +91,8 @@ class M3Params:
     min_horizontal: float = 0.2    # min horizontal share of a hinge axis / 2-DoF slope
     correlated: float = 20.0       # measured samples per effectively independent one
     min_information: float = 25.0  # 1/rad^2, a window below this is not used
-    drift: float = 0.004           # rad/sqrt(s), random-walk density of the heading drift
+    drift: float = 0.004           # rad/sqrt(s), random walk of each joint's heading
+    #                                 (without the drift-rate state; see rate_drift)
     max_step: float = 0.1          # rad, largest step one window may propose
     # rad, prior std of the heading part of each IMU's mounting misalignment (what the
     # initial pose cannot show; see HeadingCorrector)
@@ -132,20 +130,21 @@ class M3Params:
     # joints that use the joint-centre acceleration / the no-axial-rotation constraint
     acc_joints: tuple = ('wrist', 'F1_cmc')
     two_dof_joints: tuple = ('wrist', 'F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
-    # which filter estimates the headings: 'chain' (the generic corrector of
-    # .chain_corrector on the hand's chain: drift-rate state, consistency gates) or
-    # 'joint' (the hand's own filter, kept for comparison)
-    corrector: str = 'chain'
-    # the chain corrector's own (see ChainParams; ``drift`` is its heading random walk):
+    # the chain corrector's own (see ChainParams): the heading's random walk with the
+    # drift-rate state (rad/sqrt(s); ``drift`` is the one without it, rate_state False),
     # residual gyro bias about the vertical per IMU (rad/s), its random walk
     # (rad/s/sqrt(s)), the rate's forgetting at rest (s), each joint heading's std at the
     # initial pose (rad), the drift-rate state and the consistency gates
+    rate_drift: float = 0.004
     bias_stability: float = 0.5 * np.pi / 180.0
     bias_rw: float = 0.01 * np.pi / 180.0
     rest_forget: float = 10.0
     heading_prior: float = 0.001
     rate_state: bool = True
     gates: bool = True
+    # informative windows before a joint's estimate is applied / a constraint may be
+    # switched off (ChainParams.disable_min)
+    disable_min: int = 10
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
@@ -398,16 +397,18 @@ def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
 
 
 class HeadingCorrector:
-    """Per-joint relative heading estimation for M3 (streaming and batch).
+    """M3's heading correction of the hand (streaming and batch): the hand's adapter over
+    the generic :class:`~.chain_corrector.ChainCorrector` (docs/chain.md).
 
     Works on the initial-pose-aligned magnetometer-free orientations of all 17 segments
-    (the wrist's parent is the WCS-aligned forearm frame) and the raw gyro/acc.
-
-    State, one Kalman filter for the whole hand, x = (Delta (16), beta (17)):
+    (the wrist's parent is the WCS-aligned forearm frame), the raw gyro/acc and VQF's rest
+    flags. At the initial pose (:meth:`on_initial_pose`) it builds the hand's chain
+    (:func:`~.chain.hand_chain`) with what the pose calibrated and starts the corrector:
 
     * ``Delta_j`` (``self.delta``): joint j's child heading relative to its parent's,
       applied on the left (global vertical) of the child's orientation, accumulated along
-      the chain into per-segment headings h;
+      the chain into per-segment headings h, with its drift rate (the residual gyro biases
+      about the vertical; not extrapolated while the joint rests);
     * ``beta_s`` (``self.beta``): the heading part of segment s's IMU mounting
       misalignment. The initial pose fixes each segment's full orientation, but not how
       to split it between the 6D filter's heading (left) and the IMU's mounting (right):
@@ -420,14 +421,12 @@ class HeadingCorrector:
       forearm, whose frame is the wrist's parent, before the WCS constant).
 
     Both rotations cancel in the initial pose, so ``Delta_j - (beta_child - beta_parent)``
-    is the drift since then (zero at the initial pose, a random walk) and beta is constant;
-    the betas are independent a priori (one per IMU, ``mount_heading_prior``). Every
-    measurement of Delta teaches the betas while the drift is known to be small (early
-    on); the rotational constraints see the child's and the parent's beta directly
-    whenever the segments have turned away from their initial orientation (dv/dbeta = -N
-    x v for a vector v of the segment, N the global direction of its n). A segment no
-    constraint reaches keeps its own prior (its frame does not inherit its parent's
-    correction). ``self.bias`` is b_j = beta_child - beta_parent per joint.
+    is the drift since then (zero at the initial pose) and beta is constant; the betas are
+    independent a priori (one per IMU, ``mount_heading_prior``); the rotational
+    constraints see the child's and the parent's beta whenever the segments have turned
+    away from their initial orientation. Each constraint's windows pass the corrector's
+    consistency gates (counted: ``self.chain.summary()``). ``self.bias`` is b_j =
+    beta_child - beta_parent per joint.
     """
 
     def __init__(self, model: HandModel, rate: float, params: M3Params | None = None):
@@ -438,14 +437,13 @@ class HeadingCorrector:
         self.d = max(1, int(round(rate / mr))) if mr > 0 else 1     # decimation
         self.W = max(1, int(round(self.p.window * rate / self.d)))  # measured per window
         self.span = self.W * self.d                                 # samples per window
-        self.sub = max(1, min(self.W, 50))      # measured samples taken together (update)
         names = [j.name for j in JOINTS]
         for n in tuple(self.p.acc_joints) + tuple(self.p.two_dof_joints):
             if n not in names:
                 raise ValueError(f'M3Params: unknown joint {n!r}')
         self.accj = np.array([n in self.p.acc_joints for n in names])
         self.rot2 = TWO_DOF & np.array([n in self.p.two_dof_joints for n in names])
-        # lever arms from each IMU to the joint centre, in the IMU (= segment) frames
+        # lever arms from each IMU to the joint centre, in the segment frames
         imu = model.imu_offset
         r_par = np.zeros((NJ, 3))
         r_chi = np.zeros((NJ, 3))
@@ -464,27 +462,15 @@ class HeadingCorrector:
                 r += self.p.lever_arm_error * e / np.linalg.norm(e, axis=-1, keepdims=True)
         self.r_par = r_par
         self.r_chi = r_chi
-        self._acc_idx = np.flatnonzero(self.accj)
-        self.r_par_imu, self.r_chi_imu = r_par, r_chi
-        # the compiled _measure (None: the numpy one; .compiled) and its joint table
+        # the compiled block measurement of the corrector (None: numpy; .compiled)
         self.kernels = compiled.kernels
-        self._table = np.ascontiguousarray(
-            np.stack([PARENT, CHILD, HINGE, self.rot2, self.accj], -1), dtype=float)
-        if self.p.corrector not in ('chain', 'joint'):
-            raise ValueError(f'M3Params.corrector: expected chain or joint, got '
-                             f'{self.p.corrector!r}')
-        self.chain = None           # the chain corrector (corrector 'chain', from the pose)
         self.reset()
 
     def reset(self) -> None:
         self.delta = np.zeros(NJ)
         self.beta = np.zeros(NSEG_ALL)    # heading part of each IMU's mounting misalignment
-        self.P = self._p0()
         self.active = False
-        self.axis_p = np.tile(EZ, (NJ, 1))       # parent-frame axis (hinge axis / flexion)
         self.axis_c = np.tile(EZ, (NJ, 1))       # child-frame axis (hinge: z, 2-DoF: x)
-        self.n_c = np.tile(EZ, (NJ, 1))          # child axis vertical at the initial pose
-        self._n = 0
         self.mount0 = np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1))
         self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
         self.mount = self.mount0.copy()
@@ -494,14 +480,9 @@ class HeadingCorrector:
         self._out = self.mount
         self._first = False
         self._ring = np.full((self.d, 17, 3), np.nan)   # the last d rates (for dω/dt)
-        # a streaming window's measured samples: orientations, rates, specific forces, the
-        # rates d samples before, validity
-        self._buf = (np.empty((self.W, 17, 4)), np.empty((self.W, 17, 3)),
-                     np.empty((self.W, 17, 3)), np.empty((self.W, 17, 3)),
-                     np.zeros((self.W, 17), dtype=bool))
         self._g = 0                                      # samples seen in all
-        self.informative = np.zeros(NJ, dtype=bool)
-        self.chain = None
+        self.chain = None           # the chain corrector (from the initial pose on)
+        self._windows = 0
 
     # ---------------------------------------------------------------- calibration
     def on_initial_pose(self, qa: np.ndarray, wcs: np.ndarray,
@@ -510,8 +491,8 @@ class HeadingCorrector:
         (4,), mount (17, 4) the mounting calibration c0 (:func:`mounting_calibration`;
         default identity): the corrector works on the segment frames ``qa ⊗ c`` (``c =
         c0 ⊗ rot(n, -beta)``, ``self.mount``, renewed after each window) and on rates and
-        specific forces rotated into them, applied per measured block (so a streaming frame
-        only buffers the raw values).
+        specific forces as measured (the axes and lever arms are turned into the IMU
+        frames instead).
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
@@ -525,31 +506,21 @@ class HeadingCorrector:
         self.wrist_turn = self._wrist_prior(wcs)
         self._out = self._with_wrist(self.mount)
         self._first = True
-        # lever arms (segment frames) seen from the IMUs
-        self.r_par_imu = qrotate(self.mount0[PARENT], self.r_par)
-        self.r_chi_imu = qrotate(self.mount0[CHILD], self.r_chi)
         seg = qmul(qa, self.mount0)
         n_seg = qrotate(qconj(seg), EZ)
         self.n_seg = np.where(np.isfinite(n_seg), n_seg, EZ)
-        self.n_c = self.n_seg[CHILD]
         self.wcs = wcs
         qp, qc = self._pairs(qa[None], wcs)
-        n_p = qrotate(qconj(qp[0]), EZ)            # parent frames' vertical there
-        self.n_p = np.where(np.isfinite(n_p), n_p, EZ)
         rel = qmul(qconj(qp[0]), qc[0])
         xp = np.tile(EX, (NJ, 1))
         z = np.tile(EZ, (NJ, 1))
-        self.axis_p = z
         # child axis: hinge axis (hinge), abduction axis = parent's dorsal axis (2-DoF)
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
         self.delta = np.zeros(NJ)
         self.beta = np.zeros(NSEG_ALL)
-        self.P = self._p0()
-        self._n = 0
         self.active = True
-        if self.p.corrector == 'chain':
-            self._chain_start(qa, wcs)
+        self._chain_start(qa, wcs)
 
     # ---------------------------------------------------------------- chain corrector
     def _chain_start(self, qa: np.ndarray, wcs: np.ndarray) -> None:
@@ -582,12 +553,15 @@ class HeadingCorrector:
                          min_horizontal=p.min_horizontal, correlated=p.correlated,
                          min_information=p.min_information, heading_prior=p.heading_prior,
                          bias_stability=p.bias_stability, bias_rw=p.bias_rw,
-                         drift=p.drift, rest_forget=p.rest_forget,
+                         drift=p.rate_drift if p.rate_state else p.drift,
+                         rest_forget=p.rest_forget,
                          max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
+                         disable_min=p.disable_min,
                          mount_heading_prior=p.mount_heading_prior,
                          min_excursion=p.min_excursion)
         old = self.chain
         cc = ChainCorrector(chain, self.rate, cp, mount)
+        cc.kernels = self.kernels               # the kernels this corrector was built with
         # the rates before the pose (for dω/dt): this corrector's ring, or the last one's
         src = self if old is None else old
         cc._ring, cc._g = src._ring.copy(), src._g
@@ -607,7 +581,19 @@ class HeadingCorrector:
             self.beta = cc.beta.copy()
             self._renew_mount()
 
-    def _chain_update(self, qa, gyr, acc, valid, rest) -> np.ndarray:
+    # ---------------------------------------------------------------- streaming
+    def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
+               valid: np.ndarray, rest: np.ndarray | None = None) -> np.ndarray:
+        """One sample after the initial pose; returns the Delta (16,) for this sample
+        (and leaves the segment mounting for it in ``self.sample_mount``). ``rest`` (17,):
+        VQF's rest flags of the sample (the drift rate is not extrapolated while a joint
+        rests; None: never at rest). The correction of a sample comes from the windows
+        before its own (and the drift rate since), in batch exactly as in streaming."""
+        if self.chain is None:
+            self._push(gyr, valid)
+            self.sample_mount = self.mount
+            return self.delta.copy()
+        # the initial-pose sample itself keeps the forearm as aligned (see _wrist_prior)
         self.sample_mount = self.mount if self._first else self._out
         self._first = False
         rest = np.zeros(NSEG_ALL, dtype=bool) if rest is None else rest
@@ -615,8 +601,15 @@ class HeadingCorrector:
         self._chain_window()
         return out
 
-    def _chain_batch(self, qa, gyr, acc, valid, start, mounts, rest) -> np.ndarray:
-        """:meth:`batch` on the chain corrector, window by window (as streaming)."""
+    def batch(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray, valid: np.ndarray,
+              start: int, mounts: list | None = None,
+              rest: np.ndarray | None = None) -> np.ndarray:
+        """Samples ``start`` .. N-1 (``start``: the initial-pose sample, after
+        :meth:`on_initial_pose`); returns Delta (N - start, 16) applied to each of them,
+        the numbers of :meth:`update` sample by sample. ``mounts``, if given a list, gets
+        (row, mount (17, 4)) for each row (of the returned array) from which a segment
+        mounting holds; ``rest`` (N, 17): VQF's rest flags (see :meth:`update`). Runs the
+        corrector window by window, as streaming does."""
         cc = self.chain
         n = qa.shape[0]
         for i in range(max(0, start - cc.d), start):     # the rates before the pose
@@ -641,19 +634,6 @@ class HeadingCorrector:
     def bias(self) -> np.ndarray:
         """b per joint (16,): the child's heading misalignment relative to the parent's."""
         return self.beta[CHILD] - self.beta[PARENT]
-
-    def _p0(self) -> np.ndarray:
-        """Initial covariance of x = (Delta (16), beta (17)): every IMU's heading
-        misalignment beta independent within the mounting prior; Delta_j = beta_child -
-        beta_parent + drift, the drift zero at the initial pose."""
-        s2 = self.p.mount_heading_prior ** 2
-        M = _M_CHAIN
-        P = np.zeros((NX, NX))
-        P[:NJ, :NJ] = s2 * (M @ M.T) + 1e-6 * np.eye(NJ)
-        P[:NJ, NJ:] = s2 * M
-        P[NJ:, :NJ] = s2 * M.T
-        P[NJ:, NJ:] = s2 * np.eye(NSEG_ALL)
-        return P
 
     def _renew_mount(self) -> None:
         """``c = c0 ⊗ rot(n, -beta)`` per segment (a new array: what was handed out for
@@ -711,243 +691,7 @@ class HeadingCorrector:
         qp[..., 0, :] = qmul(qp[..., 0, :], wcs)
         return qp, qc
 
-    # ---------------------------------------------------------------- measurements
-    def _measure(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
-        """One sub-block's measurements (see :meth:`_measure_numpy`), by the compiled kernel
-        when it is built (streaming and batch both come here: the same numbers)."""
-        if self.kernels is None:
-            return self._measure_numpy(qa, gyr, acc, prev_gyr, valid, delta, ref)
-        return self._measure_compiled(self.kernels, qa, gyr, acc, prev_gyr, valid, delta, ref)
-
-    def _measure_compiled(self, kern, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
-        """:meth:`_measure_numpy` by ``kern.m3_measure`` (within rounding, ~1e-16)."""
-        p = self.p
-        c = np.ascontiguousarray
-        A, B = np.empty((NJ, 3, 3)), np.empty((NJ, 3))
-        Aa, Ba, ex = np.empty(NJ), np.empty(NJ), np.empty(NJ)
-        rp, rc = (None, None) if ref is None else (None if r is None else c(r, float)
-                                                   for r in ref)
-        kern.m3_measure(
-            c(qa, float), c(gyr, float), c(acc, float),
-            None if prev_gyr is None or not len(self._acc_idx) else c(prev_gyr, float),
-            c(valid, bool), c(delta, float), rp, rc, c(self.mount, float), c(self.wcs, float),
-            c(self.n_c, float), c(self.n_p, float), c(self.axis_p, float),
-            c(self.axis_c, float), c(self.r_par_imu, float), c(self.r_chi_imu, float),
-            self._table,
-            (float(p.min_rate), float(p.min_horizontal), float(p.sigma_hinge),
-             float(p.sigma_2dof), float(p.sigma_acc), float(p.min_acc),
-             self.rate / self.d),
-            A, B, Aa, Ba, ex, qa.shape[0])
-        return A, B, Aa, Ba, ex
-
-    def _measure_numpy(self, qa, gyr, acc, prev_gyr, valid, delta, ref=None):
-        """Information and Gauss-Newton right-hand side per joint, summed over the
-        leading (time) axis of the inputs (n, ...): rotational constraints ``A`` (16, 3, 3)
-        and ``B`` (16, 3) on (Delta_j, beta_child, beta_parent), the acceleration
-        constraint (which sees Delta_j only) ``Aa``, ``Ba`` (16,), and the excursion (16,)."""
-        p = self.p
-        q_imu = qa
-        qa = qmul(qa, self.mount)                   # IMU -> segment frames
-        qp, qc = self._pairs(qa, self.wcs, mounted=True)
-        cz, sz = np.cos(delta), np.sin(delta)
-
-        def rz(v):  # rotate horizontal parts (..., 16, 2) by Delta (16,)
-            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1]],
-                            -1)
-
-        def glob(v):  # child-frame vectors (16, 3) -> global, after qz(Delta)
-            g = qrotate(qc, v)
-            return np.concatenate([rz(g[..., :2]), g[..., 2:]], -1)
-
-        gp = gyr[:, PARENT]
-        gc = gyr[:, CHILD]
-        moving = (np.linalg.norm(gp, axis=-1) + np.linalg.norm(gc, axis=-1)) > p.min_rate
-        ok = valid[:, PARENT] & valid[:, CHILD] & np.isfinite(qp[..., 0]) & np.isfinite(qc[..., 0])
-        A = np.zeros((NJ, 3, 3))
-        B = np.zeros((NJ, 3))
-        # the child's axis that was vertical at the initial pose: a change of b turns the
-        # child's vectors v about it (dv/db = -N x v), a change of Delta about the vertical
-        N = glob(self.n_c)
-        # ... and a change of the parent's beta turns its vectors a: da/dbeta_p = -N_p x a
-        Np = qrotate(qp, self.n_p)
-        # hinge axis: the parent's vs the calibrated child axis
-        a = qrotate(qp, self.axis_p)
-        u = a[..., :2]
-        v3 = glob(self.axis_c)
-        v = v3[..., :2]
-        f = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-        J = np.sum(u * v, -1)
-        m = cross(N, v3)
-        mp = cross(Np, a)
-        Jb = -(u[..., 0] * m[..., 1] - u[..., 1] * m[..., 0])
-        Jp = -(mp[..., 0] * v[..., 1] - mp[..., 1] * v[..., 0])
-        mag = np.linalg.norm(u, axis=-1) * np.linalg.norm(v, axis=-1)
-        use = ok & moving & HINGE & (J > p.min_horizontal ** 2) & (mag > p.min_horizontal ** 2)
-        w = np.where(use, 1.0 / (p.sigma_hinge ** 2 * np.maximum(mag, 1e-9)), 0.0)
-        # two DoF: parent flexion axis perpendicular to the calibrated child x axis
-        b3 = v3        # the same child axis array: hinges use z, 2-DoF joints x (axis_c)
-        f2 = np.sum(a * b3, -1)
-        J2 = -a[..., 0] * b3[..., 1] + a[..., 1] * b3[..., 0]
-        J2b = -np.sum(a * m, -1)
-        J2p = -np.sum(mp * b3, -1)
-        use2 = ok & moving & self.rot2 & (np.abs(J2) > p.min_horizontal)
-        w2 = np.where(use2, 1.0 / p.sigma_2dof ** 2, 0.0)
-        fr = np.where(use, f, np.where(use2, f2, 0.0))
-        Jr = np.where(use, J, np.where(use2, J2, 0.0))
-        Jbr = np.where(use, Jb, np.where(use2, J2b, 0.0))
-        Jpr = np.where(use, Jp, np.where(use2, J2p, 0.0))
-        wr = w + w2
-        g = np.stack([Jr, Jbr, Jpr], -1)                   # d f / d(Delta, beta_c, beta_p)
-        A[...] = np.einsum('nj,nja,njb->jab', wr, g, g)
-        B[...] = np.einsum('nj,nja,nj->ja', wr, g, fr)
-        # joint-centre acceleration (wrist, thumb CMC)
-        Aa = np.zeros(NJ)
-        Ba = np.zeros(NJ)
-        ja = self._acc_idx
-        if prev_gyr is not None and len(ja):
-            # in the IMU frames (rates, specific forces and the IMUs' orientations as
-            # measured; lever arms rotated into the IMU frames at the initial pose), only
-            # for the joints that use it; the wrist's parent is the forearm IMU, not the WCS.
-            # It measures the physical relative heading of the two IMUs: Delta
-            jp, jc = PARENT[ja], CHILD[ja]
-            dgyr = (gyr - prev_gyr) * (self.rate / self.d)     # over the d samples
-            ap = self._centre_acc(acc[:, jp], gyr[:, jp], dgyr[:, jp], self.r_par_imu[ja])
-            ac = self._centre_acc(acc[:, jc], gyr[:, jc], dgyr[:, jc], self.r_chi_imu[ja])
-            u = qrotate(q_imu[:, jp], ap)[..., :2]
-            vc = qrotate(q_imu[:, jc], ac)[..., :2]
-            ca, sa = cz[ja], sz[ja]
-            v = np.stack([ca * vc[..., 0] - sa * vc[..., 1], sa * vc[..., 0] + ca * vc[..., 1]],
-                         -1)
-            fa = u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-            Ja = np.sum(u * v, -1)
-            nu = np.linalg.norm(u, axis=-1)
-            nv = np.linalg.norm(v, axis=-1)
-            prev_ok = valid[:, jp] & valid[:, jc]
-            use3 = (ok[:, ja] & prev_ok & (nu > p.min_acc) & (nv > p.min_acc) & (Ja > 0.0))
-            w3 = np.where(use3, 1.0 / (p.sigma_acc ** 2 * np.maximum(nu * nv, 1e-9)), 0.0)
-            Aa[ja] = np.sum(np.where(use3, w3 * Ja * Ja, 0.0), 0)
-            Ba[ja] = np.sum(np.where(use3, w3 * Ja * fa, 0.0), 0)
-        # excursion of the joint's segments from the window's first sample (see _finish)
-        r_p, r_c = (qp[:1], qc[:1]) if ref is None else ref
-        ex = np.maximum(self._excursion(qp, r_p), self._excursion(qc, r_c))
-        return A, B, Aa, Ba, ex
-
-    @staticmethod
-    def _excursion(q: np.ndarray, ref: np.ndarray) -> np.ndarray:
-        """Largest rotation (rad) of each joint's segment (n, 16, 4) away from ``ref``
-        (1, 16, 4), its orientation at the first sample of the window (invalid: 0)."""
-        ang = qangle(qmul(q, qconj(ref)))
-        return np.max(np.where(np.isfinite(ang), ang, 0.0), axis=0)
-
-    def _measure_window(self, qa, gyr, acc, prev, valid) -> None:
-        """One complete window, measured in sub-blocks of ``self.sub`` samples (streaming
-        measures each sub-block as soon as it is buffered, so that no single frame pays
-        for a whole window at high rates; batch uses the same blocks, the same numbers)."""
-        qp0, qc0 = self._pairs(qa[:1], self.wcs)
-        tot = None
-        for a in range(0, qa.shape[0], self.sub):
-            b = min(qa.shape[0], a + self.sub)
-            part = self._measure(qa[a:b], gyr[a:b], acc[a:b], prev[a:b], valid[a:b],
-                                 self.delta, (qp0, qc0))
-            tot = part if tot is None else self._add(tot, part)
-        self._finish(*tot)
-
-    @staticmethod
-    def _add(tot, part):
-        return tuple(np.maximum(x, y) if i == 4 else x + y
-                     for i, (x, y) in enumerate(zip(tot, part)))
-
-    def _finish(self, A, B, Aa, Ba, ex) -> None:
-        """A window counts only if the joint's segments moved through a real excursion:
-        a hand held still, with or without tremor, then leaves the estimate alone."""
-        if self.W > 1 and self.p.min_excursion > 0:
-            still = ~(ex > self.p.min_excursion)
-            A, B = np.where(still[:, None, None], 0.0, A), np.where(still[:, None], 0.0, B)
-            Aa, Ba = np.where(still, 0.0, Aa), np.where(still, 0.0, Ba)
-        self._kalman(A, B, Aa, Ba)
-
-    @staticmethod
-    def _centre_acc(acc, w, dw, r):
-        return acc + cross(dw, r) + cross(w, cross(w, r))
-
-    def _kalman(self, A, B, Aa, Ba) -> None:
-        """Kalman step on x = (Delta (16), beta (17)), P (33, 33), in information form.
-
-        The drift (a random walk of each Delta about beta_child - beta_parent) is the
-        process noise; a window's Gauss-Newton information ``Y`` and gradient ``y`` (taken
-        at the current x, each measured sample counting ``1 / correlated``; per joint on
-        (Delta_j, beta_child, beta_parent), the acceleration constraint on Delta_j only)
-        update ``P = (P^-1 + Y)^-1``, ``x -= P y``. A joint's window is used only if its
-        information on Delta exceeds ``min_information``; a step is at most ``max_step``
-        per component."""
-        p = self.p
-        P = self.P.copy()
-        P[_DIAG_D, _DIAG_D] += p.drift ** 2 * (self.span / self.rate)
-        c = 1.0 / p.correlated
-        ok_r = A[:, 0, 0] > p.min_information
-        ok_a = Aa > p.min_information
-        inform = ok_r | ok_a
-        self.informative = inform
-        if not inform.any():
-            self.P = P
-            return
-        Aj = c * np.where(ok_r[:, None, None], A, 0.0)
-        Aj[:, 0, 0] += c * np.where(ok_a, Aa, 0.0)
-        Bj = c * np.where(ok_r[:, None], B, 0.0)
-        Bj[:, 0] += c * np.where(ok_a, Ba, 0.0)
-        Y = np.zeros((NX, NX))
-        np.add.at(Y, (_IDX[:, :, None], _IDX[:, None, :]), Aj)
-        y = np.zeros(NX)
-        np.add.at(y, _IDX, Bj)
-        Pn = np.linalg.inv(np.linalg.inv(P) + Y)
-        Pn = 0.5 * (Pn + Pn.T)
-        dx = np.clip(-Pn @ y, -p.max_step, p.max_step)
-        self.P = Pn
-        self.delta = self.delta + dx[:NJ]
-        self.beta = self.beta + dx[NJ:]
-        self._renew_mount()
-
-    # ---------------------------------------------------------------- streaming
-    def update(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray,
-               valid: np.ndarray, rest: np.ndarray | None = None) -> np.ndarray:
-        """One sample after the initial pose; returns the Delta (16,) for this sample
-        (and leaves the segment mounting for it in ``self.sample_mount``).
-
-        The correction is constant within a window (``span`` samples) and each measured
-        sample's contribution depends only on it, the rate d samples before and the
-        correction, so measured samples are buffered and taken ``sub`` at a time (the same
-        vectorised code and blocks as batch, a fraction of the cost). ``rest`` (17,):
-        VQF's rest flags of the sample (the chain corrector's drift rate is not
-        extrapolated while a joint rests; None: never at rest)."""
-        if self.chain is not None:
-            return self._chain_update(qa, gyr, acc, valid, rest)
-        out = self.delta.copy()
-        prev = self._push(gyr, valid)
-        if not self.active:
-            self.sample_mount = self.mount
-            return out
-        # the initial-pose sample itself keeps the forearm as aligned (see _wrist_prior)
-        self.sample_mount = self.mount if self._first else self._out
-        self._first = False
-        i = self._n
-        if i % self.d == 0:
-            j = i // self.d                         # measured sample in the window
-            bq, bg, ba, bp, bv = self._buf      # every row is written before it is read
-            bq[j], bg[j], ba[j], bv[j], bp[j] = qa, gyr, acc, valid, prev
-            m = j + 1
-            if m % self.sub == 0 or m == self.W:
-                a = (m - 1) // self.sub * self.sub
-                if a == 0:
-                    self._ref = self._pairs(bq[:1], self.wcs)
-                part = self._measure(bq[a:m], bg[a:m], ba[a:m], bp[a:m], bv[a:m],
-                                     self.delta, self._ref)
-                self._tot = part if a == 0 else self._add(self._tot, part)
-        self._n += 1
-        if self._n == self.span:
-            self._finish(*self._tot)
-            self._n = 0
-        return out
-
+    # ---------------------------------------------------------------- rates
     def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
         """Remember this sample's rates; returns those of d samples before (NaN: none)."""
         k = self._g % self.d
@@ -959,33 +703,3 @@ class HeadingCorrector:
     def track(self, gyr: np.ndarray, valid: np.ndarray) -> None:
         """Before the initial pose: only remember the rates (for dω/dt)."""
         self._push(gyr, valid)
-
-    # ---------------------------------------------------------------- batch
-    def batch(self, qa: np.ndarray, gyr: np.ndarray, acc: np.ndarray, valid: np.ndarray,
-              start: int, mounts: list | None = None,
-              rest: np.ndarray | None = None) -> np.ndarray:
-        """Samples ``start`` .. N-1 (the first one after the initial-pose sample); returns
-        Delta (N - start, 16) applied to each of them. ``mounts``, if given a list, gets
-        (row, mount (17, 4)) for each row (of the returned array) from which a segment
-        mounting holds; ``rest`` (N, 17): VQF's rest flags (see :meth:`update`)."""
-        if self.chain is not None:
-            return self._chain_batch(qa, gyr, acc, valid, start, mounts, rest)
-        n = qa.shape[0]
-        d = self.d
-        prev = np.full(gyr.shape, np.nan)
-        prev[d:] = np.where(valid[:-d, :, None], gyr[:-d], np.nan)
-        out = np.zeros((n - start, NJ))
-        if mounts is not None:
-            mounts.append((0, self.mount))
-            if self._out is not self.mount and n - start > 1:
-                mounts.append((1, self._out))     # see update: the first sample keeps it
-        self._first = False
-        for a in range(start, n, self.span):
-            b = min(n, a + self.span)
-            out[a - start:b - start] = self.delta
-            if mounts is not None and a > start and mounts[-1][1] is not self._out:
-                mounts.append((a - start, self._out))
-            if b - a == self.span:
-                sel = slice(a, b, d)
-                self._measure_window(qa[sel], gyr[sel], acc[sel], prev[sel], valid[sel])
-        return out

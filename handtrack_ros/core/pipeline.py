@@ -249,8 +249,8 @@ class FusionStage:
 
     @property
     def _m3_chain(self) -> bool:
-        """M3 runs on the chain corrector (which takes VQF's rest flags)."""
-        return self.m3 is not None and self.m3.p.corrector == 'chain'
+        """M3 runs (its chain corrector takes VQF's rest flags)."""
+        return self.m3 is not None
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""

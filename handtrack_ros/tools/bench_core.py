@@ -328,11 +328,8 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     measure a sub-block of M3's window against the others, and the cost of one sub-block
     measurement by its size (the per-call overhead is what a frame pays at once)."""
     tr = _tracker(model, imu, 'M2', True)
-    hc = tr.fusion.m3
-    cc = getattr(hc, 'chain', None)         # M3 on the chain corrector: its blocks
-    end_name = '_finish'
-    if cc is not None:
-        hc, end_name = cc, '_window'
+    hc = tr.fusion.m3.chain                 # M3's chain corrector: its blocks and windows
+    end_name = '_window'
     calls = [0, 0]
     measure, finish = hc._measure, getattr(hc, end_name)
 
@@ -367,20 +364,14 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     if mid.any() and end.any():
         lines.append(f'  of these, {mid.sum()} within a window: median '
                      f'{np.median(us_a[mid]):.0f} us; {end.sum()} ending one (its Kalman step, '
-                     f'_finish): median {np.median(us_a[end]):.0f} us')
+                     f'_window): median {np.median(us_a[end]):.0f} us')
     cost = []
     for size in (1, 10, hc.sub):
         reps = max(5, 200 // size)
         t0 = clock()
         for _ in range(reps):
-            if cc is not None:
-                bq, bg, ba, bp, bv, bt = cc._buf
-                measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], bt[:size],
-                        bq[0])
-            else:
-                bq, bg, ba, bp, bv = hc._buf
-                measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], hc.delta,
-                        hc._ref)
+            bq, bg, ba, bp, bv, bt = hc._buf
+            measure(bq[:size], bg[:size], ba[:size], bp[:size], bv[:size], bt[:size], bq[0])
         cost.append(f'{size} samples {(clock() - t0) / reps / 1e3:.0f} us')
     lines.append('  one sub-block measurement (_measure) of ' + ', '.join(cost))
     return lines

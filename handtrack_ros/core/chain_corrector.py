@@ -59,7 +59,6 @@ from scipy.stats import chi2
 
 from . import compiled
 from .chain import Chain, ChainError
-from .m3 import HeadingCorrector
 from .quaternion import cross, qangle, qconj, qfrom_axis_angle, qmul, qrotate, qz
 
 __all__ = ['ChainParams', 'ChainCorrector', 'fuse_6d', 'COUNT_KEYS', 'relative_heading_error',
@@ -709,8 +708,13 @@ class ChainCorrector:
         self.t_moving += T
 
     # ------------------------------------------------------------------ streaming
-    # the same ring of delayed rates as M3's (uses self.d, self._ring, self._g)
-    _push = HeadingCorrector._push
+    def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
+        """Remember this sample's rates; returns those of d samples before (NaN: none)."""
+        k = self._g % self.d
+        prev = self._ring[k].copy()
+        self._ring[k] = np.where(valid[:, None], gyr, np.nan)
+        self._g += 1
+        return prev
 
     def update(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,
                valid: np.ndarray | None = None) -> np.ndarray:

@@ -50,11 +50,13 @@ exactly as in streaming.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from . import compiled
+from .chain import hand_chain
+from .chain_corrector import ChainCorrector, ChainParams
 from .model import FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGMENTS, HandModel
 from .quaternion import qconj, qfrom_axis_angle, qmul, qrotate
 
@@ -530,9 +532,6 @@ class HeadingCorrector:
         the segment mountings ``c0`` with the wrist's parent frame the forearm's ⊗ wcs
         (its lever arm stays in the forearm frame), a mounting-heading state per IMU
         (``mount_heading_prior``) and the excursion gate (``min_excursion``)."""
-        from dataclasses import replace
-        from .chain import hand_chain
-        from .chain_corrector import ChainCorrector, ChainParams
         p = self.p
         base = hand_chain(self.model, p.acc_joints, p.two_dof_joints)
         joints = []
@@ -692,13 +691,8 @@ class HeadingCorrector:
         return qp, qc
 
     # ---------------------------------------------------------------- rates
-    def _push(self, gyr: np.ndarray, valid: np.ndarray) -> np.ndarray:
-        """Remember this sample's rates; returns those of d samples before (NaN: none)."""
-        k = self._g % self.d
-        prev = self._ring[k].copy()
-        self._ring[k] = np.where(valid[:, None], gyr, np.nan)
-        self._g += 1
-        return prev
+    # the corrector's ring of delayed rates (uses self.d, self._ring, self._g)
+    _push = ChainCorrector._push
 
     def track(self, gyr: np.ndarray, valid: np.ndarray) -> None:
         """Before the initial pose: only remember the rates (for dω/dt)."""

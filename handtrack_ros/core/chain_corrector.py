@@ -68,6 +68,22 @@ COUNT_KEYS = ('windows', 'used', 'downweighted', 'rejected_residual', 'rejected_
               'relocked', 'disabled')
 _CONS = ('hinge', '2d', 'acc')
 DEG = np.pi / 180.0
+_CHI2_CACHE: dict[tuple[float, float], float] = {}
+
+
+def chi2_upper(q: float, dof: np.ndarray) -> np.ndarray:
+    """``chi2.ppf(q, dof)`` per element, each distinct (q, dof) computed once: a window
+    has a few distinct degrees of freedom, and scipy's ppf costs about 1 ms a call (it was
+    most of a window's end). The same values as the direct call, bit for bit."""
+    out = np.empty(len(dof))
+    for i, d in enumerate(dof.tolist()):
+        v = _CHI2_CACHE.get((q, d))
+        if v is None:
+            if len(_CHI2_CACHE) > 4096:
+                _CHI2_CACHE.clear()
+            v = _CHI2_CACHE[(q, d)] = float(chi2.ppf(q, d))
+        out[i] = v
+    return out
 
 
 @dataclass
@@ -528,7 +544,7 @@ class ChainCorrector:
             if p.gates:
                 rss = c * np.maximum(r - y[:, 0] ** 2 / Y00, 0.0)
                 dof = np.maximum(c * n - 1.0, 1.0)
-                rej_r = inform & (rss > chi2.ppf(1.0 - p.gate_alpha, dof))
+                rej_r = inform & (rss > chi2_upper(1.0 - p.gate_alpha, dof))
                 down = inform & ~rej_r & (rss > dof)
                 scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
                 cnt['downweighted'] += down

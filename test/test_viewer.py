@@ -344,7 +344,13 @@ def test_frame_cap_html():
     from handtrack_ros.view.scene import frame_cap_html
     text = frame_cap_html(12.5)
     assert text.startswith('<img ') and 'onerror="' in text
-    assert 'var fps = 12.5;' in text and '"' not in text.split('onerror="', 1)[1][:-2]
+    assert 'var fps = 12.5,' in text and '"' not in text.split('onerror="', 1)[1][:-2]
     for bad in (0, -1, float('nan')):
         with pytest.raises(ValueError):
             frame_cap_html(bad)
+    text = frame_cap_html(10.0, 0.25, 0.5)
+    assert 'budget = 0.25' in text and 'scale = 0.5;' in text
+    for budget, scale in ((-0.1, 0.5), (1.5, 0.5), (float('nan'), 0.5), (0.2, -1.0),
+                          (0.2, 5.0)):
+        with pytest.raises(ValueError):
+            frame_cap_html(10.0, budget, scale)

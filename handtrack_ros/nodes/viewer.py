@@ -38,7 +38,7 @@ from std_srvs.srv import Trigger
 
 from ..core.model import DOF_NAMES, FINGERS, SubjectError, load_subject
 from ..core.pipeline import METHODS
-from ..view.scene import FRAME_RATE, ViewerPage, ViewFrame
+from ..view.scene import FRAME_RATE, RENDER_BUDGET, RENDER_SCALE, ViewerPage, ViewFrame
 from ..view.status import ChainStatus
 from .rawmsg import parse_pose_array, RawFormatError
 from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG_WARN,
@@ -106,6 +106,14 @@ class HandViewerNode(Node):
         self.frame_rate = declare(self, 'frame_rate', FRAME_RATE, 'View refresh rate, Hz; '
                                   'the page renders at most as many frames a second',
                                   read_only=True, lo=1.0, hi=120.0)
+        self.render_budget = declare(
+            self, 'render_budget', RENDER_BUDGET, "Share of one core the page may spend "
+            'drawing (it measures its frames and lowers its frame rate below frame_rate '
+            'when they are dear; 0: no limit but frame_rate)', read_only=True, lo=0.0, hi=1.0)
+        self.render_scale = declare(
+            self, 'render_scale', RENDER_SCALE, "Resolution of the page's 3D view, fraction "
+            "of the screen's pixel ratio (0: the browser's, adaptive)", read_only=True,
+            lo=0.0, hi=4.0)
         subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
                                'default subject)', read_only=True)
         self.solver_node = declare(self, 'solver_node', '', "Node whose 'method' the page "
@@ -150,7 +158,9 @@ class HandViewerNode(Node):
             self.page = ViewerPage(model, tuple(METHODS), host=host, port=port,
                                    title=f'handtrack_ros {self.get_namespace()}',
                                    on_method=self._ask_method, on_align=self._ask_align,
-                                   max_fps=self.frame_rate)
+                                   max_fps=self.frame_rate,
+                                   render_budget=self.render_budget,
+                                   render_scale=self.render_scale)
         except OSError as exc:
             raise StartupError(f'hand_viewer: cannot serve on {host}:{port}: {exc}') from None
         self.create_timer(1.0 / self.frame_rate, self._on_frame)
@@ -301,7 +311,8 @@ class HandViewerNode(Node):
             f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
              'messages_total': self.messages,
-             'frame_rate': self.frame_rate, 'nice': self.nice})]))
+             'frame_rate': self.frame_rate, 'nice': self.nice,
+             'render_budget': self.render_budget, 'render_scale': self.render_scale})]))
 
     def destroy_node(self) -> None:
         page = getattr(self, 'page', None)

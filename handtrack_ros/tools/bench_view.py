@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-from ..view.scene import FRAME_RATE
+from ..view.scene import FRAME_RATE, RENDER_BUDGET, RENDER_SCALE
 from .bench_live import run_one
 from .live_chain import proc_cpu_seconds
 
@@ -54,7 +54,8 @@ class ViewProbe:
     chromium CPU seconds)."""
 
     def __init__(self, domain: int, port: int, log: Path, frame_rate: float,
-                 nice: int | None = None, cpus: str = '') -> None:
+                 nice: int | None = None, cpus: str = '',
+                 params: tuple[str, ...] = ()) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
@@ -66,7 +67,8 @@ class ViewProbe:
             pin + [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
                    f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
                    '-p', 'diagnostics_period:=0.5']
-            + ([] if nice is None else ['-p', f'nice:={nice}']),
+            + ([] if nice is None else ['-p', f'nice:={nice}'])
+            + [a for p in params for a in ('-p', p)],
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
         self.samples: list[tuple[float, int, int, float, float]] = []
@@ -217,7 +219,8 @@ class Browser:
     and device pixel ratio 1 (a common clinic screen's, and no adaptive resolution)."""
 
     def __init__(self, url: str, launcher: Path | str = CHROMIUM,
-                 window: tuple[int, int] = (1000, 700)) -> None:
+                 window: tuple[int, int] = (1000, 700), dpr: float | None = None,
+                 capped: bool = True) -> None:
         from playwright.sync_api import sync_playwright
         self._pw = sync_playwright().start()
         self.browser = self._pw.chromium.launch(executable_path=str(launcher),
@@ -225,7 +228,11 @@ class Browser:
         self.page = self.browser.new_page(viewport={'width': window[0],
                                                     'height': window[1]})
         self.page.add_init_script(FRAME_COUNTER_JS)
-        self.page.goto(url + '/?fixedDpr=1')
+        # dpr None: as a clinician opens it (the page sets its own resolution)
+        self.page.goto(url + ('/' if dpr is None else f'/?fixedDpr={dpr:g}'))
+        if capped:      # the cap runs (after the page's one reload for its resolution)
+            self.page.wait_for_function('window.__handtrackFrameCap !== undefined',
+                                        timeout=60000)
 
     def frames(self) -> int | None:
         """Frames the page has rendered so far (None: not known)."""
@@ -234,6 +241,15 @@ class Browser:
         except Exception:             # the page is busy or gone: no figure, not a crash
             return None
         return None if n is None else int(n)
+
+    def cost(self) -> float | None:
+        """The page's own measure of a frame's cost, ms (render budget on; None: not
+        known)."""
+        try:
+            c = self.page.evaluate('window.__handtrackFrameCap && window.__handtrackFrameCap.cost')
+        except Exception:
+            return None
+        return float(c) if c else None
 
     def close(self) -> None:
         self.browser.close()
@@ -263,12 +279,13 @@ VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
 
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
         browser: bool, frame_rate: float, viewer_nice: int | None = None,
-        launcher: Path | str = CHROMIUM, view_cpus: str = '') -> dict:
+        launcher: Path | str = CHROMIUM, view_cpus: str = '',
+        params: tuple[str, ...] = ()) -> dict:
     probe = page = None
     try:
         if viewer:
             probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
-                              frame_rate, viewer_nice, view_cpus)
+                              frame_rate, viewer_nice, view_cpus, params)
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
@@ -299,7 +316,9 @@ def page_study(opt, launcher: Path) -> int:
     cap = opt.frame_rate if opt.max_fps is None else (opt.max_fps or None)
     w, _, h = opt.window.partition('x')
     page = ViewerPage(load_subject(None), ('M2',), port=_free_port(), max_fps=cap,
-                      viser_lighting=opt.viser_lighting, fine_meshes=opt.fine_meshes)
+                      viser_lighting=opt.viser_lighting, fine_meshes=opt.fine_meshes,
+                      render_budget=opt.render_budget if cap else 0.0,
+                      render_scale=opt.render_scale)
     flex = np.array([n.endswith('flexion') and n[0] == 'f' for n in DOF_NAMES])
     t0 = time.monotonic()
 
@@ -318,8 +337,12 @@ def page_study(opt, launcher: Path) -> int:
 
     browser = None
     try:
-        browser = Browser(f'http://127.0.0.1:{page.port}', launcher, (int(w), int(h)))
-        print(f'page only: window {w}x{h}, updates {opt.frame_rate:g} Hz '
+        browser = Browser(f'http://127.0.0.1:{page.port}', launcher, (int(w), int(h)),
+                          opt.dpr, capped=bool(cap))
+        print(f'page only: window {w}x{h} at pixel ratio '
+              f"{'the page' if opt.dpr is None else opt.dpr}'s (render scale "
+              f'{opt.render_scale:g}), updates '
+              f'{opt.frame_rate:g} Hz, render budget {opt.render_budget:g} of a core '
               f"{'(still)' if opt.still else '(moving)'}, cap {cap or 'none'}, "
               f"{'viser' if opt.viser_lighting else 'plain'} lighting, "
               f"{'fine' if opt.fine_meshes else 'coarse'} meshes; load {_load()}")
@@ -331,8 +354,10 @@ def page_study(opt, launcher: Path) -> int:
             fps = ((browser.frames() or 0) - (f0 or 0)) / dt
             cpu = 100.0 * (browser_cpu_seconds(set()) - c0) / dt
             per = f'{10.0 * cpu / fps:.0f} ms' if fps > 0 else '-'
+            cost = browser.cost()
+            own = f', the page measures {cost:.0f} ms' if cost else ''
             print(f'  updates {n / dt:5.1f} Hz  page {fps:5.1f} fps  chromium {cpu:5.1f} % '
-                  f'({per} of CPU per rendered frame)  load {_load()}', flush=True)
+                  f'({per} of CPU per rendered frame{own})  load {_load()}', flush=True)
     finally:
         if browser is not None:
             browser.close()
@@ -428,6 +453,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="--page-only: viser's default lighting (environment map, shadows)")
     ap.add_argument('--fine-meshes', action='store_true',
                     help="--page-only: trimesh's default tessellation (49 k triangles)")
+    ap.add_argument('--render-budget', type=float, default=RENDER_BUDGET,
+                    help="share of one core the page may spend drawing (default: "
+                    "hand_viewer's, %(default)g; 0: none)")
+    ap.add_argument('--render-scale', type=float, default=RENDER_SCALE,
+                    help="the 3D view's resolution, fraction of the screen's "
+                    "(default: hand_viewer's, %(default)g; 0: viser's own)")
+    ap.add_argument('--dpr', type=float, default=None,
+                    help="--page-only: open the page at this pixel ratio (viser's ?fixedDpr=, "
+                    'which overrides the render scale; default: the page chooses)')
     ap.add_argument('--still', action='store_true', help='--page-only: the hand does not move')
     ap.add_argument('--window', default='1000x700', help='--page-only: browser window, WxH')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
@@ -446,7 +480,8 @@ def main(argv: list[str] | None = None) -> int:
     vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
           f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '
-          f'+{vnice}, chromium nice +{opt.browser_nice}'
+          f'+{vnice}, render budget {opt.render_budget:g}, render scale '
+          f'{opt.render_scale:g}, chromium nice +{opt.browser_nice}'
           f"{' as root' if opt.browser_as_root else ' without CAP_SYS_NICE'}, "
           f'{os.cpu_count()} CPUs (chain on {opt.chain_cpus or "all"}, view on '
           f'{opt.view_cpus or "all"}), ROS_DOMAIN_ID {opt.domain}, logs in {work}; variants: '
@@ -466,7 +501,9 @@ def main(argv: list[str] | None = None) -> int:
             for variant in opt.variants:      # interleaved: drifting load hits all alike
                 viewer, browser = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
-                        opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus)
+                        opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus,
+                        (f'render_budget:={opt.render_budget}',
+                         f'render_scale:={opt.render_scale}'))
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue

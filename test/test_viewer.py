@@ -173,6 +173,9 @@ def test_view_command_errors(tmp_path, capsys):
     assert main([str(tmp_path / 'junk'), '--port', str(free_port())]) == 1
     err = capsys.readouterr().err
     assert 'handtrack-view:' in err and 'Traceback' not in err
+    for bad in (['--render-budget', '1.5'], ['--render-scale', '-1']):
+        assert main([str(tmp_path / 'junk')] + bad) == 2
+        assert '--render-budget in [0, 1]' in capsys.readouterr().err
 
 
 def test_page_moves_only_live_fingers_beyond_the_deadband():

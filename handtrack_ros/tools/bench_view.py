@@ -280,7 +280,7 @@ VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
         browser: bool, frame_rate: float, viewer_nice: int | None = None,
         launcher: Path | str = CHROMIUM, view_cpus: str = '',
-        params: tuple[str, ...] = ()) -> dict:
+        params: tuple[str, ...] = (), realtime: int = 0) -> dict:
     probe = page = None
     try:
         if viewer:
@@ -291,7 +291,7 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
             if browser:
                 page = Browser(probe.url, launcher)
         f0, t0 = (page.frames(), time.monotonic()) if page is not None else (None, 0.0)
-        row = run_one(mode, rate, duration, domain, work)
+        row = run_one(mode, rate, duration, domain, work, realtime=realtime)
         row['load'] = os.getloadavg()[0]
         if probe is not None:
             row['view'] = probe.active()
@@ -437,6 +437,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--chain-nice', type=int, default=0,
                     help='nice value of the chain, the device and this process (negative '
                     'needs CAP_SYS_NICE; default 0)')
+    ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                    help='the chain (every node, the virtual device, the recorder) under '
+                    'SCHED_FIFO at PRIO, as handtrack-bench-live --realtime (needs '
+                    'CAP_SYS_NICE; the viewer and chromium stay at normal scheduling)')
     ap.add_argument('--chain-cpus', default='',
                     help='CPUs (taskset list, e.g. 1) of the chain, the device and this '
                     "process (default: all); see --view-cpus")
@@ -478,9 +482,10 @@ def main(argv: list[str] | None = None) -> int:
     if opt.page_only:
         return page_study(opt, launcher)
     vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
+    rt = f'SCHED_FIFO {opt.realtime}' if opt.realtime else 'normal scheduling'
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
-          f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '
-          f'+{vnice}, render budget {opt.render_budget:g}, render scale '
+          f'nice {os.getpriority(os.PRIO_PROCESS, 0)} ({rt}), viewer at {opt.frame_rate:g} Hz '
+          f'nice +{vnice}, render budget {opt.render_budget:g}, render scale '
           f'{opt.render_scale:g}, chromium nice +{opt.browser_nice}'
           f"{' as root' if opt.browser_as_root else ' without CAP_SYS_NICE'}, "
           f'{os.cpu_count()} CPUs (chain on {opt.chain_cpus or "all"}, view on '
@@ -503,7 +508,7 @@ def main(argv: list[str] | None = None) -> int:
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
                         opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus,
                         (f'render_budget:={opt.render_budget}',
-                         f'render_scale:={opt.render_scale}'))
+                         f'render_scale:={opt.render_scale}'), opt.realtime)
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue

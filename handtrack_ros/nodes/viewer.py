@@ -15,7 +15,8 @@ fingertips / joint_states messages found at the refreshes).
 
 The viewer is no part of the control loop: at start it lowers the scheduling priority of
 all its threads (``nice``, default 10; DDS's receive threads included, which still wake
-for every message), so that on a busy machine it waits for the chain, never the reverse.
+for every message), and of its autogroup when it is alone in one (:func:`lower_autogroup`),
+so that on a busy machine it waits for the chain, never the reverse.
 """
 from __future__ import annotations
 
@@ -45,7 +46,8 @@ from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG
                       latched_qos,
                       run_node, StartupError)
 
-__all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_priority', 'tip_validity']
+__all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_autogroup', 'lower_priority',
+           'tip_validity']
 
 SOLVERS = ('hand_solver', 'hand_composed')
 
@@ -73,6 +75,57 @@ def lower_priority(increment: int) -> int:
             except OSError:          # the thread ended meanwhile
                 continue
     return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+AUTOGROUP_SWITCH = '/proc/sys/kernel/sched_autogroup_enabled'
+
+
+def _autogroup(pid: int | str) -> tuple[str, int] | None:
+    """(name, nice) of a process's autogroup, from /proc/<pid>/autogroup ('/autogroup-12
+    nice 0'); None if it cannot be read."""
+    try:
+        with open(f'/proc/{pid}/autogroup', encoding='ascii') as fh:
+            name, _, nice = fh.read().split()
+        return name, int(nice)
+    except (OSError, ValueError):
+        return None
+
+
+def lower_autogroup(increment: int, proc: str = '/proc') -> int | None:
+    """With the kernel's autogroup scheduling on (Linux's default on desktops: every
+    session, e.g. each terminal or each process started with setsid, is one group), the CPU
+    is shared between the groups first and a thread's nice counts only inside its group:
+    a viewer in a session of its own would weigh as much as the whole chain whatever its
+    threads' nice. So its autogroup is lowered by ``increment`` too, but only if no other
+    process is in it (a viewer launched in the chain's session leaves the chain's group
+    alone; there the threads' nice does the work). Returns the group's nice value now, or
+    None (autogroup off, unreadable, or shared)."""
+    try:
+        with open(AUTOGROUP_SWITCH, encoding='ascii') as fh:
+            if fh.read().strip() != '1':
+                return None
+    except OSError:
+        return None
+    mine = _autogroup('self')
+    if mine is None:
+        return None
+    me = os.getpid()
+    for d in os.listdir(proc):
+        if d.isdigit() and int(d) != me:
+            other = _autogroup(d)
+            if other is not None and other[0] == mine[0]:
+                return None
+    for attempt in range(3 if increment > 0 else 0):
+        try:
+            with open('/proc/self/autogroup', 'w', encoding='ascii') as fh:
+                fh.write(str(min(19, mine[1] + increment)))
+            break
+        except BlockingIOError:      # without CAP_SYS_ADMIN: once per 0.1 s, system-wide
+            time.sleep(0.15)
+        except OSError:
+            break
+    now = _autogroup('self')
+    return None if now is None else now[1]
 
 
 def tip_validity(vals: np.ndarray) -> np.ndarray:
@@ -121,9 +174,12 @@ class HandViewerNode(Node):
                                    'is up)', read_only=True)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
-        self.nice = lower_priority(declare(
+        increment = declare(
             self, 'nice', 10, 'Added to the nice value of every thread of the viewer (0: '
-            'leave the priority alone): the chain goes first', read_only=True, lo=0, hi=19))
+            "leave the priority alone) and of its autogroup if it has one of its own: the "
+            'chain goes first', read_only=True, lo=0, hi=19)
+        self.nice = lower_priority(increment)
+        self.autogroup_nice = lower_autogroup(increment)
         try:
             model = load_subject(subject_file or None)
         except SubjectError as exc:
@@ -167,7 +223,8 @@ class HandViewerNode(Node):
         self.create_timer(diag_period, self._on_own_diag)
         self.get_logger().info(f'hand_viewer: http://{host}:{self.page.port} '
                                f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz, '
-                               f'nice {self.nice})')
+                               f'nice {self.nice}, autogroup nice '
+                               f"{'-' if self.autogroup_nice is None else self.autogroup_nice})")
 
     # ---------------------------------------------------------------- input
     @staticmethod
@@ -312,6 +369,7 @@ class HandViewerNode(Node):
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
              'messages_total': self.messages,
              'frame_rate': self.frame_rate, 'nice': self.nice,
+             'autogroup_nice': '-' if self.autogroup_nice is None else self.autogroup_nice,
              'render_budget': self.render_budget, 'render_scale': self.render_scale})]))
 
     def destroy_node(self) -> None:

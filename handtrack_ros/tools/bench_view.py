@@ -184,11 +184,19 @@ CHROMIUM = '/usr/bin/chromium'
 def browser_launcher(work: Path, nice: int, as_root: bool, cpus: str = '') -> Path:
     """A script that starts chromium at ``nice`` and, unless ``as_root``, without
     CAP_SYS_NICE (so that it cannot raise any of its threads above that, like a user's
-    browser); with ``cpus`` (a taskset list) on those CPUs only."""
+    browser), its autogroup at ``nice`` too when it has one of its own; with ``cpus`` (a
+    taskset list) on those CPUs only."""
     path = work / f'chromium_nice{nice}{"_root" if as_root else ""}{"_cpus" if cpus else ""}.sh'
     drop = '' if as_root else 'setpriv --bounding-set -sys_nice --inh-caps -sys_nice '
     pin = f'taskset -c {cpus} ' if cpus else ''
-    path.write_text(f'#!/bin/sh\nexec {pin}{drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    # chromium is started in a session of its own (playwright): under autogroup scheduling
+    # that session's group weighs as much as the chain whatever the nice of its threads,
+    # so the group is lowered too (only when the script leads its session: never the
+    # caller's group)
+    group = (f'sid=$(cut -d")" -f2 /proc/$$/stat | cut -d" " -f5)\n'
+             f'[ "$sid" = "$$" ] && echo {int(nice)} > /proc/$$/autogroup 2>/dev/null\n'
+             if nice > 0 else '')
+    path.write_text(f'#!/bin/sh\n{group}exec {pin}{drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
     path.chmod(0o755)
     return path
 

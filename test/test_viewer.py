@@ -248,7 +248,9 @@ def test_bench_view_summary_judges_p99_against_the_no_viewer_spread():
                ('composed', 1000.0, 'page'): dict(empty, p99=[30.0, 31.0, 29.0])}
     lines = summary_lines(summary)
     assert 'spread 6.0' in lines[1]
-    assert '+19.0 (6.0) OUTSIDE' in lines[2]
+    assert '+19.0 (6.0) OUTSIDE, 3/3 above' in lines[2]
+    summary[('composed', 1000.0, 'page')]['p99'] = [10.0, 11.5, 12.0, 30.0]
+    assert 'within, 3/4 above' in summary_lines(summary)[2]
 
 
 def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):

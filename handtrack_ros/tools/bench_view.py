@@ -404,21 +404,23 @@ def noise_verdict(base: list[float], other: list[float]) -> tuple[float, float, 
 
 def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
     """The min / median / max table, one line per case and variant, with the p99 against
-    the same case's no-viewer runs."""
+    the same case's no-viewer runs and how many of its runs' p99 exceed their median."""
     out = [f"{'case':14s} {'variant':7s} {'n':>2s} {'p50 ms':>17s} {'p99 ms':>19s} "
-           f"{'p99 vs none (noise)':>26s} {'view Hz':>17s} {'viewer CPU %':>17s} "
-           f"{'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
+           f"{'p99 vs none (noise), runs above its median':>44s} {'view Hz':>17s} "
+           f"{'viewer CPU %':>17s} {'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
     for (mode, rate_f, variant), s in summary.items():
         base = summary.get((mode, rate_f, 'none'), {}).get('p99', [])
         vs = ''
         if variant != 'none' and len(base) >= 2 and s['p99']:
             diff, spread, inside = noise_verdict(base, s['p99'])
-            vs = f"{diff:+.1f} ({spread:.1f}) {'within' if inside else 'OUTSIDE'}"
+            above = sum(x > float(np.median(base)) for x in s['p99'])
+            vs = (f"{diff:+.1f} ({spread:.1f}) {'within' if inside else 'OUTSIDE'}, "
+                  f"{above}/{len(s['p99'])} above")
         elif variant == 'none' and len(s['p99']) >= 2:
             vs = f"(spread {max(s['p99']) - min(s['p99']):.1f})"
         out.append(f"{mode + ' ' + format(rate_f, '.0f'):14s} {variant:7s} "
                    f"{len(s['p99']):2d} {_mmm(s['p50']):>17s} {_mmm(s['p99']):>19s} "
-                   f"{vs:>26s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
+                   f"{vs:>44s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
                    f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s.get('fps', [])):>17s} "
                    f"{_mmm(s['load'], '.2f'):>14s}")
     return out

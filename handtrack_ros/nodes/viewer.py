@@ -91,15 +91,15 @@ def _autogroup(pid: int | str) -> tuple[str, int] | None:
         return None
 
 
-def lower_autogroup(increment: int, proc: str = '/proc') -> int | None:
+def lower_autogroup(increment: int) -> int | None:
     """With the kernel's autogroup scheduling on (Linux's default on desktops: every
     session, e.g. each terminal or each process started with setsid, is one group), the CPU
     is shared between the groups first and a thread's nice counts only inside its group:
-    a viewer in a session of its own would weigh as much as the whole chain whatever its
-    threads' nice. So its autogroup is lowered by ``increment`` too, but only if no other
-    process is in it (a viewer launched in the chain's session leaves the chain's group
-    alone; there the threads' nice does the work). Returns the group's nice value now, or
-    None (autogroup off, unreadable, or shared)."""
+    a viewer in a session of its own would weigh as much as each of the chain's groups
+    whatever its threads' nice. So its autogroup is lowered by ``increment`` too, but only
+    if no other process is in it (a viewer launched in the chain's session leaves the
+    chain's group alone; there the threads' nice does the work). Returns the group's nice
+    value now, or None (autogroup off, unreadable, or shared)."""
     try:
         with open(AUTOGROUP_SWITCH, encoding='ascii') as fh:
             if fh.read().strip() != '1':
@@ -110,12 +110,12 @@ def lower_autogroup(increment: int, proc: str = '/proc') -> int | None:
     if mine is None:
         return None
     me = os.getpid()
-    for d in os.listdir(proc):
+    for d in os.listdir('/proc'):
         if d.isdigit() and int(d) != me:
             other = _autogroup(d)
             if other is not None and other[0] == mine[0]:
                 return None
-    for attempt in range(3 if increment > 0 else 0):
+    for _ in range(3 if increment > 0 else 0):
         try:
             with open('/proc/self/autogroup', 'w', encoding='ascii') as fh:
                 fh.write(str(min(19, mine[1] + increment)))

@@ -292,7 +292,7 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
 # own idle rate: the view never looks stalled because of the budget). The cost is smoothed
 # over the last frames (weight 0.3 for the newest, which counts at most 4x the estimate);
 # the first two frames (shader compilation) are not counted. It leaves out the compositor's
-# work after the frame: the benchmark's CPU per frame is ~1.2-2x the measured cost.
+# work after the frame: chromium's CPU per frame was 0.9-1.5x the measured cost here.
 #
 # The render scale (``scale`` > 0): the 3D view is drawn at that fraction of the screen's
 # pixel ratio, with viser's own ``?fixedDpr=`` URL parameter (software rendering costs per

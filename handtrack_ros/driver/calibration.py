@@ -114,6 +114,11 @@ class Calibration:
         d = u - self.sensors[kind].bias
         return np.einsum('sij,...sj->...si', self._m[kind], d)
 
+    def apply_frame(self, kind: str, u: np.ndarray) -> np.ndarray:
+        """:meth:`apply` of one frame, ``u`` a float (17, 3) array (not checked: the
+        driver's hot path); the same operations, so the same bits."""
+        return np.einsum('sij,sj->si', self._m[kind], u - self.sensors[kind].bias)
+
     def invert(self, kind: str, y: np.ndarray) -> np.ndarray:
         """Uncalibrated SI values ``u = M^-1 y + b`` (what the sensor reports)."""
         y = self._check(kind, y)

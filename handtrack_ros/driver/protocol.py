@@ -161,6 +161,29 @@ def bools_from_mask(mask: int) -> np.ndarray:
     return (int(mask) & _BITS) != 0
 
 
+class _MaskBools:
+    """Read-only (17,) bool arrays of the masks seen, with their counts: a stream has a
+    handful of distinct masks (all present, a strip unplugged), so the hot path looks them
+    up instead of building them per frame. At most ``limit`` kept (then cleared)."""
+
+    def __init__(self, limit: int = 256) -> None:
+        self.limit = limit
+        self._d: dict[int, tuple[np.ndarray, int]] = {}
+
+    def __call__(self, mask: int) -> tuple[np.ndarray, int]:
+        hit = self._d.get(mask)
+        if hit is None:
+            if len(self._d) >= self.limit:
+                self._d.clear()
+            b = bools_from_mask(mask)
+            b.flags.writeable = False
+            hit = self._d[mask] = (b, int(b.sum()))
+        return hit
+
+
+_mask_bools = _MaskBools()
+
+
 @dataclass(frozen=True)
 class FullScale:
     """Full-scale ranges of the sensors as configured in the base unit.
@@ -223,11 +246,11 @@ class Frame:
 
     @property
     def present_bools(self) -> np.ndarray:
-        return bools_from_mask(self.present)
+        return _mask_bools(self.present)[0].copy()
 
     @property
     def mag_bools(self) -> np.ndarray:
-        return bools_from_mask(self.mag_mask)
+        return _mask_bools(self.mag_mask)[0].copy()
 
 
 def encode_frame(seq: int, t_us: int, acc: np.ndarray, gyr: np.ndarray,
@@ -319,18 +342,21 @@ def _crc_ok(buf, version: int, total: int) -> bool:
 
 def _unpack(buf, off: int, seq: int, t_us: int, present: int, mag_mask: int,
             flags: int) -> Frame:
-    pb = bools_from_mask(present)
-    n = int(pb.sum())
-    acc = np.zeros((N_IMUS, 3), np.int16)
-    gyr = np.zeros((N_IMUS, 3), np.int16)
-    mag = np.zeros((N_IMUS, 3), np.int16)
-    if n:
+    pb, n = _mask_bools(present)
+    if n == N_IMUS:                  # all present (the common case): no scatter
         block = np.frombuffer(buf, _I16, n * 6, off + HEADER_SIZE).reshape(n, 6)
-        acc[pb] = block[:, :3]
-        gyr[pb] = block[:, 3:]
+        acc = block[:, :3].copy()
+        gyr = block[:, 3:].copy()
+    else:
+        acc = np.zeros((N_IMUS, 3), np.int16)
+        gyr = np.zeros((N_IMUS, 3), np.int16)
+        if n:
+            block = np.frombuffer(buf, _I16, n * 6, off + HEADER_SIZE).reshape(n, 6)
+            acc[pb] = block[:, :3]
+            gyr[pb] = block[:, 3:]
+    mag = np.zeros((N_IMUS, 3), np.int16)
     if mag_mask:
-        mb = bools_from_mask(mag_mask)
-        m = int(mb.sum())
+        mb, m = _mask_bools(mag_mask)
         mag[mb] = np.frombuffer(buf, _I16, m * 3, off + HEADER_SIZE + 12 * n).reshape(m, 3)
     return Frame(seq, t_us, present, mag_mask, acc, gyr, mag, flags)
 

@@ -15,7 +15,7 @@ import numpy as np
 from ..core.model import FINGER_SEGMENTS, FINGERS, SEG_INDEX, SEGMENTS
 from ..core.session import ImuStreams
 from .calibration import Calibration
-from .protocol import Frame, FrameParser, FullScale, ParserStats, ProtocolError
+from .protocol import ALL_MASK, Frame, FrameParser, FullScale, ParserStats, ProtocolError
 from .timesync import TimeSync, TimeSyncState
 
 __all__ = ['Sample', 'DriverStream', 'samples_to_streams', 'strip_state', 'STRIPS']
@@ -66,6 +66,7 @@ class DriverStream:
         self.full_scale = full_scale if full_scale is not None else FullScale()
         self.timesync = timesync if timesync is not None else TimeSync()
         self.parser = FrameParser(on_error=on_error)
+        self._lsb: tuple = (None, 0.0, 0.0, 0.0)     # (full_scale, gyr, acc, mag lsb)
 
     @property
     def stats(self) -> ParserStats:
@@ -89,18 +90,24 @@ class DriverStream:
         self.parser.reset()
 
     def convert(self, frame: Frame, stamp_ns: int) -> Sample:
-        """SI sample of one decoded frame."""
+        """SI sample of one decoded frame (per frame on the live path: the calibration's
+        :meth:`~.Calibration.apply_frame`, and no NaN masking when every IMU is there)."""
         fs = self.full_scale
+        if fs is not self._lsb[0]:
+            self._lsb = (fs, fs.gyr_lsb, fs.acc_lsb, fs.mag_lsb)
+        _, gyr_lsb, acc_lsb, mag_lsb = self._lsb
         pres = frame.present_bools
         magp = frame.mag_bools
-        cal = self.calibration
-        gyr = cal.apply('gyr', frame.gyr * fs.gyr_lsb)
-        acc = cal.apply('acc', frame.acc * fs.acc_lsb)
-        gyr[~pres] = np.nan
-        acc[~pres] = np.nan
+        apply = self.calibration.apply_frame
+        gyr = apply('gyr', frame.gyr * gyr_lsb)
+        acc = apply('acc', frame.acc * acc_lsb)
+        if frame.present != ALL_MASK:
+            gyr[~pres] = np.nan
+            acc[~pres] = np.nan
         if frame.mag_mask:
-            mag = cal.apply('mag', frame.mag * fs.mag_lsb)
-            mag[~magp] = np.nan
+            mag = apply('mag', frame.mag * mag_lsb)
+            if frame.mag_mask != ALL_MASK:
+                mag[~magp] = np.nan
         else:
             mag = np.full((len(SEGMENTS), 3), np.nan)
         return Sample(frame.seq, frame.t_us, stamp_ns, pres, magp, gyr, acc, mag)

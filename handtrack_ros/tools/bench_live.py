@@ -127,6 +127,38 @@ def pty_floor(rate: float = 1000.0, seconds: float = 2.0, frame_bytes: int = 400
             'floor_p99': float(np.percentile(lat, 99)), 'floor_max': float(lat.max())}
 
 
+def thread_cpu(pid: int) -> dict[str, float]:
+    """CPU seconds of a process's threads, summed by kind: ``main`` (the thread the process
+    started with: the executor in our nodes), ``python`` (other Python threads: the serial
+    reader), else the thread's name (Fast DDS names its threads ``dds.*``; digits dropped,
+    so that one kind's threads add up)."""
+    out: dict[str, float] = {}
+    ticks = os.sysconf('SC_CLK_TCK')
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/stat', encoding='ascii') as fh:
+                head, _, rest = fh.read().rpartition(')')
+        except OSError:
+            continue
+        name = head.partition('(')[2]
+        kind = ('main' if int(tid) == pid else
+                'python' if name.startswith('python') else name.rstrip('0123456789.'))
+        parts = rest.split()
+        out[kind] = out.get(kind, 0.0) + (int(parts[11]) + int(parts[12])) / ticks
+    return out
+
+
+def _thread_share(before: dict, after: dict, seconds: float) -> dict[str, float]:
+    """% of one core per thread kind between two :func:`thread_cpu` readings (kinds below
+    1 % left out)."""
+    out = {k: 100.0 * (v - before.get(k, 0.0)) / max(seconds, 1e-9) for k, v in after.items()}
+    return {k: v for k, v in sorted(out.items(), key=lambda kv: -kv[1]) if v >= 1.0}
+
+
 def _set_fifo_thread(priority: int) -> None:
     policy = os.SCHED_FIFO if priority > 0 else os.SCHED_OTHER
     os.sched_setscheduler(0, policy, os.sched_param(max(priority, 0)))
@@ -213,6 +245,9 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
                 _set_fifo(dev.pid, realtime)
             rec.spin_for(1.5)
             chain.cpu_mark()
+            main_node = NODE_NAMES[nodes[0][0] if mode == 'composed' else 'fusion']
+            main_pid = chain.procs[main_node].pid
+            threads0 = (time.monotonic(), thread_cpu(main_pid))
             # CPU over the session's middle, while the device still plays (it stops at
             # duration + 0.5 s after its start, 1.5 s before the mark)
             cpu_at = time.monotonic() + duration - 2.0
@@ -221,6 +256,8 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
                 rec.spin_for(0.2)
                 if time.monotonic() > cpu_at and 'cpu' not in row:
                     row['cpu'] = chain.cpu_share()
+                    row['threads'] = (main_node, _thread_share(
+                        threads0[1], thread_cpu(main_pid), time.monotonic() - threads0[0]))
             if 'cpu' not in row:
                 row['cpu'] = chain.cpu_share()
             rec.spin_for(1.0)
@@ -283,7 +320,9 @@ def _fmt_row(r: dict) -> str:
             f"{r.get('load', float('nan')):5.2f} {r.get('floor_p99', float('nan')):6.2f}   "
             f"{cpu}" + ('' if 'parts' not in r else '\n' + ' ' * 13 + 'p50 / p99 ms: ' +
                         ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in
-                                  r['parts'].items())))
+                                  r['parts'].items())) +
+            ('' if 'threads' not in r else '\n' + ' ' * 13 + f'{r["threads"][0]} threads: ' +
+             ', '.join(f'{k} {v:.0f}%' for k, v in r['threads'][1].items())))
 
 
 # (mode, rate) -> (p99 limit ms, frames lost allowed or None): the targets of issue 15

@@ -1,6 +1,7 @@
 """The driver's per-frame fast path (mask look-up, no scatter when every IMU is there, the
 calibration without its checks) gives the same bits as the general formulas."""
 import numpy as np
+import pytest
 
 from handtrack_ros.driver.calibration import Calibration, SensorCalibration, SENSORS
 from handtrack_ros.driver.protocol import (ALL_MASK, bools_from_mask, encode_frame,
@@ -87,3 +88,37 @@ def test_apply_frame_is_apply():
     u = rng.normal(size=(17, 3)) * 20.0
     for s in SENSORS:
         np.testing.assert_array_equal(cal.apply_frame(s, u), cal.apply(s, u))
+
+
+def test_serial_read_takes_all_there_is_in_one_call(tmp_path):
+    """The port is read with one poll and one read (the descriptor pyserial opened): the
+    bytes of several frames written before the read come in one chunk, a quiet port
+    returns nothing after the timeout, and a vanished port is an error, not an empty read
+    forever."""
+    import time
+    from handtrack_ros.driver.transport import SerialTransport, TransportError
+    from handtrack_ros.driver.virtual_device import PtyPort
+    link = tmp_path / 'ttyF'
+    port = PtyPort(link)
+    tr = SerialTransport(str(link), 921600, timeout=0.05)
+    tr.open()
+    assert tr._poll is not None
+    rng = np.random.default_rng(1)
+    frames = [encode_frame(i, 1000 * i, *(rng.integers(-99, 99, (17, 3)) for _ in range(3)))
+              for i in range(3)]
+    for f in frames:
+        assert port.write(f)
+    want = b''.join(frames)
+    got = b''
+    t_end = time.monotonic() + 5.0
+    while len(got) < len(want) and time.monotonic() < t_end:
+        got += tr.read()
+    assert got == want
+    t0 = time.monotonic()
+    assert tr.read() == b''                       # nothing written: the timeout
+    assert time.monotonic() - t0 >= 0.03
+    port.close()
+    with pytest.raises(TransportError):
+        for _ in range(20):
+            tr.read()
+    assert not tr.is_open

@@ -11,7 +11,9 @@ without that magic is replayed as plain bytes (e.g. a ``cat /dev/ttyUSB0 > file`
 """
 from __future__ import annotations
 
+import os
 from pathlib import Path
+import select
 import struct
 import time
 from typing import BinaryIO, Iterator, Protocol
@@ -23,6 +25,7 @@ __all__ = ['TransportError', 'TransportEOF', 'Transport', 'SerialTransport',
 CAPTURE_MAGIC = b'HTCAP01\n'
 REPLAY_PREFIX = 'replay:'
 _REC = struct.Struct('<QI')
+_READ_MAX = 65536            # bytes per read: more than the port buffers between two reads
 
 
 class TransportError(OSError):
@@ -58,7 +61,10 @@ class SerialTransport:
         self.port = port
         self.baud = int(baud)
         self.timeout = float(timeout)
+        self._timeout_ms = max(0, int(round(self.timeout * 1000)))
         self._ser = None
+        self._poll = None
+        self._fd = -1
 
     @property
     def is_open(self) -> bool:
@@ -73,12 +79,24 @@ class SerialTransport:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f'cannot open {self.port}: {exc}') from exc
         self._ser = ser
+        fd = getattr(ser, 'fd', None)
+        if isinstance(fd, int) and fd >= 0 and hasattr(select, 'poll'):
+            self._fd = fd
+            self._poll = select.poll()
+            self._poll.register(fd, select.POLLIN)
 
     def read(self) -> bytes:
+        """One wait for data (``poll`` on the port's descriptor, at most ``timeout``) and
+        one ``read`` of all there is: 2 system calls a frame at 1 kHz where pyserial's
+        ``read(1)``, ``in_waiting`` and ``read(n)`` take 5 and about three times the CPU
+        (pyserial still opens and configures the port, and reads where there is no
+        descriptor to poll)."""
         import serial
         if self._ser is None:
             raise TransportError(f'{self.port} is not open')
         try:
+            if self._poll is not None:
+                return self._read_fd()
             first = self._ser.read(1)
             if not first:
                 return b''
@@ -89,8 +107,21 @@ class SerialTransport:
             self.close()
             raise TransportError(f'{self.port}: read failed ({exc})') from exc
 
+    def _read_fd(self) -> bytes:
+        if not self._poll.poll(self._timeout_ms):
+            return b''
+        try:
+            data = os.read(self._fd, _READ_MAX)
+        except BlockingIOError:          # woken, but another reader took the bytes
+            return b''
+        if not data:                     # readable but nothing: the device is gone
+            raise TransportError('the device reports data but returned none (unplugged?)')
+        return data
+
     def close(self) -> None:
         import serial
+        self._poll = None
+        self._fd = -1
         if self._ser is not None:
             try:
                 self._ser.close()

@@ -103,6 +103,7 @@ def test_serial_read_takes_all_there_is_in_one_call(tmp_path):
     tr = SerialTransport(str(link), 921600, timeout=0.05)
     tr.open()
     assert tr._poll is not None
+    assert tr.low_latency is False          # a pseudo-terminal has no ASYNC_LOW_LATENCY
     rng = np.random.default_rng(1)
     frames = [encode_frame(i, 1000 * i, *(rng.integers(-99, 99, (17, 3)) for _ in range(3)))
               for i in range(3)]

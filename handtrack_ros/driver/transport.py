@@ -65,6 +65,7 @@ class SerialTransport:
         self._ser = None
         self._poll = None
         self._fd = -1
+        self.low_latency: bool | None = None    # ASYNC_LOW_LATENCY taken (None: not open)
 
     @property
     def is_open(self) -> bool:
@@ -79,6 +80,7 @@ class SerialTransport:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise TransportError(f'cannot open {self.port}: {exc}') from exc
         self._ser = ser
+        self.low_latency = _low_latency(ser)
         fd = getattr(ser, 'fd', None)
         if isinstance(fd, int) and fd >= 0 and hasattr(select, 'poll'):
             self._fd = fd
@@ -128,6 +130,21 @@ class SerialTransport:
             except (serial.SerialException, OSError):
                 pass          # the device is already gone; nothing left to release
             self._ser = None
+
+
+def _low_latency(ser) -> bool:
+    """Ask the serial driver for low latency (``ASYNC_LOW_LATENCY``; a USB-serial adapter
+    such as an FTDI then hands on what it has after 1 ms instead of its default 16 ms
+    latency timer, which would hold the last bytes of every frame at 100 Hz). False where
+    the port refuses (a pseudo-terminal, a driver without the flag): nothing changes."""
+    setter = getattr(ser, 'set_low_latency_mode', None)
+    if setter is None:
+        return False
+    try:
+        setter(True)
+    except (ValueError, OSError, NotImplementedError):
+        return False
+    return True
 
 
 class CaptureWriter:

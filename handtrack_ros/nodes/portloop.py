@@ -119,7 +119,9 @@ class PortLoop:
             if self.state in ('waiting', 'lost'):
                 self.reconnects += 1
             self.state = 'open'
-            log.info(f'opened {tr.name}')
+            low = getattr(tr, 'low_latency', None)     # a serial port's latency timer
+            log.info(f'opened {tr.name}' + ('' if low is None else
+                                            f' (low-latency mode {"on" if low else "refused"})'))
         try:
             data = tr.read()
         except TransportEOF as exc:

@@ -24,8 +24,9 @@ settings run by run in the same minutes: node parameters (``fusion.sensor_qos:=
 best_effort``, ``nodes.process.gc:=idle``), environment (``env:FASTDDS_BUILTIN_TRANSPORTS=
 SHM``) or SCHED_FIFO for the whole chain (``rt=50``; also ``--realtime``).
 
-``--profile NODE`` runs that node (driver, fusion, solver or composed) under cProfile in
-the first run that has it and prints where its time goes. Not a test: it prints a table.
+``--profile NODE`` runs that node (driver, fusion, solver or composed) under cProfile, in
+every thread (:mod:`.thread_profile`), in the first run that has it and prints where its
+time goes. Not a test: it prints a table.
 """
 from __future__ import annotations
 
@@ -58,9 +59,11 @@ NODE_NAMES = {'driver': 'imu_driver', 'fusion': 'segment_fusion', 'solver': 'han
 
 def _node_argv(module: str, params: dict, profile: Path | None) -> list[str]:
     argv = [sys.executable]
-    if profile is not None:
-        argv += ['-m', 'cProfile', '-o', str(profile)]
-    argv += ['-m', module, '--ros-args', '-r', '__ns:=/hand']
+    if profile is not None:         # every thread (the serial reader is where the work is)
+        argv += ['-m', 'handtrack_ros.tools.thread_profile', str(profile), module]
+    else:
+        argv += ['-m', module]
+    argv += ['--ros-args', '-r', '__ns:=/hand']
     for k, v in params.items():
         v = ('true' if v else 'false') if isinstance(v, bool) else v
         argv += ['-p', f'{k}:={v}']

@@ -6,6 +6,8 @@ session (17 IMUs, magnetometer every 10th frame at 1 kHz) are handed to its read
 TimeSync, conversion to SI), FusionStage, solver, serialising and publishing (no
 subscriber), with ``perf_counter`` around each step. No pty hop, no scheduling: what a
 frame costs the reader thread, which is what drains a backlog after a late wake-up.
+Then the CPU per read of a pty at the same rate, by ``SerialTransport.read`` and by
+pyserial's ``read(1)`` + ``in_waiting`` + ``read(n)`` (the transport's read before).
 Not a test: it prints a table (p50 / mean / p99 in microseconds).
 """
 from __future__ import annotations
@@ -96,6 +98,54 @@ def measure(rate: float = 1000.0, seconds: float = 3.0, warmup: float = 5.0,
         tmp.rmdir()
 
 
+def read_cost(rate: float = 1000.0, frame_bytes: int = 240, seconds: float = 2.0,
+              pyserial: bool = False) -> tuple[float, int]:
+    """CPU (thread time) per read of a pty written ``frame_bytes`` every 1/rate s, with
+    :meth:`SerialTransport.read <handtrack_ros.driver.transport.SerialTransport.read>`
+    or (``pyserial``) with pyserial's ``read(1)``, ``in_waiting``, ``read(n)`` as the
+    transport read before; (microseconds per read, reads)."""
+    import threading
+    from ..driver.transport import SerialTransport
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tr = SerialTransport(os.ttyname(slave), 921600, timeout=0.05)
+    tr.open()
+    stop = threading.Event()
+
+    def writer() -> None:
+        t0 = time.perf_counter()
+        k = 0
+        while not stop.is_set():
+            wait = t0 + k / rate - time.perf_counter()
+            if wait > 0:
+                time.sleep(wait)
+            os.write(master, b'\x55' * frame_bytes)
+            k += 1
+    th = threading.Thread(target=writer, daemon=True)
+    th.start()
+    ser = tr._ser
+    n = 0
+    try:
+        c0 = time.thread_time()
+        t_end = time.monotonic() + seconds
+        while time.monotonic() < t_end:
+            if pyserial:
+                first = ser.read(1)
+                if first and ser.in_waiting:
+                    ser.read(ser.in_waiting)
+            else:
+                tr.read()
+            n += 1
+        cpu = time.thread_time() - c0
+    finally:
+        stop.set()
+        th.join()
+        tr.close()
+        os.close(master)
+        os.close(slave)
+    return cpu / max(n, 1) * 1e6, n
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog='handtrack-bench-hotpath',
                                  description=__doc__.split('\n')[0])
@@ -103,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--seconds', type=float, default=3.0,
                     help='seconds of frames measured after the warm-up (default 3)')
     ap.add_argument('--method', default='M2')
+    ap.add_argument('--read-seconds', type=float, default=2.0,
+                    help='seconds of a pty at --rate read by SerialTransport and by '
+                    'pyserial\'s read as before, CPU per read (0: off; default 2)')
     opt = ap.parse_args(argv)
     t = measure(opt.rate, opt.seconds, method=opt.method)
     from .bench_live import _uptime
@@ -113,6 +166,11 @@ def main(argv: list[str] | None = None) -> int:
         v = t[k] * 1e-3
         print(f'{k:40s} {np.percentile(v, 50):8.1f} {v.mean():8.1f} '
               f'{np.percentile(v, 99):8.1f}')
+    if opt.read_seconds > 0:
+        for label, old in (('SerialTransport.read', False),
+                           ('pyserial read(1) + in_waiting + read(n)', True)):
+            us, n = read_cost(opt.rate, seconds=opt.read_seconds, pyserial=old)
+            print(f'serial read, {label}: {us:.1f} us CPU per read ({n} reads)')
     return 0
 
 

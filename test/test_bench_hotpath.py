@@ -12,7 +12,8 @@ DOMAIN = 232
 def test_bench_hotpath_prints_every_step():
     e = env(DOMAIN)
     r = subprocess.run([sys.executable, '-m', 'handtrack_ros.tools.bench_hotpath', '--rate',
-                        '250', '--seconds', '0.4', '--read-seconds', '0.3'], cwd=ROOT, env=e, capture_output=True,
+                        '250', '--seconds', '0.4',
+                        '--read-seconds', '0.3'], cwd=ROOT, env=e, capture_output=True,
                        timeout=120)
     out = r.stdout.decode()
     assert r.returncode == 0, out + r.stderr.decode()[-3000:]

@@ -55,7 +55,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import chi2
+from scipy.special import chdtri
 
 from . import compiled
 from .chain import Chain, ChainError
@@ -72,16 +72,17 @@ _CHI2_CACHE: dict[tuple[float, float], float] = {}
 
 
 def chi2_upper(q: float, dof: np.ndarray) -> np.ndarray:
-    """``chi2.ppf(q, dof)`` per element, each distinct (q, dof) computed once: a window
-    has a few distinct degrees of freedom, and scipy's ppf costs about 1 ms a call (it was
-    most of a window's end). The same values as the direct call, bit for bit."""
+    """The chi-square quantile ``q`` (``scipy.stats.chi2.ppf(q, dof)``, computed as
+    ``scipy.special.chdtri(dof, 1 - q)``: the same values, and scipy.special imports in
+    a fraction of scipy.stats' second) per element, each distinct (q, dof) computed
+    once: a window has a few distinct degrees of freedom."""
     out = np.empty(len(dof))
     for i, d in enumerate(dof.tolist()):
         v = _CHI2_CACHE.get((q, d))
         if v is None:
             if len(_CHI2_CACHE) > 4096:
                 _CHI2_CACHE.clear()
-            v = _CHI2_CACHE[(q, d)] = float(chi2.ppf(q, d))
+            v = _CHI2_CACHE[(q, d)] = float(chdtri(d, 1.0 - q))
         out[i] = v
     return out
 
@@ -241,7 +242,7 @@ class ChainCorrector:
             while chain.parent[root[s]] >= 0:
                 root[s] = chain.parent[root[s]]
         self.h_root = self.h0[root]
-        self._q_innov = chi2.ppf(1.0 - p.gate_alpha, 1)
+        self._q_innov = float(chi2_upper(1.0 - p.gate_alpha, np.ones(1))[0])
         # the compiled _measure (None: the numpy one; .compiled)
         self.kernels = compiled.kernels
         # mounting headings (on_initial_pose): off until then

@@ -322,9 +322,13 @@ class ChainRecorder:
                 gc.enable()
         return until is None
 
-    def wait_graph(self, topics: dict[str, tuple[int, int]], timeout: float = 20.0) -> bool:
+    def wait_graph(self, topics: dict[str, tuple[int, int]], timeout: float = 20.0,
+                   settle: float = 0.5) -> bool:
         """Wait until each topic (relative to the namespace) has at least (publishers,
-        subscribers) endpoints."""
+        subscribers) endpoints, then ``settle`` seconds more: this participant seeing every
+        endpoint does not mean the others have matched each other yet (the driver's
+        writers and the fusion node's readers discover each other on their own), and a
+        message published before its reader matched is not delivered (volatile)."""
         ns = self.node.get_namespace().rstrip('/')
 
         def ready():
@@ -335,7 +339,10 @@ class ChainRecorder:
                 if self.node.count_subscribers(full) < ns_:
                     return False
             return True
-        return self.spin_for(timeout, ready)
+        ok = self.spin_for(timeout, ready)
+        if ok and settle > 0:
+            self.spin_for(settle)
+        return ok
 
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)

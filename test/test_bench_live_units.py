@@ -52,3 +52,72 @@ def test_thread_profile_sees_the_work_of_other_threads(tmp_path):
     assert r.returncode == 3, r.stderr.decode()
     funcs = {f[2]: v for f, v in pstats.Stats(str(out)).stats.items()}
     assert 'reader_work' in funcs and funcs['reader_work'][3] > 0.0     # its cumulative time
+
+
+def test_proc_stat_steal_and_total():
+    from handtrack_ros.tools.bench_live import parse_proc_stat
+    hz = os.sysconf('SC_CLK_TCK')
+    text = ('cpu  100 5 50 1000 10 1 2 37 0 0\n'
+            'cpu0 50 2 25 500 5 0 1 20 0 0\n'
+            'intr 12345\n')
+    got = parse_proc_stat(text)
+    assert got['steal'] == 37 / hz
+    assert got['total'] == (100 + 5 + 50 + 1000 + 10 + 1 + 2 + 37) / hz
+
+
+def test_proc_stat_without_cpu_line_is_an_error():
+    import pytest
+    from handtrack_ros.tools.bench_live import parse_proc_stat
+    with pytest.raises(ValueError):
+        parse_proc_stat('intr 1\n')
+
+
+def test_task_sched_counters():
+    from handtrack_ros.tools.bench_live import parse_task_sched
+    status = ('Name:\tpython3\nvoluntary_ctxt_switches:\t812\n'
+              'nonvoluntary_ctxt_switches:\t17\n')
+    got = parse_task_sched(status, '123456789 2500000000 999\n')
+    assert got == {'nvcsw': 17.0, 'vcsw': 812.0, 'run_delay': 2.5}
+
+
+def test_reader_sched_of_this_process_counts_other_threads():
+    from handtrack_ros.tools.bench_live import reader_sched
+    stop = threading.Event()
+    live = threading.Thread(target=lambda: [time.sleep(0.001) for _ in range(20)] and
+                            stop.wait(5.0))
+    live.start()
+    try:
+        time.sleep(0.1)
+        got = reader_sched(os.getpid())
+        assert got['vcsw'] >= 20           # it slept 20 times: voluntary switches
+    finally:
+        stop.set()
+        live.join()
+
+
+def test_stall_clusters_group_late_frames():
+    import numpy as np
+    from handtrack_ros.tools.bench_live import stall_clusters
+    frame = np.arange(100, 3100)
+    lat = np.full(len(frame), 0.5)
+    lat[1000:1012] = np.linspace(20.0, 4.0, 12)     # one stall at 1.0 s, 12 late frames
+    lat[2500] = 3.5                                 # one late frame at 2.5 s
+    proc = np.full(len(frame), 0.4)
+    proc[1000] = 9.0
+    got = stall_clusters(lat, frame, 1000.0, 3.0, proc, lambda i: float(i))
+    assert [c['late'] for c in got] == [12, 1]
+    assert got[0]['t'] == 1.0 and got[0]['peak'] == 20.0 and got[0]['proc'] == 9.0
+    assert got[0]['steal'] == 1000.0
+    assert got[1]['t'] == 2.5
+    assert stall_clusters(np.full(5, 1.0), np.arange(5), 1000.0, 3.0) == []
+
+
+def test_steal_watch_samples_and_brackets():
+    from handtrack_ros.tools.bench_live import StealWatch
+    w = StealWatch(0.01).start()
+    time.sleep(0.1)
+    w.stop()
+    assert len(w.t) >= 3
+    v = w.values()
+    assert 0.0 <= v['steal_pct'] <= 100.0 and v['steal_max_ms'] >= 0.0
+    assert w.around(w.t[len(w.t) // 2]) >= 0.0

@@ -40,6 +40,7 @@ import tempfile
 import threading
 import time
 import tty
+from typing import Callable
 
 import numpy as np
 
@@ -155,6 +156,131 @@ def thread_cpu(pid: int) -> dict[str, float]:
     return out
 
 
+def parse_proc_stat(text: str) -> dict[str, float]:
+    """Machine-wide CPU seconds from the text of /proc/stat (its ``cpu`` line, summed over
+    the CPUs): ``steal`` (time the hypervisor ran something else while one of our CPUs
+    wanted to run: a stall of whatever thread was on it) and ``total`` (all the fields
+    up to steal)."""
+    ticks = os.sysconf('SC_CLK_TCK')
+    for line in text.splitlines():
+        parts = line.split()
+        if parts and parts[0] == 'cpu':
+            vals = [int(v) for v in parts[1:9]]          # user .. steal
+            vals += [0] * (8 - len(vals))
+            return {'steal': vals[7] / ticks, 'total': sum(vals) / ticks}
+    raise ValueError('no cpu line in /proc/stat text')
+
+
+def machine_cpu() -> dict[str, float]:
+    """:func:`parse_proc_stat` of this machine now (empty if /proc/stat is unreadable)."""
+    try:
+        with open('/proc/stat', encoding='ascii') as fh:
+            return parse_proc_stat(fh.read())
+    except (OSError, ValueError):
+        return {}
+
+
+def parse_task_sched(status: str, schedstat: str) -> dict[str, float]:
+    """Scheduling counters of one thread from the texts of /proc/PID/task/TID/status and
+    .../schedstat: ``nvcsw`` (involuntary context switches: taken off the CPU while it
+    wanted to run), ``vcsw`` (voluntary: it waited for data) and ``run_delay`` (seconds
+    it was runnable but waited for a CPU, schedstat's second field)."""
+    out = {'nvcsw': 0.0, 'vcsw': 0.0, 'run_delay': 0.0}
+    for line in status.splitlines():
+        key, _, val = line.partition(':')
+        if key == 'nonvoluntary_ctxt_switches':
+            out['nvcsw'] = float(val)
+        elif key == 'voluntary_ctxt_switches':
+            out['vcsw'] = float(val)
+    fields = schedstat.split()
+    if len(fields) >= 2:
+        out['run_delay'] = int(fields[1]) * 1e-9
+    return out
+
+
+def reader_sched(pid: int) -> dict[str, float]:
+    """:func:`parse_task_sched` summed over the threads of process ``pid`` other than the
+    main one whose name starts with ``python`` (the serial reader of imu_driver and
+    hand_composed; Fast DDS's threads are named ``dds.*``)."""
+    out = {'nvcsw': 0.0, 'vcsw': 0.0, 'run_delay': 0.0}
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return out
+    for tid in tids:
+        base = f'/proc/{pid}/task/{tid}'
+        try:
+            with open(f'{base}/comm', encoding='ascii') as fh:
+                name = fh.read().strip()
+            if int(tid) == pid or not name.startswith('python'):
+                continue
+            with open(f'{base}/status', encoding='ascii') as fh:
+                status = fh.read()
+            with open(f'{base}/schedstat', encoding='ascii') as fh:
+                sched = fh.read()
+        except OSError:
+            continue
+        for k, v in parse_task_sched(status, sched).items():
+            out[k] += v
+    return out
+
+
+class StealWatch:
+    """Steal time over a run: a thread reads /proc/stat every ``period`` s (its counters
+    move in 10 ms ticks) until :meth:`stop`. :meth:`values`: ``steal_pct`` (% of all CPU
+    time over the run) and ``steal_max_ms`` (the most stolen in one period, summed over
+    the CPUs); :meth:`around` the steal in a window around a moment (CLOCK_MONOTONIC ns),
+    to tell a stall the hypervisor caused from one of ours."""
+
+    def __init__(self, period: float = 0.02) -> None:
+        self.period = period
+        self.t: list[int] = []
+        self.steal: list[float] = []
+        self.total: list[float] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> 'StealWatch':
+        self.sample()
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+        self.sample()
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.period):
+            self.sample()
+
+    def sample(self) -> None:
+        now = machine_cpu()
+        if now:
+            self.t.append(time.perf_counter_ns())
+            self.steal.append(now['steal'])
+            self.total.append(now['total'])
+
+    def values(self) -> dict[str, float]:
+        if len(self.t) < 2:
+            return {}
+        total = self.total[-1] - self.total[0]
+        steal = self.steal[-1] - self.steal[0]
+        return {'steal_pct': 100.0 * steal / total if total > 0 else 0.0,
+                'steal_max_ms': 1e3 * float(np.diff(self.steal).max())}
+
+    def around(self, t_ns: int, before: float = 0.1, after: float = 0.02) -> float:
+        """ms stolen (summed over the CPUs) between the samples that bracket
+        [t - before, t + after]."""
+        if len(self.t) < 2:
+            return float('nan')
+        t = np.asarray(self.t)
+        a = max(int(np.searchsorted(t, t_ns - before * 1e9)) - 1, 0)
+        b = min(int(np.searchsorted(t, t_ns + after * 1e9)), len(t) - 1)
+        return 1e3 * (self.steal[b] - self.steal[a])
+
+
 def _thread_share(before: dict, after: dict, seconds: float) -> dict[str, float]:
     """% of one core per thread kind between two :func:`thread_cpu` readings (kinds below
     1 % left out)."""
@@ -206,6 +332,7 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
     send_log = workdir / f'send_{key}.npz'
     prof_path = None
     rec = None
+    steal = None
     row = {'mode': mode, 'rate': rate}
     timing = workdir / f'timing_{key}.npy'
     with LiveChain(domain, workdir / f'logs_{key}') as chain:
@@ -251,6 +378,12 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
             main_node = NODE_NAMES[nodes[0][0] if mode == 'composed' else 'fusion']
             main_pid = chain.procs[main_node].pid
             threads0 = (time.monotonic(), thread_cpu(main_pid))
+            # the first hop's reader (hand_composed's or imu_driver's) and the machine's
+            # steal time from the session's start: a stall the hypervisor or the scheduler
+            # caused shows here
+            reader_pid = chain.procs[NODE_NAMES[nodes[0][0]]].pid
+            sched0 = reader_sched(reader_pid)
+            steal = StealWatch().start()
             # CPU over the session's middle, while the device still plays (it stops at
             # duration + 0.5 s after its start, 1.5 s before the mark)
             cpu_at = time.monotonic() + duration - 2.0
@@ -263,9 +396,16 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
                         threads0[1], thread_cpu(main_pid), time.monotonic() - threads0[0]))
             if 'cpu' not in row:
                 row['cpu'] = chain.cpu_share()
+            steal.stop()
+            row.update(steal.values())
+            sched1 = reader_sched(reader_pid)
+            row['reader_nvcsw'] = int(sched1['nvcsw'] - sched0['nvcsw'])
+            row['reader_run_delay_ms'] = 1e3 * (sched1['run_delay'] - sched0['run_delay'])
             rec.spin_for(1.0)
             row['load'] = os.getloadavg()[0]
         finally:
+            if steal is not None:
+                steal.stop()
             if realtime:
                 _set_fifo(os.getpid(), 0)
             if rec is not None:
@@ -290,8 +430,16 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
     row['p99'] = float(np.percentile(lat, 99))
     row['max'] = float(lat.max())
     row['valid'] = float(valid.all(axis=1).mean())
+    proc = None
     if mode == 'composed' and timing.exists() and len(st):
-        row['parts'] = _latency_parts(np.load(timing), st, recv, log['send_mono_ns'][idx])
+        tm = np.load(timing)
+        row['parts'] = _latency_parts(tm, st, recv, log['send_mono_ns'][idx])
+        proc = _processing_ms(tm, st)
+    limit = TARGETS.get((mode, float(rate)), (10.0, None))[0]
+    sent_ns = log['send_mono_ns'][idx]
+    row['stalls'] = stall_clusters(lat, idx, rate, limit, proc,
+                                   None if steal is None else
+                                   lambda i: steal.around(int(sent_ns[i])))
     row['profile'] = prof_path
     return row
 
@@ -312,6 +460,49 @@ def _latency_parts(tm: np.ndarray, stamps, recv, sent) -> dict:
             for k, v in parts.items()}
 
 
+def _processing_ms(tm: np.ndarray, stamps: np.ndarray) -> np.ndarray:
+    """Processing time (ms) of each fingertips stamp from the composed node's timing_log
+    (NaN where the stamp is not in it)."""
+    out = np.full(len(stamps), np.nan)
+    if len(tm) == 0:
+        return out
+    tm = tm[np.argsort(tm[:, 0])]
+    pos = np.clip(np.searchsorted(tm[:, 0], stamps), 0, len(tm) - 1)
+    ok = tm[pos, 0] == stamps
+    out[ok] = (tm[pos[ok], 3] - tm[pos[ok], 2]) * 1e-6
+    return out
+
+
+def stall_clusters(lat_ms: np.ndarray, frame: np.ndarray, rate: float, limit_ms: float,
+                   proc_ms: np.ndarray | None = None,
+                   steal_at: Callable[[int], float] | None = None,
+                   gap: int = 20, top: int = 4) -> list[dict]:
+    """The late frames of a run (latency above ``limit_ms``) grouped into clusters (late
+    frames less than ``gap`` frames apart), the ``top`` worst by peak: ``t`` (s from the
+    run's first frame to the cluster's first late frame), ``peak`` ms, ``late`` frames,
+    ``proc`` (the longest processing in it, ms, if given) and ``steal`` (ms stolen around
+    its first late frame, if given: ``steal_at(i)`` for the i-th frame of the arrays)."""
+    late = np.flatnonzero(lat_ms > limit_ms)
+    if not len(late):
+        return []
+    order = np.argsort(frame[late], kind='stable')
+    late = late[order]
+    cuts = np.flatnonzero(np.diff(frame[late]) >= gap) + 1
+    out = []
+    first = int(frame.min())
+    for grp in np.split(late, cuts):
+        c = {'t': (int(frame[grp[0]]) - first) / rate, 'peak': float(lat_ms[grp].max()),
+             'late': int(len(grp))}
+        if proc_ms is not None:
+            pm = proc_ms[grp]
+            c['proc'] = float(np.nanmax(pm)) if np.isfinite(pm).any() else float('nan')
+        if steal_at is not None:
+            c['steal'] = float(steal_at(int(grp[0])))
+        out.append(c)
+    out.sort(key=lambda c: -c['peak'])
+    return out[:top]
+
+
 def _fmt_row(r: dict) -> str:
     head = f"{r.get('variant', ''):10s} {r['mode']:9s} {r['rate']:7.0f}"
     if 'error' in r:
@@ -325,7 +516,23 @@ def _fmt_row(r: dict) -> str:
                         ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in
                                   r['parts'].items())) +
             ('' if 'threads' not in r else '\n' + ' ' * 13 + f'{r["threads"][0]} threads: ' +
-             ', '.join(f'{k} {v:.0f}%' for k, v in r['threads'][1].items())))
+             ', '.join(f'{k} {v:.0f}%' for k, v in r['threads'][1].items())) +
+            _sched_line(r))
+
+
+def _sched_line(r: dict) -> str:
+    """Steal time and the reader's involuntary switches of a run (empty if not measured)."""
+    if 'steal_pct' not in r and 'reader_nvcsw' not in r:
+        return ''
+    return ('\n' + ' ' * 13 + f"steal {r.get('steal_pct', float('nan')):.2f} % "
+            f"(max {r.get('steal_max_ms', float('nan')):.0f} ms in 20 ms), reader: "
+            f"{r.get('reader_nvcsw', 0)} involuntary switches, run delay "
+            f"{r.get('reader_run_delay_ms', float('nan')):.1f} ms" +
+            ('' if not r.get('stalls') else '\n' + ' ' * 13 + 'worst late clusters: ' +
+             '; '.join(f"t {c['t']:.2f} s peak {c['peak']:.1f} ms, {c['late']} late" +
+                       (f", proc max {c['proc']:.1f} ms" if 'proc' in c else '') +
+                       (f", steal {c['steal']:.0f} ms" if 'steal' in c else '')
+                       for c in r['stalls'])))
 
 
 # (mode, rate) -> (p99 limit ms, frames lost allowed or None): the targets of issue 15
@@ -352,7 +559,8 @@ def summarise(rows: list[dict]) -> list[str]:
         groups.setdefault((r.get('variant', ''), r['mode'], r['rate']), []).append(r)
     out = [f"{'variant':10s} {'mode':9s} {'rate Hz':>7s} {'runs':>4s}  "
            f"{'p50 ms min/med/max':>20s}  {'p99 ms min/med/max':>20s}  "
-           f"{'lost min/med/max':>18s}  {'load':>12s}  {'pty p99 ms':>16s}  target"]
+           f"{'lost min/med/max':>18s}  {'load':>12s}  {'pty p99 ms':>16s}  "
+           f"{'steal %':>14s}  {'reader invol.':>14s}  target"]
     for (variant, mode, rate), rs in groups.items():
         ok = [r for r in rs if 'error' not in r]
 
@@ -365,11 +573,14 @@ def summarise(rows: list[dict]) -> list[str]:
         target = ('-' if met[0] is None else f'{sum(bool(m) for m in met)} of {len(rs)}')
         loads = [r['load'] for r in ok if 'load' in r]
         floors = [r['floor_p99'] for r in rs if 'floor_p99' in r]
+        steals = [r['steal_pct'] for r in ok if 'steal_pct' in r]
+        nvcsw = [r['reader_nvcsw'] for r in ok if 'reader_nvcsw' in r]
         out.append(f'{variant:10s} {mode:9s} {rate:7.0f} {len(rs):4d}  '
                    f"{mmm([r['p50'] for r in ok], '{:.2f}'):>20s}  "
                    f"{mmm([r['p99'] for r in ok], '{:.2f}'):>20s}  "
                    f"{mmm([r['sent'] - r['delivered'] for r in ok], '{:.0f}'):>18s}  "
-                   f"{mmm(loads, '{:.1f}'):>12s}  {mmm(floors, '{:.1f}'):>16s}  {target}"
+                   f"{mmm(loads, '{:.1f}'):>12s}  {mmm(floors, '{:.1f}'):>16s}  "
+                   f"{mmm(steals, '{:.1f}'):>14s}  {mmm(nvcsw, '{:.0f}'):>14s}  {target}"
                    + (f'  ({len(rs) - len(ok)} failed)' if len(ok) < len(rs) else ''))
     return out
 

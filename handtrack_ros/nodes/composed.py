@@ -37,6 +37,7 @@ from visualization_msgs.msg import MarkerArray
 
 from ..core import compiled
 from ..core.gates import GateDiagnostics, GateLimits, raw_from_matrices
+from ..core.m3 import prepare as m3_prepare
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
 from ..core.pipeline import METHODS, FusionStage, SolverStage
 from ..driver.calibration import CalibrationError, load_calibration
@@ -47,8 +48,8 @@ from .contract import declare_output_contract, LatencyMonitor
 from .fusion_node import STRIPS, declare_initial_pose
 from .portloop import PortLoop
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
-                      declare_frame_prefix, diag_name,
-                      diag_array, DIAG_ERROR, DIAG_OK, diag_status, DIAG_WARN, latched_qos,
+                      declare_frame_prefix, diag_array_cdr, diag_name,
+                      DIAG_ERROR, DIAG_OK, DIAG_WARN, latched_qos,
                       method_change, run_node, set_realtime, StartupError)
 from .solver_node import TrackOutputs
 from .supervisor import Supervisor
@@ -57,6 +58,7 @@ from .tf_out import TfOutput
 __all__ = ['HandComposedNode', 'main']
 
 NSEG = len(SEGMENTS)
+PROC_WINDOW = 2000      # frames behind processing_ms_p50 / _p99 in /diagnostics
 
 
 class HandComposedNode(Node):
@@ -157,13 +159,16 @@ class HandComposedNode(Node):
         self.events = 0
         self.last_present = np.ones(NSEG, dtype=bool)
         self.last_valid = np.zeros(5, dtype=bool)
-        self.proc_ns: list[int] = []
+        # processing times of the last PROC_WINDOW frames (a ring), for /diagnostics
+        self.proc_ns = np.zeros(PROC_WINDOW, dtype=np.int64)
+        self._n_proc = 0
         self.scheduling = 'other'
         self._timing = np.zeros((1_000_000 if self.timing_file else 0, 4), dtype=np.int64)
         self._n_timing = 0
         self._t_read = 0
         self._last_marker = 0
         self._win = (time.monotonic(), 0)
+        self._prepare()
 
         q = self.contract.qos()
         self.pub_tips = self.create_publisher(PoseArray, 'fingertips', q)
@@ -174,6 +179,7 @@ class HandComposedNode(Node):
         self.tf.open()
         self.srv = self.create_service(Trigger, 'start_alignment', self._on_start_alignment)
         self.add_on_set_parameters_callback(self._on_params)
+        self._diag_name = diag_name(self, 'pipeline')
         sup = self.supervisor
         self.create_timer(diag_period, sup.guard(self._on_diag, 'diagnostics'))
         # per sample: an exception drops this frame only (bound method replaced by its guard)
@@ -227,13 +233,29 @@ class HandComposedNode(Node):
             st = np.array([s.stamp_ns for s in self._held if s.mag_present.any()], np.int64)
             step = float(np.median(np.diff(st))) if len(st) >= 2 else 0.0
             mag_rate = min(1e9 / step, rate) if step > 0 else rate
-        self.fusion = FusionStage(self.model, rate, mag_rate, self.ip_params,
-                                  neutral_check=self.neutral_check,
-                                  gate_limits=self.gate_limits)
+        if self._prebuilt is not None:          # both rates configured: built at start-up
+            self.fusion, self._prebuilt = self._prebuilt, None
+        else:
+            self.fusion = self._fusion_stage(rate, mag_rate)
         if self._align_requested:
             self.fusion.request_alignment()
         self.get_logger().info(f'hand_composed: tracking at {rate:.2f} Hz (magnetometer '
                                f'{mag_rate:.2f} Hz); hold the hand still in the neutral pose')
+
+    def _fusion_stage(self, rate: float, mag_rate: float) -> FusionStage:
+        return FusionStage(self.model, rate, mag_rate, self.ip_params,
+                           neutral_check=self.neutral_check, gate_limits=self.gate_limits)
+
+    def _prepare(self) -> None:
+        """Start-up work that would otherwise fall on the reader thread's first frames
+        (the rates all configured: the fusion stage; always: the model's part of the
+        mounting calibration, the marker template), so that neither the first frame nor
+        the one that aligns stalls the stream behind it (docs/performance.md)."""
+        self._prebuilt = (self._fusion_stage(self.rate, self.mag_rate)
+                          if self.rate and self.mag_rate else None)
+        m3_prepare(self.model.initial_pose_relative())
+        nan = np.full((NSEG, 4), np.nan)
+        self.out.markers_raw(0, self.solver.update(nan, nan))   # builds the template
 
     def _on_sample(self, s: Sample) -> None:
         with self._lock:
@@ -284,8 +306,8 @@ class HandComposedNode(Node):
         self.last_valid = r.valid
         if not s.present.all():
             self.incomplete += 1
-        if len(self.proc_ns) < 100000:
-            self.proc_ns.append(time.perf_counter_ns() - t0)
+        self.proc_ns[self._n_proc % PROC_WINDOW] = time.perf_counter_ns() - t0
+        self._n_proc += 1
         k = self._n_timing
         if k < len(self._timing):
             # perf_counter is CLOCK_MONOTONIC on Linux, like the virtual device's send log
@@ -300,7 +322,8 @@ class HandComposedNode(Node):
         rate = (self.frames - f0) / max(now - t0, 1e-9)
         st = self.stream.stats
         missing = [n for n, idx in STRIPS.items() if not self.last_present[list(idx)].all()]
-        proc = np.array(self.proc_ns[-2000:]) * 1e-6
+        proc = self.proc_ns[:min(self._n_proc, PROC_WINDOW)] * 1e-6
+        p50, p99 = np.percentile(proc, (50, 99)) if len(proc) else (0.0, 0.0)
         with self._lock:
             state = ('waiting' if self.fusion is None else
                      'aligning' if self.fusion.aligning else 'tracking')
@@ -319,8 +342,7 @@ class HandComposedNode(Node):
                   'scheduling': self.scheduling,
                   'fingers_valid_now': ' '.join(f for f, v in zip(FINGERS, self.last_valid)
                                                 if v) or 'none',
-                  'processing_ms_p50': float(np.percentile(proc, 50)) if len(proc) else 0.0,
-                  'processing_ms_p99': float(np.percentile(proc, 99)) if len(proc) else 0.0}
+                  'processing_ms_p50': float(p50), 'processing_ms_p99': float(p99)}
         values.update(lat or {})
         values['late_samples_total'] = self.latency.total_late
         values.update(_link_values(self.stream))
@@ -344,9 +366,9 @@ class HandComposedNode(Node):
         if gate_msg:                        # at least WARN, naming the segments
             text = gate_msg if level == DIAG_OK else f'{text}; {gate_msg}'
             level = DIAG_WARN if level == DIAG_OK else level
-        self.pub_diag.publish(diag_array(self, [
-            diag_status(diag_name(self, 'pipeline'), self.hardware_id, level, text,
-                        values)]))
+        # serialised directly: no message objects to build and convert (diag_array_cdr)
+        self.pub_diag.publish(diag_array_cdr(self.get_clock().now().nanoseconds, [
+            (self._diag_name, self.hardware_id, level, text, values)]))
 
     @staticmethod
     def _clock_text(values: dict) -> str:

@@ -14,6 +14,7 @@ import math
 import os
 import re
 from pathlib import Path
+import struct
 import sys
 import time
 from typing import Any, Callable, Sequence
@@ -33,7 +34,7 @@ __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', '
            'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
            'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
            'check_output_file', 'declare_frame_prefix', 'ProcessTuning',
-           'declare_process_tuning', 'set_process_realtime', 'GcMonitor']
+           'declare_process_tuning', 'set_process_realtime', 'GcMonitor', 'diag_array_cdr']
 
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
@@ -694,6 +695,52 @@ def diag_array(node: Node, statuses: list[DiagnosticStatus]) -> DiagnosticArray:
     msg.header.stamp = node.get_clock().now().to_msg()
     msg.status = statuses
     return msg
+
+
+def diag_array_cdr(stamp_ns: int, statuses: Sequence[tuple[str, str, int, str, dict]],
+                   frame_id: str = '') -> bytes:
+    """A ``diagnostic_msgs/DiagnosticArray`` serialised (little-endian CDR, the bytes
+    rclpy's ``serialize_message`` gives for the message :func:`diag_array` and
+    :func:`diag_status` build; test/test_diagnostics_raw.py) without building its Python
+    objects: rclpy converts a message object field by field when it publishes it, which
+    for ~60 KeyValues is most of a status's cost, in the executor thread, holding the
+    interpreter lock the serial reader needs. ``statuses``: (name, hardware_id, level,
+    message, values) each (level an int or DIAG_OK / DIAG_WARN / DIAG_ERROR), values
+    formatted as :func:`diag_status` does. Publish with
+    ``publisher.publish(bytes)``."""
+    parts = [b'\x00\x01\x00\x00', _I_I.pack(*divmod(int(stamp_ns), 1_000_000_000))]
+    pos = _cdr_strings(parts, 8, (frame_id,))      # pos: offset in the body (after 4 bytes)
+    parts.append(_PAD[-pos % 4] + _U32.pack(len(statuses)))
+    pos += -pos % 4 + 4
+    for name, hardware_id, level, message, values in statuses:
+        parts.append(bytes([level[0] if isinstance(level, bytes) else int(level) & 0xFF]))
+        pos = _cdr_strings(parts, pos + 1, (name, message, hardware_id))
+        parts.append(_PAD[-pos % 4] + _U32.pack(len(values)))
+        pos += -pos % 4 + 4
+        flat = []
+        for k, v in values.items():
+            flat.append(str(k))
+            flat.append(_fmt(v))
+        pos = _cdr_strings(parts, pos, flat)
+    return b''.join(parts)
+
+
+_I_I = struct.Struct('<iI')
+_U32 = struct.Struct('<I')
+_PAD = (b'', b'\x00', b'\x00\x00', b'\x00\x00\x00')
+
+
+def _cdr_strings(parts: list, pos: int, texts) -> int:
+    """Append CDR strings (4-aligned length with the NUL, UTF-8, NUL) at body offset pos;
+    returns the offset after them."""
+    pack = _U32.pack
+    for text in texts:
+        b = text.encode('utf-8')
+        pad = -pos % 4
+        n = len(b) + 1
+        parts.append(_PAD[pad] + pack(n) + b + b'\x00')
+        pos += pad + 4 + n
+    return pos
 
 
 def _fmt(v: Any) -> str:

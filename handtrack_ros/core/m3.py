@@ -62,7 +62,8 @@ from .model import DOF_NAMES, FINGER_SEGMENTS, FINGERS, JOINTS, SEG_INDEX, SEGME
 from .quaternion import qconj, qfrom_axis_angle, qmul, qrotate
 
 __all__ = ['M3Params', 'HeadingCorrector', 'mounting_calibration', 'hand_up_estimate',
-           'pose_prior_correction', 'rotvec', 'unobservable_pose_part', 'POSE_GIVEN']
+           'pose_prior_correction', 'rotvec', 'unobservable_pose_part', 'POSE_GIVEN',
+           'prepare']
 
 NJ = len(JOINTS)
 EZ = np.array([0.0, 0.0, 1.0])
@@ -240,6 +241,14 @@ def _qz(a: float) -> np.ndarray:
     return np.array([np.cos(0.5 * a), 0.0, 0.0, np.sin(0.5 * a)])
 
 
+# the IMUs that see the hand's up in hand_up_estimate: the hand and the straight fingers'
+# segments F2-F5, and how many joints each is from the hand (segment index order)
+_UP_VIEWS = np.array([SEG_INDEX['hand']] + [SEG_INDEX[sg] for f in FINGERS[1:]
+                                            for sg in FINGER_SEGMENTS[f]])
+_UP_DEPTH = np.zeros(NSEG_ALL)
+_UP_DEPTH[_UP_VIEWS] = [0] + [k + 1 for f in FINGERS[1:] for k in range(len(FINGER_SEGMENTS[f]))]
+
+
 def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray | None,
                      up_hand: np.ndarray, mount_sd: float, pose_sd: float,
                      rest_tilt_sd: float, flat_prior: float = 0.0,
@@ -266,17 +275,16 @@ def hand_up_estimate(acc: np.ndarray, expected: np.ndarray, segments: np.ndarray
     if segments is not None:
         ok &= np.asarray(segments, dtype=bool)
     prior = up_hand / max(rest_tilt_sd, 1e-6) ** 2
-    views = [(SEG_INDEX['hand'], 0)]
-    for f in FINGERS[1:]:
-        views += [(SEG_INDEX[sg], k + 1) for k, sg in enumerate(FINGER_SEGMENTS[f])]
+    # the views rotated in one call, summed in the order of _UP_VIEWS (as one at a time)
+    use = _UP_VIEWS[ok[_UP_VIEWS]]
     data = np.zeros(3)
     W = 0.0
-    for i, k in views:
-        if ok[i]:
-            v = qrotate(expected[i], acc[i] / n[i])
-            w = 1.0 / (mount_sd ** 2 + k * pose_sd ** 2)
-            data = data + w * v
-            W += w
+    if len(use):
+        v = qrotate(expected[use], acc[use] / n[use, None])
+        w = 1.0 / (mount_sd ** 2 + _UP_DEPTH[use] * pose_sd ** 2)
+        for wk, vk in zip(w.tolist(), w[:, None] * v):
+            data = data + vk
+            W += wk
     total = prior + data
     tilted = total / np.linalg.norm(total)
     prob = 1.0
@@ -312,6 +320,61 @@ def _sigmoid(x: float) -> float:
 def _gauss_loglik(r: np.ndarray, C: np.ndarray) -> float:
     """log N(r; 0, C) without the constant."""
     return float(-0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1]))
+
+
+# (ok, pose_sd, cmc_factor, given, expected) -> the rows, prior and hand map of
+# pose_prior_correction: they depend on the model and the parameters only, not on the
+# data, and building them (Python loops over fingers, axes and joints) was most of the
+# aligning frame's cost; a few entries (one per set of segments seen at an initial pose)
+_POSE_STRUCT: dict = {}
+
+
+def _pose_structure(ok: np.ndarray, pose_sd: float, cmc_factor: float, given: frozenset,
+                    expected: np.ndarray | None):
+    """(seg_i, ax_i, S, G) of :func:`pose_prior_correction` (cached): the (segment, axis)
+    of every used component, the pose's prior covariance S (n, n) and the map G (n, 3) of
+    the hand's rotation into them (None without ``expected``). The arrays are shared:
+    read only."""
+    key = (ok.tobytes(), pose_sd, cmc_factor, given,
+           None if expected is None else np.asarray(expected, dtype=float).tobytes())
+    hit = _POSE_STRUCT.get(key)
+    if hit is not None:
+        return hit
+    L = np.tril(np.ones((3, 3)))
+    rows: list[tuple[int, int]] = []       # (segment, axis) of every used component
+    blocks: list[tuple[list[int], np.ndarray]] = []
+    for f in FINGERS:
+        segs = [SEG_INDEX[sg] for sg in FINGER_SEGMENTS[f]]
+        use = np.flatnonzero(ok[segs])
+        if not use.size:
+            continue
+        joints = [next(j for j in JOINTS if j.child == sg) for sg in FINGER_SEGMENTS[f]]
+        for a, name in enumerate('xyz'):
+            sd = np.array([pose_sd * (cmc_factor if j.name == 'F1_cmc' else 1.0)
+                           if name in j.axes and (j.name, name) not in given else 0.0
+                           for j in joints])
+            S = (L @ np.diag(sd ** 2) @ L.T)[np.ix_(use, use)]
+            idx = list(range(len(rows), len(rows) + use.size))
+            rows += [(segs[u], a) for u in use]
+            blocks.append((idx, S))
+    n = len(rows)
+    seg_i = np.array([s_ for s_, _ in rows], dtype=int)
+    ax_i = np.array([a for _, a in rows], dtype=int)
+    S = np.zeros((n, n))
+    for idx, blk in blocks:
+        S[np.ix_(idx, idx)] = blk
+    G = None
+    if expected is not None and n:
+        # component a of the hand's rotation h seen in segment s's frame: (R_s^T h)_a
+        G = np.stack([qrotate(qconj(expected[seg_i]), np.broadcast_to(e, (n, 3)))[
+            np.arange(n), ax_i] for e in np.eye(3)], -1)
+    for arr in (seg_i, ax_i, S, G):
+        if arr is not None:
+            arr.flags.writeable = False
+    if len(_POSE_STRUCT) > 64:
+        _POSE_STRUCT.clear()
+    _POSE_STRUCT[key] = hit = (seg_i, ax_i, S, G)
+    return hit
 
 
 def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_sd: float,
@@ -359,32 +422,12 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
     if pose_sd <= 0.0:
         return out
     ok = np.asarray(ok, dtype=bool)
-    L = np.tril(np.ones((3, 3)))
-    rows: list[tuple[int, int]] = []       # (segment, axis) of every used component
-    blocks: list[tuple[list[int], np.ndarray]] = []
-    for f in FINGERS:
-        segs = [SEG_INDEX[sg] for sg in FINGER_SEGMENTS[f]]
-        use = np.flatnonzero(ok[segs])
-        if not use.size:
-            continue
-        joints = [next(j for j in JOINTS if j.child == sg) for sg in FINGER_SEGMENTS[f]]
-        for a, name in enumerate('xyz'):
-            sd = np.array([pose_sd * (cmc_factor if j.name == 'F1_cmc' else 1.0)
-                           if name in j.axes and (j.name, name) not in given else 0.0
-                           for j in joints])
-            S = (L @ np.diag(sd ** 2) @ L.T)[np.ix_(use, use)]
-            idx = list(range(len(rows), len(rows) + use.size))
-            rows += [(segs[u], a) for u in use]
-            blocks.append((idx, S))
-    n = len(rows)
+    seg_i, ax_i, S, G = _pose_structure(ok, float(pose_sd), float(cmc_factor),
+                                        frozenset(given), expected)
+    n = len(seg_i)
     if n == 0:
         return out
-    seg_i = np.array([s_ for s_, _ in rows], dtype=int)
-    ax_i = np.array([a for _, a in rows], dtype=int)
     r = rotvec(c[seg_i])[np.arange(n), ax_i]
-    S = np.zeros((n, n))
-    for idx, blk in blocks:
-        S[np.ix_(idx, idx)] = blk
     C0 = mount_sd ** 2 * np.eye(n)
     if expected is not None:
         if up is None:
@@ -393,9 +436,6 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
             u = np.asarray(up, dtype=float) / np.linalg.norm(up)
             P_up = np.outer(u, u)
             Sh = mount_sd ** 2 * P_up + (mount_sd / 3.0) ** 2 * (np.eye(3) - P_up)
-        # component a of the hand's rotation h seen in segment s's frame: (R_s^T h)_a
-        G = np.stack([qrotate(qconj(expected[seg_i]), np.broadcast_to(e, (n, 3)))[
-            np.arange(n), ax_i] for e in np.eye(3)], -1)
         C0 = C0 + G @ Sh @ G.T
     C1 = C0 + S
     d_all = -S @ np.linalg.solve(C1, r)
@@ -415,6 +455,19 @@ def pose_prior_correction(c: np.ndarray, ok: np.ndarray, pose_sd: float, mount_s
     axis = np.where(ang[:, None] > 1e-15, dd / np.maximum(ang, 1e-300)[:, None], EZ)
     out[use] = qmul(c[use], qfrom_axis_angle(axis, ang))
     return out
+
+
+def prepare(expected: np.ndarray, params: M3Params | None = None) -> None:
+    """Build ahead what :func:`mounting_calibration` (through
+    :func:`pose_prior_correction`) derives from the model and the parameters alone, for
+    an initial pose with every segment there: a live node calls this at start-up, so that
+    the frame that aligns does not pay for it (the same numbers either way)."""
+    p = params or M3Params()
+    if not (p.mounting_calibration and p.pose_sd > 0.0):
+        return
+    given = POSE_GIVEN[p.pose_given] if isinstance(p.pose_given, str) else p.pose_given
+    _pose_structure(FINGER_SEGMENTS_MASK.copy(), float(p.pose_sd), float(p.pose_sd_cmc),
+                    frozenset(given), np.asarray(expected, dtype=float))
 
 
 def mounting_calibration(qa: np.ndarray, expected: np.ndarray,
@@ -544,6 +597,11 @@ class HeadingCorrector:
         self.r_chi = r_chi
         # the compiled block measurement of the corrector (None: numpy; .compiled)
         self.kernels = compiled.kernels
+        # what the initial pose's chain start takes from the model and the parameters
+        # alone, built here so that the aligning frame does not pay for it
+        self._base_chain = hand_chain(model, self.p.acc_joints, self.p.two_dof_joints)
+        self._chain_params: ChainParams | None = None
+        self._make_chain_params()
         self.reset()
 
     def reset(self) -> None:
@@ -611,7 +669,9 @@ class HeadingCorrector:
         (its lever arm stays in the forearm frame), a mounting-heading state per IMU
         (``mount_heading_prior``) and the excursion gate (``min_excursion``)."""
         p = self.p
-        base = hand_chain(self.model, p.acc_joints, p.two_dof_joints)
+        if self._base_chain is None:
+            self._base_chain = hand_chain(self.model, p.acc_joints, p.two_dof_joints)
+        base = self._base_chain
         joints = []
         for k, j in enumerate(base.joints):
             lp = self.r_par[k]
@@ -624,18 +684,7 @@ class HeadingCorrector:
         mount = self.mount0.copy()
         fa = SEG_INDEX['forearm']
         mount[fa] = qmul(self.mount0[fa], wcs)
-        cp = ChainParams(window=p.window, measure_rate=p.measure_rate,
-                         sigma_hinge=p.sigma_hinge, sigma_2d=p.sigma_2dof,
-                         sigma_acc=p.sigma_acc, min_rate=p.min_rate, min_acc=p.min_acc,
-                         min_horizontal=p.min_horizontal, correlated=p.correlated,
-                         min_information=p.min_information, heading_prior=p.heading_prior,
-                         bias_stability=p.bias_stability, bias_rw=p.bias_rw,
-                         drift=p.rate_drift if p.rate_state else p.drift,
-                         rest_forget=p.rest_forget,
-                         max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
-                         disable_min=p.disable_min,
-                         mount_heading_prior=p.mount_heading_prior,
-                         min_excursion=p.min_excursion)
+        cp = self._chain_params or self._make_chain_params()
         old = self.chain
         cc = ChainCorrector(chain, self.rate, cp, mount)
         cc.kernels = self.kernels               # the kernels this corrector was built with
@@ -645,6 +694,20 @@ class HeadingCorrector:
         cc.on_initial_pose(qa)
         self.chain = cc
         self._windows = 0
+
+    def _make_chain_params(self) -> ChainParams:
+        p = self.p
+        self._chain_params = ChainParams(
+            window=p.window, measure_rate=p.measure_rate, sigma_hinge=p.sigma_hinge,
+            sigma_2d=p.sigma_2dof, sigma_acc=p.sigma_acc, min_rate=p.min_rate,
+            min_acc=p.min_acc, min_horizontal=p.min_horizontal, correlated=p.correlated,
+            min_information=p.min_information, heading_prior=p.heading_prior,
+            bias_stability=p.bias_stability, bias_rw=p.bias_rw,
+            drift=p.rate_drift if p.rate_state else p.drift, rest_forget=p.rest_forget,
+            max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
+            disable_min=p.disable_min, mount_heading_prior=p.mount_heading_prior,
+            min_excursion=p.min_excursion)
+        return self._chain_params
 
     def _chain_window(self) -> None:
         """After a window of the chain corrector: its state, and the segment mountings

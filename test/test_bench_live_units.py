@@ -121,3 +121,15 @@ def test_steal_watch_samples_and_brackets():
     v = w.values()
     assert 0.0 <= v['steal_pct'] <= 100.0 and v['steal_max_ms'] >= 0.0
     assert w.around(w.t[len(w.t) // 2]) >= 0.0
+
+
+def test_gc_in_run_counts_passes_after_the_start():
+    from handtrack_ros.tools.bench_live import gc_in_run
+    sup = '/hand/hand_composed: supervisor'
+    diag = [(100, sup, 0, 'ok', {'gc_collections_total': '7', 'gc_pause_ms_max': '2.5'}),
+            (200, sup, 0, 'ok', {'gc_collections_total': '8', 'gc_pause_ms_max': '2.5'}),
+            (300, sup, 0, 'ok', {'gc_collections_total': '11', 'gc_pause_ms_max': '4.0'}),
+            (250, '/hand/other: pipeline', 0, 'ok', {'frames_total': '3'})]
+    assert gc_in_run(diag, 150) == {'hand_composed': (4, 4.0)}
+    assert gc_in_run(diag, 50) == {'hand_composed': (11, 4.0)}
+    assert gc_in_run([], 0) == {}

@@ -435,6 +435,7 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
         tm = np.load(timing)
         row['parts'] = _latency_parts(tm, st, recv, log['send_mono_ns'][idx])
         proc = _processing_ms(tm, st)
+    row['gc'] = gc_in_run(rec.data.diagnostics, int(log['send_mono_ns'][0]))
     limit = TARGETS.get((mode, float(rate)), (10.0, None))[0]
     sent_ns = log['send_mono_ns'][idx]
     row['stalls'] = stall_clusters(lat, idx, rate, limit, proc,
@@ -458,6 +459,24 @@ def _latency_parts(tm: np.ndarray, stamps, recv, sent) -> dict:
              'processing': t[:, 3] - t[:, 2], 'published->received': recv[ok] - t[:, 3]}
     return {k: (float(np.percentile(v, 50)) * 1e-6, float(np.percentile(v, 99)) * 1e-6)
             for k, v in parts.items()}
+
+
+def gc_in_run(diagnostics: list, t0_ns: int) -> dict[str, tuple[int, float]]:
+    """Per node (its supervisor status): the collector's passes from the last status
+    before ``t0_ns`` (CLOCK_MONOTONIC, the session's start) to the last one received, and
+    its longest pause since the process started (ms; start-up passes included)."""
+    by: dict[str, list] = {}
+    for t, name, _, _, values in diagnostics:
+        if 'gc_collections_total' in values:
+            by.setdefault(name.rpartition(': ')[0].rpartition('/')[2], []).append(
+                (t, int(values['gc_collections_total']), float(values['gc_pause_ms_max'])))
+    out = {}
+    for node, rows in by.items():
+        rows.sort()
+        before = [r for r in rows if r[0] <= t0_ns]
+        base = before[-1][1] if before else 0
+        out[node] = (rows[-1][1] - base, rows[-1][2])
+    return out
 
 
 def _processing_ms(tm: np.ndarray, stamps: np.ndarray) -> np.ndarray:
@@ -528,6 +547,8 @@ def _sched_line(r: dict) -> str:
             f"(max {r.get('steal_max_ms', float('nan')):.0f} ms in 20 ms), reader: "
             f"{r.get('reader_nvcsw', 0)} involuntary switches, run delay "
             f"{r.get('reader_run_delay_ms', float('nan')):.1f} ms" +
+            ('' if not r.get('gc') else '; gc passes in the run (longest since start): ' +
+             ', '.join(f'{k} {n} ({m:.1f} ms)' for k, (n, m) in sorted(r['gc'].items()))) +
             ('' if not r.get('stalls') else '\n' + ' ' * 13 + 'worst late clusters: ' +
              '; '.join(f"t {c['t']:.2f} s peak {c['peak']:.1f} ms, {c['late']} late" +
                        (f", proc max {c['proc']:.1f} ms" if 'proc' in c else '') +

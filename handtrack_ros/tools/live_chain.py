@@ -227,6 +227,19 @@ class ChainRecorder:
             tips.append((st, recv, v[:, :3], np.isfinite(v[:, 0])))
         self.subs = [self.node.create_subscription(PoseArray, 'fingertips', on_tips,
                                                    output_qos(100), raw=True)]
+        from diagnostic_msgs.msg import DiagnosticArray
+        diag = self.data.diagnostics
+
+        def on_diag(m):
+            # the supervisors' statuses only (collector counters, one a second per node)
+            now = time.perf_counter_ns()
+            for s in m.status:
+                if s.name.endswith(': supervisor'):
+                    diag.append((now, s.name, s.level[0] if isinstance(s.level, bytes)
+                                 else int(s.level), s.message,
+                                 {kv.key: kv.value for kv in s.values}))
+        self.subs.append(self.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                                       on_diag, 50))
 
     def _subscribe(self, raw: bool, raw_stamps: bool) -> None:
         from diagnostic_msgs.msg import DiagnosticArray

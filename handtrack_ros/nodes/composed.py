@@ -39,7 +39,7 @@ from ..core import compiled
 from ..core.gates import GateDiagnostics, GateLimits, raw_from_matrices
 from ..core.m3 import prepare as m3_prepare
 from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
-from ..core.pipeline import METHODS, FusionStage, SolverStage
+from ..core.pipeline import METHODS, FusionStage, SolverStage, TrackResult
 from ..driver.calibration import CalibrationError, load_calibration
 from ..driver.protocol import FullScale
 from ..driver.stream import DriverStream, Sample
@@ -254,8 +254,10 @@ class HandComposedNode(Node):
         self._prebuilt = (self._fusion_stage(self.rate, self.mag_rate)
                           if self.rate and self.mag_rate else None)
         m3_prepare(self.model.initial_pose_relative())
-        nan = np.full((NSEG, 4), np.nan)
-        self.out.markers_raw(0, self.solver.update(nan, nan))   # builds the template
+        # the marker template is built on the first call: one with an invalid frame
+        self.out.markers_raw(0, TrackResult(
+            np.full((5, 3), np.nan), np.zeros(5, dtype=bool), np.full(23, np.nan),
+            np.full((NSEG, 8), np.nan), np.bool_(False), self.method))
 
     def _on_sample(self, s: Sample) -> None:
         with self._lock:

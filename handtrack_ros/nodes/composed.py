@@ -374,8 +374,8 @@ class HandComposedNode(Node):
 
     @staticmethod
     def _clock_text(values: dict) -> str:
-        return ', '.join(f'{k} {values[k]}' for k in ('clock_stuck', 'clock_back',
-                                                       'clock_ahead', 'clock_restarts'))
+        keys = ('clock_stuck', 'clock_back', 'clock_ahead', 'clock_restarts')
+        return ', '.join(f'{k} {values[k]}' for k in keys)
 
     def destroy_node(self) -> None:
         if hasattr(self, '_loop'):

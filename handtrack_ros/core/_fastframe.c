@@ -50,6 +50,7 @@ typedef struct {
     double tq[16 * 4];
     double pos_forms[16 * 12];
     double td[12 * 4];
+    char has_axis[NJ][3];   /* eul column (z, y, x) of the slot is a DoF (from dof) */
 } FrameKernel;
 
 /* ---------------------------------------------------------------- buffers */
@@ -132,6 +133,15 @@ FrameKernel_init(FrameKernel *self, PyObject *args, PyObject *kwds)
             || copy_doubles(o[12], self->pos_forms, 16 * 12, "pos_forms") < 0
             || copy_doubles(o[13], self->td, 12 * 4, "td") < 0)
         return -1;
+    memset(self->has_axis, 0, sizeof self->has_axis);
+    for (int d = 0; d < 23; d++)
+        self->has_axis[self->dof[d] / 3][self->dof[d] % 3] = 1;
+    for (int j = 0; j < NJ; j++) {
+        if (!self->has_axis[j][0]) {
+            PyErr_SetString(PyExc_ValueError, "dof: every joint needs flexion (z) as a DoF");
+            return -1;
+        }
+    }
     return 0;
 }
 
@@ -295,11 +305,239 @@ FrameKernel_solve(FrameKernel *self, PyObject *const *args, Py_ssize_t nargs)
     return PyBool_FromLong(nf);
 }
 
+/* ---------------------------------------------------------------- batch frames
+ * SolverStage._solve's batch form (pipeline.py, n > _SMALL_N: the written-out
+ * per-component products) for one frame, the same operations in the same order, so that
+ * compiled and numpy batches agree to rounding (the matrix products that numpy hands to
+ * BLAS, R(O_hand) and the WCS, are sums here in index order) and NaN rows stay NaN the
+ * same way. ``al``: NULL (no alignment) or cos (17), sin (17) of the half heading
+ * corrections and the WCS matrix (4, 4) with q * c = W q. */
+static inline void
+qmul4(const double *a, const double *b, double *o)
+{
+    o[0] = a[0] * b[0] - a[1] * b[1] - a[2] * b[2] - a[3] * b[3];
+    o[1] = a[0] * b[1] + a[1] * b[0] + a[2] * b[3] - a[3] * b[2];
+    o[2] = a[0] * b[2] - a[1] * b[3] + a[2] * b[0] + a[3] * b[1];
+    o[3] = a[0] * b[3] + a[1] * b[2] - a[2] * b[1] + a[3] * b[0];
+}
+
+static void
+solve_batch_frame(const FrameKernel *k, const double *q, const double *al, int constrain,
+                  int hinge, double *tips, char *valid, double *angles, double *poses)
+{
+    double qa[NSEG][4], rel[NJ][4], eul[NJ][3], o[NJ][4], p[NJ][3];
+    const double *qs[NSEG];
+    if (al != NULL) {       /* heading alignment, Section 2.4.2: qz(delta) * q */
+        for (int s = 0; s < NSEG; s++) {
+            const double c = al[s], sn = al[NSEG + s], *v = q + 4 * s;
+            qa[s][0] = c * v[0] - sn * v[3];
+            qa[s][1] = c * v[1] - sn * v[2];
+            qa[s][2] = c * v[2] + sn * v[1];
+            qa[s][3] = c * v[3] + sn * v[0];
+            qs[s] = qa[s];
+        }
+    } else {
+        for (int s = 0; s < NSEG; s++)
+            qs[s] = q + 4 * s;
+    }
+    /* Eq. (19): rel_j = conj(q_parent) * q_child; the wrist's parent is the WCS */
+    for (int j = 0; j < NJ; j++) {
+        double a[4];
+        const double *qp = qs[k->parent[j]];
+        if (j == 0 && al != NULL) {
+            const double *w = al + 2 * NSEG;
+            for (int i = 0; i < 4; i++)
+                a[i] = w[4 * i] * qp[0] + w[4 * i + 1] * qp[1] + w[4 * i + 2] * qp[2]
+                    + w[4 * i + 3] * qp[3];
+        } else {
+            memcpy(a, qp, sizeof a);
+        }
+        a[1] = a[1] * -1.0;
+        a[2] = a[2] * -1.0;
+        a[3] = a[3] * -1.0;
+        qmul4(a, qs[k->child[j]], rel[j]);
+    }
+    const int no_forearm = !isfinite(rel[0][0]);
+    if (no_forearm) {           /* no forearm (or no hand) frame: the wrist is the identity */
+        rel[0][0] = 1.0;
+        rel[0][1] = rel[0][2] = rel[0][3] = 0.0;
+    }
+    /* Eqs. (20)-(22) where they are a DoF; columns of eul: (z, y, x) */
+    for (int j = 0; j < NJ; j++) {
+        const double r0 = rel[j][0], r1 = rel[j][1], r2 = rel[j][2], r3 = rel[j][3];
+        eul[j][0] = atan2(2.0 * (r0 * r3 - r1 * r2), r0 * r0 - r1 * r1 + r2 * r2 - r3 * r3);
+        eul[j][1] = k->has_axis[j][1]
+            ? atan2(2.0 * (r0 * r2 - r1 * r3), r0 * r0 - r1 * r1 - r2 * r2 + r3 * r3) : 0.0;
+        eul[j][2] = k->has_axis[j][2]
+            ? asin(clip(2.0 * (r0 * r1 + r2 * r3), -1.0, 1.0)) : 0.0;
+    }
+    if (constrain) {            /* Section 2.4.3: clamp, rebuild qz * qx * qy */
+        for (int j = 0; j < NJ; j++) {
+            double cs[3][2] = {{1.0, 0.0}, {1.0, 0.0}, {1.0, 0.0}};
+            for (int a = 0; a < 3; a++) {
+                if (!k->has_axis[j][a])
+                    continue;
+                eul[j][a] = clip(eul[j][a], k->lo[3 * j + a], k->hi[3 * j + a]);
+                const double h = 0.5 * eul[j][a];
+                cs[a][0] = cos(h);
+                cs[a][1] = sin(h);
+            }
+            double *r = rel[j];
+            r[0] = cs[0][0];
+            r[1] = 0.0;
+            r[2] = 0.0;
+            r[3] = cs[0][1];
+            if (k->has_axis[j][2]) {        /* qz * qx = (cz cx, cz sx, sz sx, sz cx) */
+                r[0] = cs[0][0] * cs[2][0];
+                r[1] = cs[0][0] * cs[2][1];
+                r[2] = cs[0][1] * cs[2][1];
+                r[3] = cs[0][1] * cs[2][0];
+            }
+            if (k->has_axis[j][1]) {        /* * qy = (cy, 0, sy, 0) */
+                const double c = cs[1][0], s = cs[1][1];
+                const double a0 = r[0], a1 = r[1], a2 = r[2], a3 = r[3];
+                r[0] = a0 * c - a2 * s;
+                r[1] = a1 * c - a3 * s;
+                r[2] = a0 * s + a2 * c;
+                r[3] = a1 * s + a3 * c;
+            }
+        }
+    }
+    /* Eqs. (23)-(26): O_child = O_parent * rel, level by level (wrist, 3 levels of 5) */
+    memcpy(o[0], rel[0], sizeof o[0]);
+    for (int j = 1; j < 6; j++)
+        qmul4(o[0], rel[j], o[j]);
+    for (int j = 6; j < NJ; j++) {
+        const double *a = o[j - 5];
+        if (hinge) {            /* a * (c, 0, 0, s), c and s from rel's w and z */
+            const double c = rel[j][0], s = rel[j][3];
+            o[j][0] = a[0] * c - a[3] * s;
+            o[j][1] = a[1] * c + a[2] * s;
+            o[j][2] = a[2] * c - a[1] * s;
+            o[j][3] = a[0] * s + a[3] * c;
+        } else {
+            qmul4(a, rel[j], o[j]);
+        }
+    }
+    /* R(O) (0, l, 0): the y column of each rotation matrix times the bone length */
+    for (int j = 0; j < NJ; j++) {
+        const double ow = o[j][0], ox = o[j][1], oy = o[j][2], oz = o[j][3];
+        p[j][0] = (2.0 * (ox * oy) - 2.0 * (ow * oz)) * k->length[j];
+        p[j][1] = (ow * ow - ox * ox + oy * oy - oz * oz) * k->length[j];
+        p[j][2] = (2.0 * (oy * oz) + 2.0 * (ow * ox)) * k->length[j];
+    }
+    {   /* the level-1 joint centres: R(O_hand) base, then each level adds its parent's */
+        const double w = o[0][0], x = o[0][1], y = o[0][2], z = o[0][3];
+        const double ww = w * w, xx = x * x, yy = y * y, zz = z * z;
+        const double R[3][3] = {
+            {ww + xx - yy - zz, 2.0 * (x * y) - 2.0 * (w * z), 2.0 * (x * z) + 2.0 * (w * y)},
+            {2.0 * (x * y) + 2.0 * (w * z), ww - xx + yy - zz, 2.0 * (y * z) - 2.0 * (w * x)},
+            {2.0 * (x * z) - 2.0 * (w * y), 2.0 * (y * z) + 2.0 * (w * x), ww - xx - yy + zz}};
+        for (int f = 0; f < 5; f++) {
+            const double *b = k->base + 3 * f;
+            for (int a = 0; a < 3; a++)
+                p[1 + f][a] += b[0] * R[a][0] + b[1] * R[a][1] + b[2] * R[a][2];
+        }
+    }
+    for (int i = 1; i < 6; i++)
+        for (int a = 0; a < 3; a++)
+            p[i][a] += p[0][a];
+    for (int i = 6; i < NJ; i++)
+        for (int a = 0; a < 3; a++)
+            p[i][a] += p[i - 5][a];
+    /* Eq. (27): poses (o, 0.5 (0, p) * o), fingertips, angles */
+    for (int s = 0; s < NSEG; s++) {
+        double *d = poses + 8 * s;
+        const int r = k->pose_rows[s];
+        if (r == 0) {
+            memcpy(d, k->forearm_pose, 8 * sizeof(double));
+            continue;
+        }
+        const int j = r - 1;
+        const double h[4] = {0.0, p[j][0] * 0.5, p[j][1] * 0.5, p[j][2] * 0.5};
+        memcpy(d, o[j], 4 * sizeof(double));
+        qmul4(h, o[j], d + 4);
+    }
+    for (int i = 0; i < 5; i++) {
+        int ok = 1;
+        for (int a = 0; a < 3; a++) {
+            const double v = p[11 + i][a];
+            tips[3 * i + a] = v;
+            ok &= isfinite(v) ? 1 : 0;
+        }
+        valid[i] = (char)ok;
+    }
+    const double *e = &eul[0][0];
+    for (int d = 0; d < 23; d++)
+        angles[d] = e[k->dof[d]];
+    if (no_forearm)
+        angles[0] = angles[1] = NAN;
+}
+
+static PyObject *
+FrameKernel_solve_batch(FrameKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 9) {
+        PyErr_SetString(PyExc_TypeError,
+                        "solve_batch(q, al, constrain, hinge, tips, valid, angles, poses, n)");
+        return NULL;
+    }
+    int constrain = PyObject_IsTrue(args[2]);
+    int hinge = PyObject_IsTrue(args[3]);
+    Py_ssize_t n = PyLong_AsSsize_t(args[8]);
+    if (constrain < 0 || hinge < 0 || (n == -1 && PyErr_Occurred()))
+        return NULL;
+    if (n < 0) {
+        PyErr_SetString(PyExc_ValueError, "solve_batch: n must not be negative");
+        return NULL;
+    }
+    if (hinge && !constrain) {
+        PyErr_SetString(PyExc_ValueError, "solve_batch: hinge needs constrain");
+        return NULL;
+    }
+    const int has_al = args[1] != Py_None;
+    Py_buffer b[6];
+    int got = 0;
+    const Py_ssize_t size[6] = {n * NSEG * 4, 2 * NSEG + 16, n * 15, n * 5, n * 23,
+                                n * NSEG * 8};
+    static const char fmt[6] = {'d', 'd', 'd', '?', 'd', 'd'};
+    static const char *name[6] = {"q", "al", "tips", "valid", "angles", "poses"};
+    static const int arg[6] = {0, 1, 4, 5, 6, 7};
+    for (; got < 6; got++) {
+        if (got == 1 && !has_al) {
+            b[1].obj = NULL;
+            continue;
+        }
+        if (get_buf(args[arg[got]], &b[got], size[got], fmt[got], got >= 2, name[got]) < 0)
+            break;
+    }
+    if (got < 6) {
+        for (int i = 0; i < got; i++)
+            if (i != 1 || has_al)
+                PyBuffer_Release(&b[i]);
+        return NULL;
+    }
+    const double *q = b[0].buf, *al = has_al ? b[1].buf : NULL;
+    double *tips = b[2].buf, *angles = b[4].buf, *poses = b[5].buf;
+    char *valid = b[3].buf;
+    for (Py_ssize_t i = 0; i < n; i++)
+        solve_batch_frame(self, q + i * NSEG * 4, al, constrain, hinge, tips + i * 15,
+                          valid + i * 5, angles + i * 23, poses + i * NSEG * 8);
+    for (int i = 0; i < 6; i++)
+        if (i != 1 || has_al)
+            PyBuffer_Release(&b[i]);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef FrameKernel_methods[] = {
     {"solve", (PyCFunction)(void (*)(void))FrameKernel_solve, METH_FASTCALL,
      "solve(q (17, 4), t (16, 16, 4), constrain, tips (5, 3), valid (5,) bool, "
      "angles (23,), poses (17, 8)) -> no_forearm: one frame of _FrameSolver.solve into "
      "the given outputs."},
+    {"solve_batch", (PyCFunction)(void (*)(void))FrameKernel_solve_batch, METH_FASTCALL,
+     "solve_batch(q (n, 17, 4), al (cos (17), sin (17), wcs (4, 4)) or None, constrain, "
+     "hinge, tips (n, 5, 3), valid (n, 5) bool, angles (n, 23), poses (n, 17, 8), n): "
+     "SolverStage._solve's batch form, frame by frame, into the given outputs."},
     {NULL, NULL, 0, NULL}
 };
 

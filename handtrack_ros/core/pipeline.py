@@ -852,12 +852,36 @@ class SolverStage:
                 q3 = None if fb.quat_m3 is None else fb.quat_m3[ev.index]
                 self.on_initial_pose(ev, out.quat6d[ev.index], out.quat9d[ev.index], q3)
             q, al = self._inputs(spec, out.quat6d, out.quat9d, fb.quat_m3)
+            if self._batch_kernel is not None and q.flags.c_contiguous:
+                self._solve_compiled(q[k0:k1], al, spec,
+                                     (tips[k0:k1], valid[k0:k1], angles[k0:k1], poses[k0:k1]))
+                continue
             # time chunks that stay in the CPU cache: the same vectorised code as streaming
             for a in range(k0, k1, self.CHUNK):
                 b = min(k1, a + self.CHUNK)
                 self._solve(q[a:b], al, spec,
                             (tips[a:b], valid[a:b], angles[a:b], poses[a:b]))
         return TrackResult(tips, valid, angles, poses, aligned, spec.name)
+
+    @property
+    def _batch_kernel(self):
+        """The compiled frame kernel when it has the batch form (None: numpy)."""
+        kern = self.frame.kernel
+        return kern if kern is not None and hasattr(kern, 'solve_batch') else None
+
+    def _solve_compiled(self, q: np.ndarray, al: Alignment | None, spec: MethodSpec,
+                        out) -> None:
+        """:meth:`_solve`'s batch form frame by frame in C (``FrameKernel.solve_batch``:
+        the same operations, within rounding of the numpy steps) into ``out``."""
+        if q.dtype != np.float64:
+            q = q.astype(np.float64)
+        par = None
+        if al is not None:
+            par = np.concatenate([al.cos_col.ravel(), al.sin_col.ravel(),
+                                  al.wcs_right.ravel()])
+        self._batch_kernel.solve_batch(q, par, spec.constrain,
+                                       bool(spec.constrain and self._tab.hinge_tail),
+                                       *out, q.shape[0])
 
 
 # ====================================================================== one frame

@@ -90,8 +90,68 @@ def _cut(runs, cuts) -> list:
     return out
 
 
+_GATE_BLOCK = 2048      # rows per block of the gates' fast check (temporaries in cache)
+
+
+def _all_below(v: np.ndarray, fast: np.ndarray) -> bool:
+    """Every ``|v| < fast`` for v (n, 17, 3), fast (17, 1), from the per-segment and axis
+    extremes (two passes without temporaries; a NaN makes them NaN: False, and
+    :func:`_below` finds where)."""
+    if v.shape[0] == 0:
+        return True
+    with np.errstate(invalid='ignore'):
+        hi = np.maximum(np.max(v, axis=0), -np.min(v, axis=0))
+        return bool(_all(hi < fast, axis=None))
+
+
+def _below(v: np.ndarray, fast: np.ndarray) -> np.ndarray:
+    """(n, 17): all three ``|v| < fast`` for v (n, 17, 3), fast (17, 1) (NaN fails), in
+    blocks of rows whose temporaries stay in the cache."""
+    n = v.shape[0]
+    ok = np.empty(v.shape[:2], dtype=bool)
+    rows = max(1, min(n, _GATE_BLOCK))
+    u = np.empty((rows,) + v.shape[1:])
+    c = np.empty(u.shape, dtype=bool)
+    with np.errstate(invalid='ignore'):
+        for a in range(0, n, rows):
+            b = min(n, a + rows)
+            ua, ca = u[:b - a], c[:b - a]
+            np.abs(v[a:b], out=ua)
+            np.less(ua, fast, out=ca)
+            np.logical_and(ca[..., 0], ca[..., 1], out=ok[a:b])
+            ok[a:b] &= ca[..., 2]
+    return ok
+
+
+def _items(v: np.ndarray) -> np.ndarray | None:
+    """A float64 array (a, b, k) whose last axis is contiguous as a view (a, b) of items
+    of k floats (so that a transposed copy moves whole rows), else None."""
+    if v.dtype != np.float64 or v.ndim != 3 or v.strides[2] != 8:
+        return None
+    return v.view(np.dtype((np.void, 8 * v.shape[2])))[..., 0]
+
+
+def _transpose_into(dst: np.ndarray, src: np.ndarray) -> None:
+    """``dst[...] = src.transpose(1, 0, 2)``, by whole rows where both allow it (the
+    same values, a few times faster than numpy's element loop for rows of 3 or 4)."""
+    d, s_ = _items(dst), _items(src)
+    if d is None or s_ is None:
+        dst[...] = src.transpose(1, 0, 2)
+    else:
+        d[...] = s_.T
+
+
+def _segment_major(v: np.ndarray) -> np.ndarray:
+    """A block (n, 17, 3) as a new float64 (17, n, 3) array (always a copy)."""
+    out = np.empty((v.shape[1], v.shape[0], v.shape[2]))
+    _transpose_into(out, v)
+    return out
+
+
 def _mag_for_vqf(mag: np.ndarray) -> np.ndarray:
-    out = np.array(mag, dtype=float)
+    """A block of magnetometer rows (n, 17, 3) segment-major (17, n, 3) for the filters,
+    rows with a non-finite axis zeroed (no sample)."""
+    out = _segment_major(mag)
     ok = finite3(out)
     if not ok.all():
         out[~ok] = 0.0
@@ -476,10 +536,10 @@ class SegmentFusion:
         lim = self.limits
         bad = np.zeros((3, n, NSEG), dtype=bool)
         for k, v in enumerate((g, a, m)):
-            with np.errstate(invalid='ignore'):
-                ok = np.abs(v) < lim.fast[k]
-            ok = ok[..., 0] & ok[..., 1] & ok[..., 2]
-            if ok.all():
+            if _all_below(v, lim.fast[k]):
+                continue
+            ok = _below(v, lim.fast[k])
+            if _all(ok, axis=None):
                 continue
             ii, ss = np.nonzero(~ok)
             code = lim.classify(k, v[ii, ss], ss)
@@ -636,33 +696,39 @@ class SegmentFusion:
         ptr = {s: bisect_left(ol, start, key=_row) for s, ol in ops.items()}
         pres = np.asarray(present, dtype=bool)
         # Blocks of BLOCK samples, all segments per block: inputs and outputs of a block
-        # stay in the cache (the filters keep their state, so this equals one whole run);
-        # each segment's output goes to a contiguous (17, block, 4) buffer first, which
-        # is then copied (transposed) into the (N, 17, 4) outputs at once.
+        # stay in the cache (the filters keep their state, so this equals one whole run).
+        # A block's inputs are copied once, transposed, into segment-major (17, block, 3)
+        # arrays, whose rows per segment are contiguous views for the filters (one
+        # sequential copy instead of a strided gather per segment and input); each
+        # segment's output goes to a contiguous (17, block, 4) buffer first, which is then
+        # copied (transposed) into the (N, 17, 4) outputs at once.
         buf = np.empty((2, NSEG, min(self.BLOCK, max(stop - start, 1)), 4))
         rbuf = None if out.rest is None else np.zeros((NSEG, buf.shape[2]), dtype=bool)
         for a0 in range(start, stop, self.BLOCK):
             b0 = min(stop, a0 + self.BLOCK)
             nb = b0 - a0
             blk = slice(a0, b0)
+            gt = _segment_major(gyr[blk])
+            at = _segment_major(acc[blk])
             m = _mag_for_vqf(mag[blk])
-            mb = plan.mag_bad[a0 - o:b0 - o]
+            mb = plan.mag_bad[a0 - o:b0 - o].T
             if mb.any():
                 m[mb] = 0.0
             vb = feed[a0 - start:b0 - start]
-            held = vb & ~pres[blk]              # absent samples bridged: gyroscope only
+            held = (vb & ~pres[blk]).T          # absent samples bridged: gyroscope only
             if held.any():
                 m[held] = 0.0
+            full = _all(vb, axis=0)             # segments fed at every sample
             for s in range(NSEG):
-                v = vb[:, s]
                 ol = ops.get(s)
                 cuts = ()
                 if ol is not None:
                     q = ptr[s]
                     cuts = [r - a0 for r, _ in ol[q:bisect_left(ol, b0, lo=q, key=_row)]]
-                if v.all() and not cuts:
+                if full[s] and not cuts:
                     runs = ((0, nb),)
                 else:       # contiguous runs of fed samples, in order, cut where ops are
+                    v = vb[:, s]
                     buf[:, s, :nb] = np.nan
                     edges = np.flatnonzero(np.diff(np.concatenate([[0], v.astype(np.int8),
                                                                    [0]])))
@@ -673,22 +739,20 @@ class SegmentFusion:
                     if ol is not None:
                         ptr[s] = self._apply_ops(s, ol, ptr[s], a0 + a + 1)
                     if cols is None:
-                        gs = np.ascontiguousarray(gyr[a0 + a:a0 + b, s], dtype=float)
-                        as_ = np.ascontiguousarray(acc[a0 + a:a0 + b, s], dtype=float)
+                        gs = gt[s, a:b]
+                        as_ = at[s, a:b]
                     else:
                         gs = np.ascontiguousarray(cols[0][a0 + a - o:a0 + b - o])
                         as_ = np.ascontiguousarray(cols[1][a0 + a - o:a0 + b - o])
-                    r = f.updateBatch(gs, as_, np.ascontiguousarray(m[a:b, s]))
+                    r = f.updateBatch(gs, as_, m[s, a:b])
                     buf[0, s, a:b] = r['quat6D']
                     buf[1, s, a:b] = r['quat9D']
                     if rbuf is not None:
                         rbuf[s, a:b] = r['restDetected']
                 if ol is not None:
                     ptr[s] = self._apply_ops(s, ol, ptr[s], b0)
-            q6 = buf[0, :, :nb].transpose(1, 0, 2)
-            q9 = buf[1, :, :nb].transpose(1, 0, 2)
-            out.quat6d[blk] = q6
-            out.quat9d[blk] = q9
+            _transpose_into(out.quat6d[blk], buf[0, :, :nb])
+            _transpose_into(out.quat9d[blk], buf[1, :, :nb])
             if rbuf is not None:
                 out.rest[blk] = rbuf[:, :nb].T
                 rbuf[:] = False
@@ -697,5 +761,5 @@ class SegmentFusion:
                 out.quat6d[blk][hidden] = np.nan
                 out.quat9d[blk][hidden] = np.nan
             if mb.any():
-                out.quat9d[blk][mb] = np.nan
+                out.quat9d[blk][mb.T] = np.nan
         return out

@@ -2,7 +2,8 @@
 
 * batch: the whole pipeline (fusion + initial pose + alignment + constraints + kinematics)
   on a 10-minute, 17-IMU, 100 Hz input, as a ratio to running VQF alone (17 filters,
-  ``updateBatch``) on the same input, measured in the same run;
+  ``updateBatch``) on the same input, alternated with it in every repeat, and where each
+  run's time goes, stage by stage;
 * streaming: cost per frame (all 17 IMUs, ``HandTracker.update``) in microseconds, as a
   ratio to 17 plain VQF per-sample updates (``VQF.update`` + ``getQuat9D`` per IMU in a
   Python loop) timed in the same repeat; with 16 of the 17 segments absent, the fusion
@@ -13,8 +14,8 @@ Every streaming configuration is timed ``--repeat`` times (baseline first, in th
 repeat); min / median / max over the repeats and the load average are printed.
 
 Usage: ``handtrack-bench-core [--minutes 10] [--repeat 5] [--frames 2000]
-[--methods M2,M3,M1,B] [--skip-batch]``; which per-frame kernels run (compiled or pure
-Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against another tree's core
+[--methods M2,M3,M1,B] [--skip-batch] [--skip-streaming]``; which per-frame kernels run
+(compiled or pure Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against another tree's core
 (``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the per-step lines are
 left out where that tree has no such steps.
 """
@@ -31,6 +32,7 @@ from typing import Callable
 import numpy as np
 from vqf import VQF
 
+from handtrack_ros.core.fusion import SegmentFusion
 from handtrack_ros.core.model import SEG_INDEX, load_subject
 from handtrack_ros.core.pipeline import HandTracker, run_batch
 from handtrack_ros.core.session import ImuStreams
@@ -299,6 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--frames', type=int, default=2000, help='streaming frames to time')
     ap.add_argument('--methods', default='M2,M3,M1,B')
     ap.add_argument('--skip-batch', action='store_true', help='streaming figures only')
+    ap.add_argument('--skip-streaming', action='store_true', help='batch figures only')
     args = ap.parse_args(argv)
     methods = [m.strip().upper() for m in args.methods.split(',') if m.strip()]
     model = load_subject()
@@ -306,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     print(kernels_line())
     if not args.skip_batch:
         batch(model, args, methods)
+    if args.skip_streaming:
+        return 0
     n = args.frames
     imu = bench_input((WARM + n) / 100.0 / 60.0 + 0.01)
     hand = SEG_INDEX['hand']
@@ -441,26 +446,150 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
     return lines
 
 
-def batch(model, args, methods: list[str]) -> None:
-    imu = bench_input(args.minutes)
-    print(f'input: {args.minutes:g} min, 17 IMUs, {imu.rate:g} Hz = {len(imu)} frames')
-    base = min(vqf_alone(imu) for _ in range(args.repeat))
-    print(f'VQF alone (17 x updateBatch, 9D):          {base:8.3f} s')
-    best = {}
-    for m in methods:
-        tm = []
-        for _ in range(args.repeat):
+# ---------------------------------------------------------------- batch
+BATCH_TARGET = {'B': 1.5, 'M1': 1.5, 'M2': 1.5}
+# the batch stages, in the order printed: (key, label)
+BATCH_STAGES = (
+    ('plan', 'gates (SegmentFusion.plan)'),
+    ('vqf', 'fusion: VQF updateBatch calls'),
+    ('fusion', 'fusion: blocks, copies, outputs'),
+    ('detect', 'initial-pose detector (detect_batch)'),
+    ('m3', 'M3 corrector (HeadingCorrector.batch)'),
+    ('stage', 'stage: events, invalid rows, M3 rotations'),
+    ('solver', 'solver (SolverStage.batch)'),
+    ('rest', 'run_batch around the stages'))
+
+
+class _TimedFilter:
+    """A VQF filter whose ``updateBatch`` calls add their time to ``acc['vqf']`` (every
+    other attribute is the filter's own)."""
+
+    def __init__(self, f: VQF, acc: dict[str, float]) -> None:
+        self._f = f
+        self._acc = acc
+
+    def updateBatch(self, *args):
+        t0 = time.perf_counter()
+        try:
+            return self._f.updateBatch(*args)
+        finally:
+            self._acc['vqf'] += time.perf_counter() - t0
+
+    def __getattr__(self, name: str):
+        return getattr(self._f, name)
+
+
+class _BatchTimers:
+    """Times the stages of ``run_batch`` (class methods wrapped while in a ``with``; a few
+    hundred wrapped calls per run, microseconds in all): seconds per stage key of
+    :data:`BATCH_STAGES`, exclusive (a stage's time without the stages inside it)."""
+
+    def __init__(self) -> None:
+        from handtrack_ros.core import fusion as F
+        from handtrack_ros.core import m3 as M3
+        from handtrack_ros.core import pipeline as P
+        self.acc: dict[str, float] = {}
+        self._targets = [(F.SegmentFusion, 'plan', 'plan'), (F.SegmentFusion, 'batch', 'fus'),
+                         (P, 'detect_batch', 'detect'), (M3.HeadingCorrector, 'batch', 'm3'),
+                         (P.FusionStage, 'batch', 'stg'), (P.SolverStage, 'batch', 'solver')]
+        self._reset = (F.SegmentFusion, 'reset')
+        self._saved: list = []
+
+    def _wrap(self, owner, name: str, key: str) -> None:
+        fn = owner.__dict__[name]
+        acc = self.acc
+
+        def timed(*args, **kw):
             t0 = time.perf_counter()
-            run_batch(imu, model, (m,))
-            tm.append(time.perf_counter() - t0)
-        best[m] = min(tm)
-        print(f'batch pipeline {m:3s}:                      {min(tm):8.3f} s   '
-              f'ratio {min(tm) / base:5.2f}  (target <= 1.5 for B, M1, M2)')
-    if 'M3' in best and 'M2' in best:
+            try:
+                return fn(*args, **kw)
+            finally:
+                acc[key] += time.perf_counter() - t0
+        self._saved.append((owner, name, fn))
+        setattr(owner, name, timed)
+
+    def __enter__(self) -> '_BatchTimers':
+        self.acc.update({k: 0.0 for k in ('plan', 'fus', 'vqf', 'detect', 'm3', 'stg',
+                                          'solver')})
+        for owner, name, key in self._targets:
+            self._wrap(owner, name, key)
+        owner, name = self._reset
+        reset = owner.__dict__[name]
+        acc = self.acc
+
+        def timed_reset(fusion) -> None:
+            reset(fusion)
+            fusion.filters = [_TimedFilter(f, acc) for f in fusion.filters]
+        self._saved.append((owner, name, reset))
+        setattr(owner, name, timed_reset)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for owner, name, fn in reversed(self._saved):
+            setattr(owner, name, fn)
+        self._saved.clear()
+
+    def stages(self, total: float) -> dict[str, float]:
+        a = self.acc
+        out = {'plan': a['plan'], 'vqf': a['vqf'], 'fusion': a['fus'] - a['vqf'],
+               'detect': a['detect'], 'm3': a['m3'],
+               'stage': a['stg'] - a['plan'] - a['fus'] - a['detect'] - a['m3'],
+               'solver': a['solver']}
+        out['rest'] = total - a['stg'] - a['solver']
+        return out
+
+
+def batch(model, args, methods: list[str]) -> None:
+    """VQF alone and run_batch per method, alternated in every repeat (ratio per repeat
+    to the VQF alone of the same repeat), and each run's time per stage."""
+    imu = bench_input(args.minutes)
+    print(f'input: {args.minutes:g} min, 17 IMUs, {imu.rate:g} Hz = {len(imu)} frames; '
+          f'{args.repeat} repeats, each: VQF alone, then every method once')
+    base: list[float] = []
+    tot: dict[str, list[float]] = {m: [] for m in methods}
+    ratio: dict[str, list[float]] = {m: [] for m in methods}
+    stages: dict[str, list[dict[str, float]]] = {m: [] for m in methods}
+    for _ in range(args.repeat):
+        base.append(vqf_alone(imu))
+        for m in methods:
+            gc.collect()
+            with _BatchTimers() as tm:
+                t0 = time.perf_counter()
+                run_batch(imu, model, (m,))
+                dt = time.perf_counter() - t0
+            tot[m].append(dt)
+            ratio[m].append(dt / base[-1])
+            stages[m].append(tm.stages(dt))
+    print(f'VQF alone (17 x updateBatch, 9D), s   {_mmm(base, "7.3f")}')
+    for m in methods:
+        tgt = BATCH_TARGET.get(m)
+        print(f'batch {m:3s}, s                        {_mmm(tot[m], "7.3f")}')
+        print(f'  ratio to VQF alone, same repeat    {_mmm(ratio[m], "7.2f")}'
+              f'{f"   target <= {tgt:g}" if tgt else ""}')
+        print(f'  ratio of the fastest runs          {min(tot[m]) / min(base):7.2f}')
+    print('where the batch time goes (s; min / median / max over the repeats; the VQF '
+          'calls are the baseline\'s own updateBatch(gyr, acc, mag), in blocks of '
+          f'{SegmentFusion.BLOCK} samples):')
+    print(f'  {"stage":44s}' + ''.join(f'{m:>22s}' for m in methods))
+    for key, label in BATCH_STAGES:
+        vals = {m: [st[key] for st in stages[m]] for m in methods}
+        if all(max(v) == 0.0 for v in vals.values()):
+            continue
+        print(f'  {label:44s}' + ''.join(
+            f'  {min(v):6.3f} {statistics.median(v):6.3f} {max(v):6.3f}'
+            for v in vals.values()))
+    print(f'  {"VQF calls / VQF alone (same repeat)":44s}' + ''.join(
+        f'  {_mmm_short([st["vqf"] / b for st, b in zip(stages[m], base)])}'
+        for m in methods))
+    if 'M3' in tot and 'M2' in tot:
         secs = len(imu) / imu.rate
-        print(f'M3 heading correction (batch M3 - batch M2): '
-              f'{(best["M3"] - best["M2"]) / secs * 1e3:.2f} ms per second of data')
+        print(f'M3 heading correction (batch M3 - batch M2, fastest runs): '
+              f'{(min(tot["M3"]) - min(tot["M2"])) / secs * 1e3:.2f} ms per second of data')
     print(f'batch done: {load()}')
+
+
+def _mmm_short(v: list[float]) -> str:
+    return f'{min(v):6.2f} {statistics.median(v):6.2f} {max(v):6.2f}'
 
 
 if __name__ == '__main__':

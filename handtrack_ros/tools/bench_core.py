@@ -15,9 +15,9 @@ repeat); min / median / max over the repeats and the load average are printed.
 
 Usage: ``handtrack-bench-core [--minutes 10] [--repeat 5] [--frames 2000]
 [--methods M2,M3,M1,B] [--skip-batch] [--skip-streaming]``; which per-frame kernels run
-(compiled or pure Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against another tree's core
-(``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the per-step lines are
-left out where that tree has no such steps.
+(compiled or pure Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against
+another tree's core (``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the
+per-step lines are left out where that tree has no such steps.
 """
 from __future__ import annotations
 

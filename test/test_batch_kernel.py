@@ -122,3 +122,25 @@ def test_solve_batch_bad_arguments_raise():
     with pytest.raises(TypeError):
         kern.solve_batch(q, None, True, False, tips, valid, angles, poses)
     kern.solve_batch(q[:0], None, True, False, tips[:0], valid[:0], angles[:0], poses[:0], 0)
+
+
+def test_bench_batch_stages_add_up_and_unwrap():
+    """handtrack-bench-core's batch split: the stages of one run add up to its time, the
+    filters' calls are counted, and the wrapped methods are the classes' own afterwards."""
+    from handtrack_ros.core import fusion as F
+    from handtrack_ros.tools import bench_core as B
+    imu = B.bench_input(0.2)
+    before = (F.SegmentFusion.__dict__['batch'], P.SolverStage.__dict__['batch'],
+              P.detect_batch)
+    with B._BatchTimers() as tm:
+        t0 = B.time.perf_counter()
+        res = P.run_batch(imu, MODEL, ('M3',))
+        total = B.time.perf_counter() - t0
+    st = tm.stages(total)
+    assert (F.SegmentFusion.__dict__['batch'], P.SolverStage.__dict__['batch'],
+            P.detect_batch) == before
+    assert not isinstance(P.FusionStage(MODEL, 100.0).fusion.filters[0], B._TimedFilter)
+    assert res['M3'].valid.any()
+    assert st['vqf'] > 0 and st['solver'] > 0 and st['m3'] > 0 and st['plan'] > 0
+    assert all(v >= 0 for k, v in st.items() if k not in ('stage', 'rest')), st
+    assert abs(sum(st.values()) - total) < 1e-9

@@ -8,6 +8,9 @@
  *   Eq. (19) relative orientations (alignment folded into the tensor T), Eqs. (20)-(22)
  *   Euler angles, Section 2.4.3 clamping and the qz * qx * qy rebuild, Eqs. (23)-(26) the
  *   chain, Eq. (27) poses, fingertips and angles.
+ * FrameKernel.solve_batch: SolverStage._solve's batch form (the written-out per-component
+ *   steps numpy runs for many samples, not the bilinear forms above), frame by frame, for
+ *   SolverStage.batch; within rounding of numpy's batch steps.
  * feed: SegmentFusion's per-frame loop over the filters (update, then both getters),
  *   copying the getters' quaternions into two (17, 4) outputs.
  * FusionKernel.sample: SegmentFusion.update's clean sample whole (copy into the fixed

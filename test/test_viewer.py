@@ -2,6 +2,7 @@
 /diagnostics, and the bag player's playback, method switch and reference."""
 from __future__ import annotations
 
+from pathlib import Path
 import subprocess
 import sys
 
@@ -173,6 +174,9 @@ def test_view_command_errors(tmp_path, capsys):
     assert main([str(tmp_path / 'junk'), '--port', str(free_port())]) == 1
     err = capsys.readouterr().err
     assert 'handtrack-view:' in err and 'Traceback' not in err
+    for bad in (['--render-budget', '1.5'], ['--render-scale', '-1']):
+        assert main([str(tmp_path / 'junk')] + bad) == 2
+        assert '--render-budget in [0, 1]' in capsys.readouterr().err
 
 
 def test_page_moves_only_live_fingers_beyond_the_deadband():
@@ -244,7 +248,9 @@ def test_bench_view_summary_judges_p99_against_the_no_viewer_spread():
                ('composed', 1000.0, 'page'): dict(empty, p99=[30.0, 31.0, 29.0])}
     lines = summary_lines(summary)
     assert 'spread 6.0' in lines[1]
-    assert '+19.0 (6.0) OUTSIDE' in lines[2]
+    assert '+19.0 (6.0) OUTSIDE, 3/3 above' in lines[2]
+    summary[('composed', 1000.0, 'page')]['p99'] = [10.0, 11.5, 12.0, 30.0]
+    assert 'within, 3/4 above' in summary_lines(summary)[2]
 
 
 def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):
@@ -259,6 +265,24 @@ def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):
     text = browser_launcher(tmp_path, 10, False, '0').read_text()
     assert 'taskset -c 0 setpriv' in text and 'nice -n 10' in text
     assert 'taskset' not in browser_launcher(tmp_path, 10, False).read_text()
+
+
+def test_bench_view_browser_launcher_lowers_its_own_autogroup_only(tmp_path):
+    """The browser launcher, leading a session of its own (as playwright starts chromium),
+    lowers that session's autogroup to its nice; started in the caller's session it leaves
+    the caller's group alone."""
+    from handtrack_ros.tools.bench_view import browser_launcher, CHROMIUM
+    from handtrack_ros.nodes.viewer import _autogroup, AUTOGROUP_SWITCH
+    if not Path(AUTOGROUP_SWITCH).exists() or Path(AUTOGROUP_SWITCH).read_text().strip() != '1':
+        pytest.skip('no autogroup scheduling on this kernel')
+    path = browser_launcher(tmp_path, 7, True)
+    path.write_text(path.read_text().replace(f'{CHROMIUM} "$@"', 'cat /proc/self/autogroup'))
+    own = subprocess.run([str(path)], capture_output=True, text=True, timeout=30,
+                         start_new_session=True, check=True).stdout.split()
+    shared = subprocess.run([str(path)], capture_output=True, text=True, timeout=30,
+                            check=True).stdout.split()
+    assert own[-1] == '7', own
+    assert shared[-1] == str(_autogroup('self')[1]), shared
 
 
 class _Handle:
@@ -344,7 +368,48 @@ def test_frame_cap_html():
     from handtrack_ros.view.scene import frame_cap_html
     text = frame_cap_html(12.5)
     assert text.startswith('<img ') and 'onerror="' in text
-    assert 'var fps = 12.5;' in text and '"' not in text.split('onerror="', 1)[1][:-2]
+    assert 'var fps = 12.5,' in text and '"' not in text.split('onerror="', 1)[1][:-2]
     for bad in (0, -1, float('nan')):
         with pytest.raises(ValueError):
             frame_cap_html(bad)
+    text = frame_cap_html(10.0, 0.25, 0.5)
+    assert 'budget = 0.25' in text and 'scale = 0.5;' in text
+    for budget, scale in ((-0.1, 0.5), (1.5, 0.5), (float('nan'), 0.5), (0.2, -1.0),
+                          (0.2, 5.0)):
+        with pytest.raises(ValueError):
+            frame_cap_html(10.0, budget, scale)
+
+
+def _autogroup_child(new_session: bool) -> list[str]:
+    """(group nice before, lower_autogroup(4), group nice after) in a child process, in a
+    session of its own or in the test runner's."""
+    code = '''if True:
+        from handtrack_ros.nodes.viewer import _autogroup, lower_autogroup
+        before = _autogroup('self')
+        now = lower_autogroup(4)
+        after = _autogroup('self')
+        print('-' if before is None else before[1], '-' if now is None else now,
+              '-' if after is None else after[1])
+    '''
+    return subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                          timeout=60, check=True, start_new_session=new_session).stdout.split()
+
+
+def test_lower_autogroup_lowers_only_a_group_of_its_own():
+    """Under autogroup scheduling a process in a session of its own has a group of its
+    own, which its threads' nice does not lower against the chain's groups: hand_viewer
+    lowers the group too. A group shared with others (here the test runner's) is left
+    alone. Without autogroup nothing is done."""
+    from handtrack_ros.nodes.viewer import AUTOGROUP_SWITCH
+    try:
+        on = Path(AUTOGROUP_SWITCH).read_text().strip() == '1'
+    except OSError:
+        on = False
+    own, shared = _autogroup_child(True), _autogroup_child(False)
+    if not on:
+        assert own[1] == '-' and shared[1] == '-', (own, shared)
+        return
+    before, now, after = own
+    assert now == after == str(min(19, int(before) + 4)), own
+    before, now, after = shared
+    assert now == '-' and after == before, shared

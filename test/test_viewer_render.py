@@ -4,7 +4,12 @@ page is the viewer's (:class:`ViewerPage`, no ROS), fed by the test at 30 Hz.
 * a still hand whose status text (the sample's age) changes at every refresh: the page
   renders no 3D frame but viser's 1 Hz idle heartbeat;
 * the hand moving: the page renders again, at most ``max_fps`` frames a second (the cap),
-  whereas viser alone renders at the display rate while the scene changes.
+  whereas viser alone renders at the display rate while the scene changes;
+* the render budget: frames made dear (a 30 ms busy wait in the first WebGL draw call of
+  each) are rendered at most about budget / cost a second, far below the cap, and at the
+  cap again once the budget is lifted;
+* the render scale: a page opened without ``?fixedDpr=`` reloads itself with it and draws
+  the 3D view at that fraction of the screen's pixels.
 
 Frames are counted in the page: animation frames in which WebGL drew (the benchmark's
 counter, handtrack_ros/tools/bench_view.py).
@@ -75,3 +80,91 @@ def test_page_renders_nothing_while_still_and_at_most_the_cap_while_moving():
     assert still <= 1.6, f'{still:.1f} frames/s rendered while the hand is still'
     assert still_again <= 1.6 + 1.0 / 4.0 * CAP, still_again
     assert 0.4 * CAP <= moving <= 1.2 * CAP, f'{moving:.1f} frames/s with a {CAP} fps cap'
+
+
+# test only: each rendered frame's first WebGL draw call busy-waits SLOW_MS (the frame is
+# dear, as software WebGL on a slow or loaded PC makes it)
+SLOW_MS = 30.0
+SLOW_FRAMES_JS = """(() => {
+  let last = -1e9;
+  for (const C of [window.WebGL2RenderingContext, window.WebGLRenderingContext]) {
+    if (!C) continue;
+    for (const f of ['drawElements', 'drawArrays']) {
+      const orig = C.prototype[f];
+      C.prototype[f] = function (...a) {
+        const now = performance.now();
+        if (now - last > 10) { while (performance.now() - now < %SLOW%) {} }
+        last = performance.now();
+        return orig.apply(this, a);
+      };
+    }
+  }
+})();""".replace('%SLOW%', repr(SLOW_MS))
+
+
+def _open(p, page: ViewerPage, errors: list[str], init: tuple[str, ...], query: str):
+    b = p.chromium.launch(executable_path=ensure_chromium(), args=['--no-sandbox'])
+    tab = b.new_page(viewport={'width': 800, 'height': 560})
+    tab.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
+    tab.on('pageerror', lambda e: errors.append(str(e)))
+    for js in init:
+        tab.add_init_script(js)
+    tab.goto(f'http://127.0.0.1:{page.port}/{query}')
+    tab.wait_for_function('window.__handtrackFrameCap !== undefined', timeout=30000)
+    return b, tab
+
+
+def test_render_budget_lowers_the_frame_rate_when_frames_are_dear():
+    cap, budget = 10.0, 0.1
+    page = ViewerPage(load_subject(), ('M2',), port=free_port(), max_fps=cap,
+                      render_budget=budget)
+    errors: list[str] = []
+    try:
+        with playwright_api.sync_playwright() as p:
+            b, tab = _open(p, page, errors, (SLOW_FRAMES_JS, FRAME_COUNTER_JS),
+                           '?fixedDpr=1')
+            t0 = time.monotonic()
+            _feed(page, 4.0, True, t0)            # settle: the first scene, the shaders
+
+            def frames_per_s(seconds: float) -> float:
+                f0, s0 = tab.evaluate('window.__benchFrames'), time.monotonic()
+                _feed(page, seconds, True, t0)
+                return (tab.evaluate('window.__benchFrames') - f0) / (time.monotonic() - s0)
+
+            budgeted = frames_per_s(5.0)
+            cost = tab.evaluate('window.__handtrackFrameCap.cost')
+            tab.evaluate('window.__handtrackFrameCap.budget = 0')
+            _feed(page, 1.5, True, t0)
+            free = frames_per_s(4.0)
+            b.close()
+    finally:
+        page.stop()
+    assert errors == [], errors
+    assert cost >= SLOW_MS, f'the page measured {cost:.1f} ms per frame'
+    # at most budget / cost frames a second (and at least viser's 1 s floor)
+    assert budgeted <= 1.3 * max(1.0, budget * 1000.0 / cost) + 0.2, (budgeted, cost)
+    assert budgeted <= 0.45 * cap, budgeted
+    assert free >= 1.5 * budgeted, (free, budgeted)      # the budget, not the cap, held it
+
+
+def test_render_scale_reloads_the_page_at_a_lower_pixel_ratio():
+    page = ViewerPage(load_subject(), ('M2',), port=free_port(), max_fps=CAP,
+                      render_scale=0.5)
+    errors: list[str] = []
+    try:
+        page.show(ViewFrame(angles=np.zeros(len(DOF_NAMES)), valid=np.ones(5, bool)))
+        with playwright_api.sync_playwright() as p:
+            b, tab = _open(p, page, errors, (), '')
+            url = tab.url
+            view = """[...document.querySelectorAll('canvas')].filter(
+                e => e.clientWidth > 100 && e.width > 0)[0]"""
+            tab.wait_for_function(f'{view} !== undefined', timeout=30000)
+            size = tab.evaluate(f"""() => {{ const c = {view};
+                return [c.width, c.clientWidth, c.height, c.clientHeight]; }}""")
+            b.close()
+    finally:
+        page.stop()
+    assert errors == [], errors
+    assert 'fixedDpr=0.5' in url, url
+    w, cw, h, ch = size
+    assert abs(w - 0.5 * cw) <= 2 and abs(h - 0.5 * ch) <= 2, size

@@ -52,9 +52,11 @@ def shot(page, path: Path) -> np.ndarray:
 
 
 def stable_shot(page, path: Path, crop: tuple[int, int], timeout: float = 15.0,
-                period: float = 0.4) -> np.ndarray:
+                period: float = 1.5) -> np.ndarray:
     """Screenshots until two in a row are equal inside rows/columns ``crop`` (the 3D view
-    without the panel): the page has drawn everything it was sent."""
+    without the panel): the page has drawn everything it was sent. ``period`` is longer than
+    the longest wait of the page's render budget between two frames (1 s), plus the
+    viewer's refresh."""
     prev = None
     end = time.monotonic() + timeout
     while True:

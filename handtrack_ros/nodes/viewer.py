@@ -15,7 +15,8 @@ fingertips / joint_states messages found at the refreshes).
 
 The viewer is no part of the control loop: at start it lowers the scheduling priority of
 all its threads (``nice``, default 10; DDS's receive threads included, which still wake
-for every message), so that on a busy machine it waits for the chain, never the reverse.
+for every message), and of its autogroup when it is alone in one (:func:`lower_autogroup`),
+so that on a busy machine it waits for the chain, never the reverse.
 """
 from __future__ import annotations
 
@@ -38,14 +39,15 @@ from std_srvs.srv import Trigger
 
 from ..core.model import DOF_NAMES, FINGERS, SubjectError, load_subject
 from ..core.pipeline import METHODS
-from ..view.scene import FRAME_RATE, ViewerPage, ViewFrame
+from ..view.scene import FRAME_RATE, RENDER_BUDGET, RENDER_SCALE, ViewerPage, ViewFrame
 from ..view.status import ChainStatus
 from .rawmsg import parse_pose_array, RawFormatError
 from .runtime import (declare, diag_array, diag_name, DIAG_OK, diag_status, DIAG_WARN,
                       latched_qos,
                       run_node, StartupError)
 
-__all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_priority', 'tip_validity']
+__all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_autogroup', 'lower_priority',
+           'tip_validity']
 
 SOLVERS = ('hand_solver', 'hand_composed')
 
@@ -73,6 +75,57 @@ def lower_priority(increment: int) -> int:
             except OSError:          # the thread ended meanwhile
                 continue
     return os.getpriority(os.PRIO_PROCESS, 0)
+
+
+AUTOGROUP_SWITCH = '/proc/sys/kernel/sched_autogroup_enabled'
+
+
+def _autogroup(pid: int | str) -> tuple[str, int] | None:
+    """(name, nice) of a process's autogroup, from /proc/<pid>/autogroup ('/autogroup-12
+    nice 0'); None if it cannot be read."""
+    try:
+        with open(f'/proc/{pid}/autogroup', encoding='ascii') as fh:
+            name, _, nice = fh.read().split()
+        return name, int(nice)
+    except (OSError, ValueError):
+        return None
+
+
+def lower_autogroup(increment: int) -> int | None:
+    """With the kernel's autogroup scheduling on (Linux's default on desktops: every
+    session, e.g. each terminal or each process started with setsid, is one group), the CPU
+    is shared between the groups first and a thread's nice counts only inside its group:
+    a viewer in a session of its own would weigh as much as each of the chain's groups
+    whatever its threads' nice. So its autogroup is lowered by ``increment`` too, but only
+    if no other process is in it (a viewer launched in the chain's session leaves the
+    chain's group alone; there the threads' nice does the work). Returns the group's nice
+    value now, or None (autogroup off, unreadable, or shared)."""
+    try:
+        with open(AUTOGROUP_SWITCH, encoding='ascii') as fh:
+            if fh.read().strip() != '1':
+                return None
+    except OSError:
+        return None
+    mine = _autogroup('self')
+    if mine is None:
+        return None
+    me = os.getpid()
+    for d in os.listdir('/proc'):
+        if d.isdigit() and int(d) != me:
+            other = _autogroup(d)
+            if other is not None and other[0] == mine[0]:
+                return None
+    for _ in range(3 if increment > 0 else 0):
+        try:
+            with open('/proc/self/autogroup', 'w', encoding='ascii') as fh:
+                fh.write(str(min(19, mine[1] + increment)))
+            break
+        except BlockingIOError:      # without CAP_SYS_ADMIN: once per 0.1 s, system-wide
+            time.sleep(0.15)
+        except OSError:
+            break
+    now = _autogroup('self')
+    return None if now is None else now[1]
 
 
 def tip_validity(vals: np.ndarray) -> np.ndarray:
@@ -106,6 +159,14 @@ class HandViewerNode(Node):
         self.frame_rate = declare(self, 'frame_rate', FRAME_RATE, 'View refresh rate, Hz; '
                                   'the page renders at most as many frames a second',
                                   read_only=True, lo=1.0, hi=120.0)
+        self.render_budget = declare(
+            self, 'render_budget', RENDER_BUDGET, "Share of one core the page may spend "
+            'drawing (it measures its frames and lowers its frame rate below frame_rate '
+            'when they are dear; 0: no limit but frame_rate)', read_only=True, lo=0.0, hi=1.0)
+        self.render_scale = declare(
+            self, 'render_scale', RENDER_SCALE, "Resolution of the page's 3D view, fraction "
+            "of the screen's pixel ratio (0: the browser's, adaptive)", read_only=True,
+            lo=0.0, hi=4.0)
         subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the embedded '
                                'default subject)', read_only=True)
         self.solver_node = declare(self, 'solver_node', '', "Node whose 'method' the page "
@@ -113,9 +174,12 @@ class HandViewerNode(Node):
                                    'is up)', read_only=True)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
-        self.nice = lower_priority(declare(
+        increment = declare(
             self, 'nice', 10, 'Added to the nice value of every thread of the viewer (0: '
-            'leave the priority alone): the chain goes first', read_only=True, lo=0, hi=19))
+            "leave the priority alone) and of its autogroup if it has one of its own: the "
+            'chain goes first', read_only=True, lo=0, hi=19)
+        self.nice = lower_priority(increment)
+        self.autogroup_nice = lower_autogroup(increment)
         try:
             model = load_subject(subject_file or None)
         except SubjectError as exc:
@@ -150,14 +214,17 @@ class HandViewerNode(Node):
             self.page = ViewerPage(model, tuple(METHODS), host=host, port=port,
                                    title=f'handtrack_ros {self.get_namespace()}',
                                    on_method=self._ask_method, on_align=self._ask_align,
-                                   max_fps=self.frame_rate)
+                                   max_fps=self.frame_rate,
+                                   render_budget=self.render_budget,
+                                   render_scale=self.render_scale)
         except OSError as exc:
             raise StartupError(f'hand_viewer: cannot serve on {host}:{port}: {exc}') from None
         self.create_timer(1.0 / self.frame_rate, self._on_frame)
         self.create_timer(diag_period, self._on_own_diag)
         self.get_logger().info(f'hand_viewer: http://{host}:{self.page.port} '
                                f'(namespace {self.get_namespace()}, {self.frame_rate:g} Hz, '
-                               f'nice {self.nice})')
+                               f'nice {self.nice}, autogroup nice '
+                               f"{'-' if self.autogroup_nice is None else self.autogroup_nice})")
 
     # ---------------------------------------------------------------- input
     @staticmethod
@@ -301,7 +368,9 @@ class HandViewerNode(Node):
             f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
              'messages_total': self.messages,
-             'frame_rate': self.frame_rate, 'nice': self.nice})]))
+             'frame_rate': self.frame_rate, 'nice': self.nice,
+             'autogroup_nice': '-' if self.autogroup_nice is None else self.autogroup_nice,
+             'render_budget': self.render_budget, 'render_scale': self.render_scale})]))
 
     def destroy_node(self) -> None:
         page = getattr(self, 'page', None)

@@ -39,7 +39,7 @@ import time
 
 import numpy as np
 
-from ..view.scene import FRAME_RATE
+from ..view.scene import FRAME_RATE, RENDER_BUDGET, RENDER_SCALE
 from .bench_live import run_one
 from .live_chain import proc_cpu_seconds
 
@@ -54,7 +54,8 @@ class ViewProbe:
     chromium CPU seconds)."""
 
     def __init__(self, domain: int, port: int, log: Path, frame_rate: float,
-                 nice: int | None = None, cpus: str = '') -> None:
+                 nice: int | None = None, cpus: str = '',
+                 params: tuple[str, ...] = ()) -> None:
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
@@ -66,7 +67,8 @@ class ViewProbe:
             pin + [sys.executable, '-m', 'handtrack_ros.nodes.viewer', '--ros-args', '-r',
                    f'__ns:={NS}', '-p', f'port:={port}', '-p', f'frame_rate:={frame_rate}',
                    '-p', 'diagnostics_period:=0.5']
-            + ([] if nice is None else ['-p', f'nice:={nice}']),
+            + ([] if nice is None else ['-p', f'nice:={nice}'])
+            + [a for p in params for a in ('-p', p)],
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
         self.samples: list[tuple[float, int, int, float, float]] = []
@@ -182,11 +184,19 @@ CHROMIUM = '/usr/bin/chromium'
 def browser_launcher(work: Path, nice: int, as_root: bool, cpus: str = '') -> Path:
     """A script that starts chromium at ``nice`` and, unless ``as_root``, without
     CAP_SYS_NICE (so that it cannot raise any of its threads above that, like a user's
-    browser); with ``cpus`` (a taskset list) on those CPUs only."""
+    browser), its autogroup at ``nice`` too when it has one of its own; with ``cpus`` (a
+    taskset list) on those CPUs only."""
     path = work / f'chromium_nice{nice}{"_root" if as_root else ""}{"_cpus" if cpus else ""}.sh'
     drop = '' if as_root else 'setpriv --bounding-set -sys_nice --inh-caps -sys_nice '
     pin = f'taskset -c {cpus} ' if cpus else ''
-    path.write_text(f'#!/bin/sh\nexec {pin}{drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
+    # chromium is started in a session of its own (playwright): under autogroup scheduling
+    # that session's group weighs as much as the chain whatever the nice of its threads,
+    # so the group is lowered too (only when the script leads its session: never the
+    # caller's group)
+    group = (f'sid=$(cut -d")" -f2 /proc/$$/stat | cut -d" " -f5)\n'
+             f'[ "$sid" = "$$" ] && echo {int(nice)} > /proc/$$/autogroup 2>/dev/null\n'
+             if nice > 0 else '')
+    path.write_text(f'#!/bin/sh\n{group}exec {pin}{drop}nice -n {int(nice)} {CHROMIUM} "$@"\n')
     path.chmod(0o755)
     return path
 
@@ -217,7 +227,8 @@ class Browser:
     and device pixel ratio 1 (a common clinic screen's, and no adaptive resolution)."""
 
     def __init__(self, url: str, launcher: Path | str = CHROMIUM,
-                 window: tuple[int, int] = (1000, 700)) -> None:
+                 window: tuple[int, int] = (1000, 700), dpr: float | None = None,
+                 capped: bool = True) -> None:
         from playwright.sync_api import sync_playwright
         self._pw = sync_playwright().start()
         self.browser = self._pw.chromium.launch(executable_path=str(launcher),
@@ -225,7 +236,11 @@ class Browser:
         self.page = self.browser.new_page(viewport={'width': window[0],
                                                     'height': window[1]})
         self.page.add_init_script(FRAME_COUNTER_JS)
-        self.page.goto(url + '/?fixedDpr=1')
+        # dpr None: as a clinician opens it (the page sets its own resolution)
+        self.page.goto(url + ('/' if dpr is None else f'/?fixedDpr={dpr:g}'))
+        if capped:      # the cap runs (after the page's one reload for its resolution)
+            self.page.wait_for_function('window.__handtrackFrameCap !== undefined',
+                                        timeout=60000)
 
     def frames(self) -> int | None:
         """Frames the page has rendered so far (None: not known)."""
@@ -234,6 +249,15 @@ class Browser:
         except Exception:             # the page is busy or gone: no figure, not a crash
             return None
         return None if n is None else int(n)
+
+    def cost(self) -> float | None:
+        """The page's own measure of a frame's cost, ms (render budget on; None: not
+        known)."""
+        try:
+            c = self.page.evaluate('window.__handtrackFrameCap && window.__handtrackFrameCap.cost')
+        except Exception:
+            return None
+        return float(c) if c else None
 
     def close(self) -> None:
         self.browser.close()
@@ -263,18 +287,19 @@ VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
 
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
         browser: bool, frame_rate: float, viewer_nice: int | None = None,
-        launcher: Path | str = CHROMIUM, view_cpus: str = '') -> dict:
+        launcher: Path | str = CHROMIUM, view_cpus: str = '',
+        params: tuple[str, ...] = (), realtime: int = 0) -> dict:
     probe = page = None
     try:
         if viewer:
             probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
-                              frame_rate, viewer_nice, view_cpus)
+                              frame_rate, viewer_nice, view_cpus, params)
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
                 page = Browser(probe.url, launcher)
         f0, t0 = (page.frames(), time.monotonic()) if page is not None else (None, 0.0)
-        row = run_one(mode, rate, duration, domain, work)
+        row = run_one(mode, rate, duration, domain, work, realtime=realtime)
         row['load'] = os.getloadavg()[0]
         if probe is not None:
             row['view'] = probe.active()
@@ -299,7 +324,9 @@ def page_study(opt, launcher: Path) -> int:
     cap = opt.frame_rate if opt.max_fps is None else (opt.max_fps or None)
     w, _, h = opt.window.partition('x')
     page = ViewerPage(load_subject(None), ('M2',), port=_free_port(), max_fps=cap,
-                      viser_lighting=opt.viser_lighting, fine_meshes=opt.fine_meshes)
+                      viser_lighting=opt.viser_lighting, fine_meshes=opt.fine_meshes,
+                      render_budget=opt.render_budget if cap else 0.0,
+                      render_scale=opt.render_scale)
     flex = np.array([n.endswith('flexion') and n[0] == 'f' for n in DOF_NAMES])
     t0 = time.monotonic()
 
@@ -318,8 +345,12 @@ def page_study(opt, launcher: Path) -> int:
 
     browser = None
     try:
-        browser = Browser(f'http://127.0.0.1:{page.port}', launcher, (int(w), int(h)))
-        print(f'page only: window {w}x{h}, updates {opt.frame_rate:g} Hz '
+        browser = Browser(f'http://127.0.0.1:{page.port}', launcher, (int(w), int(h)),
+                          opt.dpr, capped=bool(cap))
+        print(f'page only: window {w}x{h} at pixel ratio '
+              f"{'the page' if opt.dpr is None else opt.dpr}'s (render scale "
+              f'{opt.render_scale:g}), updates '
+              f'{opt.frame_rate:g} Hz, render budget {opt.render_budget:g} of a core '
               f"{'(still)' if opt.still else '(moving)'}, cap {cap or 'none'}, "
               f"{'viser' if opt.viser_lighting else 'plain'} lighting, "
               f"{'fine' if opt.fine_meshes else 'coarse'} meshes; load {_load()}")
@@ -331,8 +362,10 @@ def page_study(opt, launcher: Path) -> int:
             fps = ((browser.frames() or 0) - (f0 or 0)) / dt
             cpu = 100.0 * (browser_cpu_seconds(set()) - c0) / dt
             per = f'{10.0 * cpu / fps:.0f} ms' if fps > 0 else '-'
+            cost = browser.cost()
+            own = f', the page measures {cost:.0f} ms' if cost else ''
             print(f'  updates {n / dt:5.1f} Hz  page {fps:5.1f} fps  chromium {cpu:5.1f} % '
-                  f'({per} of CPU per rendered frame)  load {_load()}', flush=True)
+                  f'({per} of CPU per rendered frame{own})  load {_load()}', flush=True)
     finally:
         if browser is not None:
             browser.close()
@@ -371,21 +404,23 @@ def noise_verdict(base: list[float], other: list[float]) -> tuple[float, float, 
 
 def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
     """The min / median / max table, one line per case and variant, with the p99 against
-    the same case's no-viewer runs."""
+    the same case's no-viewer runs and how many of its runs' p99 exceed their median."""
     out = [f"{'case':14s} {'variant':7s} {'n':>2s} {'p50 ms':>17s} {'p99 ms':>19s} "
-           f"{'p99 vs none (noise)':>26s} {'view Hz':>17s} {'viewer CPU %':>17s} "
-           f"{'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
+           f"{'p99 vs none (noise), runs above its median':>44s} {'view Hz':>17s} "
+           f"{'viewer CPU %':>17s} {'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
     for (mode, rate_f, variant), s in summary.items():
         base = summary.get((mode, rate_f, 'none'), {}).get('p99', [])
         vs = ''
         if variant != 'none' and len(base) >= 2 and s['p99']:
             diff, spread, inside = noise_verdict(base, s['p99'])
-            vs = f"{diff:+.1f} ({spread:.1f}) {'within' if inside else 'OUTSIDE'}"
+            above = sum(x > float(np.median(base)) for x in s['p99'])
+            vs = (f"{diff:+.1f} ({spread:.1f}) {'within' if inside else 'OUTSIDE'}, "
+                  f"{above}/{len(s['p99'])} above")
         elif variant == 'none' and len(s['p99']) >= 2:
             vs = f"(spread {max(s['p99']) - min(s['p99']):.1f})"
         out.append(f"{mode + ' ' + format(rate_f, '.0f'):14s} {variant:7s} "
                    f"{len(s['p99']):2d} {_mmm(s['p50']):>17s} {_mmm(s['p99']):>19s} "
-                   f"{vs:>26s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
+                   f"{vs:>44s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
                    f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s.get('fps', [])):>17s} "
                    f"{_mmm(s['load'], '.2f'):>14s}")
     return out
@@ -412,6 +447,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--chain-nice', type=int, default=0,
                     help='nice value of the chain, the device and this process (negative '
                     'needs CAP_SYS_NICE; default 0)')
+    ap.add_argument('--realtime', type=int, default=0, metavar='PRIO',
+                    help='the chain (every node, the virtual device, the recorder) under '
+                    'SCHED_FIFO at PRIO, as handtrack-bench-live --realtime (needs '
+                    'CAP_SYS_NICE; the viewer and chromium stay at normal scheduling)')
     ap.add_argument('--chain-cpus', default='',
                     help='CPUs (taskset list, e.g. 1) of the chain, the device and this '
                     "process (default: all); see --view-cpus")
@@ -428,6 +467,15 @@ def main(argv: list[str] | None = None) -> int:
                     help="--page-only: viser's default lighting (environment map, shadows)")
     ap.add_argument('--fine-meshes', action='store_true',
                     help="--page-only: trimesh's default tessellation (49 k triangles)")
+    ap.add_argument('--render-budget', type=float, default=RENDER_BUDGET,
+                    help="share of one core the page may spend drawing (default: "
+                    "hand_viewer's, %(default)g; 0: none)")
+    ap.add_argument('--render-scale', type=float, default=RENDER_SCALE,
+                    help="the 3D view's resolution, fraction of the screen's "
+                    "(default: hand_viewer's, %(default)g; 0: viser's own)")
+    ap.add_argument('--dpr', type=float, default=None,
+                    help="--page-only: open the page at this pixel ratio (viser's ?fixedDpr=, "
+                    'which overrides the render scale; default: the page chooses)')
     ap.add_argument('--still', action='store_true', help='--page-only: the hand does not move')
     ap.add_argument('--window', default='1000x700', help='--page-only: browser window, WxH')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
@@ -444,9 +492,11 @@ def main(argv: list[str] | None = None) -> int:
     if opt.page_only:
         return page_study(opt, launcher)
     vnice = 'default' if opt.viewer_nice is None else opt.viewer_nice
+    rt = f'SCHED_FIFO {opt.realtime}' if opt.realtime else 'normal scheduling'
     print(f'handtrack-bench-view: {opt.duration:g} s per run, {opt.repeat} repeats, chain at '
-          f'nice {os.getpriority(os.PRIO_PROCESS, 0)}, viewer at {opt.frame_rate:g} Hz nice '
-          f'+{vnice}, chromium nice +{opt.browser_nice}'
+          f'nice {os.getpriority(os.PRIO_PROCESS, 0)} ({rt}), viewer at {opt.frame_rate:g} Hz '
+          f'nice +{vnice}, render budget {opt.render_budget:g}, render scale '
+          f'{opt.render_scale:g}, chromium nice +{opt.browser_nice}'
           f"{' as root' if opt.browser_as_root else ' without CAP_SYS_NICE'}, "
           f'{os.cpu_count()} CPUs (chain on {opt.chain_cpus or "all"}, view on '
           f'{opt.view_cpus or "all"}), ROS_DOMAIN_ID {opt.domain}, logs in {work}; variants: '
@@ -466,7 +516,9 @@ def main(argv: list[str] | None = None) -> int:
             for variant in opt.variants:      # interleaved: drifting load hits all alike
                 viewer, browser = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
-                        opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus)
+                        opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus,
+                        (f'render_budget:={opt.render_budget}',
+                         f'render_scale:={opt.render_scale}'), opt.realtime)
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue

@@ -29,7 +29,7 @@ from ..core.model import FINGER_SEGMENTS, FINGERS, HandModel, load_subject, SEG_
     subject_from_dict, SubjectError
 from ..core.pipeline import METHODS, run_batch, TrackResult
 from ..core.session import Session
-from ..view.scene import ViewerPage, ViewFrame
+from ..view.scene import RENDER_BUDGET, RENDER_SCALE, ViewerPage, ViewFrame
 
 __all__ = ['Reference', 'SessionPlayer', 'reference_of', 'strip_states', 'main']
 
@@ -93,7 +93,9 @@ class SessionPlayer:
     def __init__(self, session: Session, model: HandModel, methods=tuple(METHODS),
                  method: str = 'M2', host: str = '127.0.0.1', port: int = 8080,
                  frame_rate: float = 30.0, speed: float = 1.0, playing: bool = True,
-                 title: str = 'handtrack_ros replay', loop: bool = True) -> None:
+                 title: str = 'handtrack_ros replay', loop: bool = True,
+                 render_budget: float = RENDER_BUDGET,
+                 render_scale: float = RENDER_SCALE) -> None:
         self.session = session
         self.t = np.asarray(session.imu.t, dtype=float)
         if len(self.t) == 0:
@@ -112,7 +114,8 @@ class SessionPlayer:
         self._lock = threading.Lock()
         self.page = ViewerPage(model, tuple(self.results), host=host, port=port, title=title,
                                on_method=self._set_method, on_align=None,
-                               max_fps=self.frame_rate)
+                               max_fps=self.frame_rate, render_budget=render_budget,
+                               render_scale=render_scale)
         gui = self.page.server.gui
         self.play = gui.add_button('Pause' if playing else 'Play')
         self.speed_box = gui.add_dropdown('Speed', SPEEDS, initial_value=_speed_text(speed))
@@ -263,6 +266,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--host', default='127.0.0.1',
                     help='address to serve on (default: this computer only)')
     ap.add_argument('--frame-rate', type=float, default=30.0, help='view refresh, Hz')
+    ap.add_argument('--render-budget', type=float, default=RENDER_BUDGET,
+                    help='share of one core the page may spend drawing (default %(default)g; '
+                    '0: no limit but --frame-rate)')
+    ap.add_argument('--render-scale', type=float, default=RENDER_SCALE,
+                    help="the 3D view's resolution, fraction of the screen's pixel ratio "
+                    "(default %(default)g; 0: the browser's)")
     ap.add_argument('--speed', type=float, default=1.0, help='play speed (1: real time)')
     ap.add_argument('--paused', action='store_true', help='start paused')
     ap.add_argument('--once', action='store_true', help='stop at the end instead of looping')
@@ -272,15 +281,18 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(opt.bag).exists():
         print(f'handtrack-view: {opt.bag}: no such file or folder', file=sys.stderr)
         return 2
-    if not (0 < opt.frame_rate <= 120 and opt.speed > 0):
-        print('handtrack-view: --frame-rate must be in (0, 120] and --speed > 0',
-              file=sys.stderr)
+    if not (0 < opt.frame_rate <= 120 and opt.speed > 0 and 0 <= opt.render_budget <= 1
+            and 0 <= opt.render_scale <= 4):
+        print('handtrack-view: --frame-rate must be in (0, 120], --speed > 0, '
+              '--render-budget in [0, 1] and --render-scale in [0, 4]', file=sys.stderr)
         return 2
     try:
         session, model = load(opt.bag, opt.subject, opt.namespace)
         player = SessionPlayer(session, model, method=opt.method, host=opt.host,
                                port=opt.port, frame_rate=opt.frame_rate, speed=opt.speed,
                                playing=not opt.paused, loop=not opt.once,
+                               render_budget=opt.render_budget,
+                               render_scale=opt.render_scale,
                                title=f'handtrack_ros {Path(opt.bag).name}')
     except ViewError as exc:
         print(f'handtrack-view: {exc}', file=sys.stderr)

@@ -30,7 +30,8 @@ from ..core.quaternion import dq_translation_part
 from ..tools.urdf import hand_urdf
 
 __all__ = ['ViewFrame', 'PoseHold', 'LinkPoses', 'HandScene', 'ViewerPage', 'STRIPS',
-           'COLOURS', 'part_of_link', 'frame_cap_html', 'FRAME_RATE']
+           'COLOURS', 'part_of_link', 'frame_cap_html', 'FRAME_RATE',
+           'RENDER_BUDGET', 'RENDER_SCALE']
 
 STRIPS = ('forearm', 'hand') + FINGERS
 # display colours (RGB 0-255): valid fingers blue, palm/forearm skin, fingertips red,
@@ -50,6 +51,11 @@ STATUS_AGE_PERIOD = 0.5
 # renders in software at 50-90 ms of CPU per frame, and on a 2-core PC 30 frames a second
 # of it slow the chain beyond noise (docs/viewer.md, Cost); with a GPU, 30 is cheap
 FRAME_RATE = 10.0
+# share of one core the page may spend drawing (see _FRAME_CAP_JS), and the 3D view's
+# resolution as a fraction of the screen's: without a GPU a frame costs ~90 ms of CPU at a
+# 1000 x 700 window and pixel ratio 1, ~50 at 0.5 (docs/viewer.md, Cost)
+RENDER_BUDGET = 0.25
+RENDER_SCALE = 0.5
 REFERENCE_RADIUS = 0.011   # m: larger than a finger, so that it shows around the estimate
 PARTS = ('wrist',) + FINGERS         # 0: the wrist (palm + forearm), 1 + f: finger f
 _DOF_PART = np.array([0 if n.startswith('wrist') else 1 + int(n[1]) - 1 for n in DOF_NAMES])
@@ -275,23 +281,70 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
 # loop's, and the panel's few animations) run at most ``fps`` times a second; it is put in
 # the panel as an <img> whose onerror handler runs it (viser renders the panel's HTML as
 # given; <script> elements set that way are not run). Idempotent: a second copy only sets
-# the rate. window.__handtrackFrameCap holds the rate and counts the batches run.
+# the rates. window.__handtrackFrameCap holds the rates and counts the batches run.
+#
+# The render budget (``budget``, a share of one core; 0: none): after each batch of
+# callbacks that drew with WebGL, a 1-pixel readPixels waits until the browser has drawn the
+# frame (in software, the GPU process's rasterisation), and the time from the batch's start
+# to then is the frame's cost; the next batch then waits at least cost / budget, so that
+# drawing takes at most ``budget`` of the time whatever the window, the machine or its load
+# (a loaded machine draws slower, so the page backs off), but never more than 1 s (viser's
+# own idle rate: the view never looks stalled because of the budget). The cost is smoothed
+# over the last frames (weight 0.3 for the newest, which counts at most 4x the estimate);
+# the first two frames (shader compilation) are not counted. It leaves out the compositor's
+# work after the frame: chromium's CPU per frame was 0.9-1.5x the measured cost here.
+#
+# The render scale (``scale`` > 0): the 3D view is drawn at that fraction of the screen's
+# pixel ratio, with viser's own ``?fixedDpr=`` URL parameter (software rendering costs per
+# pixel; the panel's text stays sharp): a page opened without it is reloaded once with it.
+# A URL that gives fixedDpr itself is left alone.
 _FRAME_CAP_JS = """(function () {
-  var fps = %FPS%;
+  var fps = %FPS%, budget = %BUDGET%, scale = %SCALE%;
+  var q = new URLSearchParams(window.location.search);
+  if (scale > 0 && !q.has('fixedDpr')) {
+    q.set('fixedDpr', String(Math.round(scale * (window.devicePixelRatio || 1) * 100) / 100));
+    window.location.replace(window.location.pathname + '?' + q.toString() +
+                            window.location.hash);
+    return;
+  }
   var st = window.__handtrackFrameCap;
-  if (st) { st.fps = fps; return; }
+  if (st) { st.fps = fps; st.budget = budget; return; }
   var raf = window.requestAnimationFrame.bind(window);
-  st = {fps: fps, last: -1e9, pending: new Map(), id: 0, timer: null, raf: null, frames: 0};
+  st = {fps: fps, budget: budget, last: -1e9, pending: new Map(), id: 0, timer: null,
+        raf: null, frames: 0, drawn: 0, cost: 0, gl: null, drew: false, px: new Uint8Array(4)};
   window.__handtrackFrameCap = st;
+  [window.WebGL2RenderingContext, window.WebGLRenderingContext].forEach(function (C) {
+    if (!C) return;
+    ['drawElements', 'drawArrays', 'drawElementsInstanced', 'drawArraysInstanced']
+      .forEach(function (f) {
+        var orig = C.prototype[f];
+        if (!orig) return;
+        C.prototype[f] = function () { st.gl = this; st.drew = true;
+                                       return orig.apply(this, arguments); };
+      });
+  });
+  function interval() {
+    var dt = 1000 / st.fps;
+    return st.budget > 0 ? Math.max(dt, Math.min(1000, st.cost / st.budget)) : dt;
+  }
   function run(t) {
-    st.raf = null; st.last = performance.now(); st.frames += 1;
+    var t0 = performance.now();
+    st.raf = null; st.last = t0; st.frames += 1; st.drew = false;
     var batch = st.pending; st.pending = new Map();
     batch.forEach(function (cb) { cb(t); });
+    if (st.drew && st.gl && st.budget > 0) {
+      var gl = st.gl;
+      gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, st.px);
+      var c = performance.now() - t0;
+      if (st.drawn >= 2) st.cost = st.cost > 0 ? 0.7 * st.cost + 0.3 * Math.min(c, 4 * st.cost)
+                                                 : c;
+    }
+    if (st.drew) st.drawn += 1;
     schedule();
   }
   function schedule() {
     if (st.timer !== null || st.raf !== null || st.pending.size === 0) return;
-    var wait = st.last + 1000 / st.fps - performance.now();
+    var wait = st.last + interval() - performance.now();
     if (wait <= 4) { st.raf = raf(run); return; }
     st.timer = setTimeout(function () { st.timer = null; st.raf = raf(run); }, wait - 4);
   }
@@ -302,11 +355,18 @@ _FRAME_CAP_JS = """(function () {
 })();"""
 
 
-def frame_cap_html(fps: float) -> str:
-    """The panel element that caps the page's render rate at ``fps`` (see above)."""
+def frame_cap_html(fps: float, budget: float = 0.0, scale: float = 0.0) -> str:
+    """The panel element that caps the page's render rate at ``fps``, with ``budget`` > 0
+    its drawing at that share of one core and with ``scale`` > 0 draws the 3D view at that
+    fraction of the screen's pixel ratio (see above)."""
     if not fps > 0:
         raise ValueError(f'frame cap must be > 0 fps, not {fps}')
-    js = _FRAME_CAP_JS.replace('%FPS%', repr(float(fps)))
+    if not 0.0 <= budget <= 1.0:
+        raise ValueError(f'render budget must be in [0, 1] (share of a core), not {budget}')
+    if not 0.0 <= scale <= 4.0:
+        raise ValueError(f'render scale must be in [0, 4], not {scale}')
+    js = (_FRAME_CAP_JS.replace('%FPS%', repr(float(fps)))
+          .replace('%BUDGET%', repr(float(budget))).replace('%SCALE%', repr(float(scale))))
     return (f'<img alt="" src="data:," style="display:none" '
             f'onerror="{html.escape(js, quote=True)}">')
 
@@ -316,17 +376,22 @@ class ViewerPage:
     alignment button. ``on_method(name)`` and ``on_align()`` are called from viser's
     threads; they return a short text shown under the controls. ``max_fps``: the page
     renders at most this many frames a second (None: at the browser's rate while the scene
-    changes). The scene is lit cheaply (no environment map, no shadows: see
-    :meth:`_light`) and its meshes are coarse; ``viser_lighting`` and ``fine_meshes`` give
-    viser's default lighting and trimesh's default tessellation instead (for the cost
-    study of ``handtrack-bench-view --page-only``)."""
+    changes); ``render_budget`` (with ``max_fps``): the share of one core the page may
+    spend drawing, lowering its frame rate below ``max_fps`` when frames are dear (0:
+    none); ``render_scale`` (with ``max_fps``): the 3D view's resolution as a fraction of
+    the screen's pixel ratio (0: viser's own choice). The scene is lit cheaply (no
+    environment map, no shadows: see :meth:`_light`) and its meshes are coarse;
+    ``viser_lighting`` and ``fine_meshes`` give viser's default lighting and trimesh's
+    default tessellation instead (for the cost study of ``handtrack-bench-view
+    --page-only``)."""
 
     def __init__(self, model: HandModel, methods: Sequence[str], host: str = '127.0.0.1',
                  port: int = 8080, title: str = 'handtrack_ros',
                  on_method: Callable[[str], str] | None = None,
                  on_align: Callable[[], str] | None = None,
                  max_fps: float | None = None, viser_lighting: bool = False,
-                 fine_meshes: bool = False) -> None:
+                 fine_meshes: bool = False, render_budget: float = 0.0,
+                 render_scale: float = 0.0) -> None:
         import viser
         self.server = viser.ViserServer(host=host, port=port, label=title, verbose=False)
         if not viser_lighting:
@@ -344,8 +409,10 @@ class ViewerPage:
         self.align = gui.add_button('Start alignment', disabled=on_align is None)
         self.reply = gui.add_markdown(' ')
         self.max_fps = max_fps
+        self.render_budget = render_budget
+        self.render_scale = render_scale
         if max_fps is not None:
-            gui.add_html(frame_cap_html(max_fps))
+            gui.add_html(frame_cap_html(max_fps, render_budget, render_scale))
         self._on_method = on_method
         self._on_align = on_align
         self._method_shown: str | None = None

@@ -168,3 +168,45 @@ def test_render_scale_reloads_the_page_at_a_lower_pixel_ratio():
     assert 'fixedDpr=0.5' in url, url
     w, cw, h, ch = size
     assert abs(w - 0.5 * cw) <= 2 and abs(h - 0.5 * ch) <= 2, size
+
+
+# test only, run before the page's scripts (so before the cap is installed): requests that
+# many animation frames from the browser itself and keeps their ids, as the page's
+# components do before the cap exists (viser's panel keeps such an id and cancels it at
+# its next resize, after the cap is in place)
+STALE_IDS = 3000
+STALE_JS = """(() => {
+  window.__staleFrameIds = [];
+  for (let i = 0; i < %N%; i++) window.__staleFrameIds.push(requestAnimationFrame(() => {}));
+})();""".replace('%N%', str(STALE_IDS))
+
+
+def test_cancelling_a_frame_requested_before_the_cap_leaves_the_render_loop_running():
+    """A frame id that the browser gave out before the cap was installed, cancelled after
+    (the panel's resize observer does that): the cap must leave its own pending callbacks
+    alone. Its ids used to count from 1 like the browser's, so such a cancel could drop the
+    3D render loop's pending frame, and the page then stopped for good (no frame, no
+    message applied: the replay test stuck at one sample)."""
+    page = ViewerPage(load_subject(), ('M2',), port=free_port(), max_fps=10.0,
+                      render_budget=0.25)
+    errors: list[str] = []
+    try:
+        with playwright_api.sync_playwright() as p:
+            b, tab = _open(p, page, errors, (STALE_JS, FRAME_COUNTER_JS), '?fixedDpr=1')
+            t0 = time.monotonic()
+            _feed(page, 3.0, True, t0)            # settle: the first scene, the shaders
+            stale = tab.evaluate('window.__staleFrameIds')
+            hit = tab.evaluate("""(ids) => { const st = window.__handtrackFrameCap;
+                const pend = [...st.pending.keys()];
+                ids.forEach((id) => cancelAnimationFrame(id));
+                return pend.filter((id) => ids.includes(id)).length; }""", stale)
+            f0 = tab.evaluate('window.__benchFrames')
+            _feed(page, 4.0, True, t0)
+            frames = tab.evaluate('window.__benchFrames') - f0
+            b.close()
+    finally:
+        page.stop()
+    assert errors == [], errors
+    assert len(set(stale)) == STALE_IDS, 'the browser gave out repeated frame ids'
+    assert frames >= 3, (f'{frames} frames in 4 s after the cancels of stale ids '
+                         f'({hit} pending callbacks had one of those ids)')

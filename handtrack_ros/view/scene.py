@@ -298,6 +298,14 @@ def status_markdown(frame: ViewFrame, live: np.ndarray) -> str:
 # pixel ratio, with viser's own ``?fixedDpr=`` URL parameter (software rendering costs per
 # pixel; the panel's text stays sharp): a page opened without it is reloaded once with it.
 # A URL that gives fixedDpr itself is left alone.
+#
+# The callbacks' ids are the cap's own, from 2^30 up: the browser's count from 1, and the
+# page's components still hold ids the browser gave them before the cap was installed, which
+# they cancel later (the panel's resize observer does); those are passed on to the browser.
+# Ids from a common range made such a cancel drop a pending callback of the cap's, e.g. the
+# 3D render loop's, which then never ran again: no frame, and no server message applied
+# (viser applies them in that loop). A callback that throws does not keep the rest of its
+# batch from running; its error is thrown again outside the batch (the page reports it).
 _FRAME_CAP_JS = """(function () {
   var fps = %FPS%, budget = %BUDGET%, scale = %SCALE%;
   var q = new URLSearchParams(window.location.search);
@@ -310,7 +318,9 @@ _FRAME_CAP_JS = """(function () {
   var st = window.__handtrackFrameCap;
   if (st) { st.fps = fps; st.budget = budget; return; }
   var raf = window.requestAnimationFrame.bind(window);
-  st = {fps: fps, budget: budget, last: -1e9, pending: new Map(), id: 0, timer: null,
+  var cancel = window.cancelAnimationFrame.bind(window);
+  var OWN = 1073741824;
+  st = {fps: fps, budget: budget, last: -1e9, pending: new Map(), id: OWN, timer: null,
         raf: null, frames: 0, drawn: 0, cost: 0, gl: null, drew: false, px: new Uint8Array(4)};
   window.__handtrackFrameCap = st;
   [window.WebGL2RenderingContext, window.WebGLRenderingContext].forEach(function (C) {
@@ -331,7 +341,9 @@ _FRAME_CAP_JS = """(function () {
     var t0 = performance.now();
     st.raf = null; st.last = t0; st.frames += 1; st.drew = false;
     var batch = st.pending; st.pending = new Map();
-    batch.forEach(function (cb) { cb(t); });
+    batch.forEach(function (cb) {
+      try { cb(t); } catch (e) { setTimeout(function () { throw e; }, 0); }
+    });
     if (st.drew && st.gl && st.budget > 0) {
       var gl = st.gl;
       gl.readPixels(0, 0, 1, 1, gl.RGBA, gl.UNSIGNED_BYTE, st.px);
@@ -351,7 +363,9 @@ _FRAME_CAP_JS = """(function () {
   window.requestAnimationFrame = function (cb) {
     st.id += 1; st.pending.set(st.id, cb); schedule(); return st.id;
   };
-  window.cancelAnimationFrame = function (id) { st.pending.delete(id); };
+  window.cancelAnimationFrame = function (id) {
+    if (id >= OWN) st.pending.delete(id); else cancel(id);
+  };
 })();"""
 
 

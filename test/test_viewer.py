@@ -413,3 +413,53 @@ def test_lower_autogroup_lowers_only_a_group_of_its_own():
     assert now == after == str(min(19, int(before) + 4)), own
     before, now, after = shared
     assert now == '-' and after == before, shared
+
+
+def _viewer_in_process(own_process: bool) -> list[str]:
+    """A child process that builds a HandViewerNode inside itself (as a test or a container
+    of nodes would) with a thread of its own started before, and prints the nice values of
+    its main thread and that thread and its autogroup's, before and after."""
+    code = f'''if True:
+        import os, threading
+        import rclpy
+        from rclpy.context import Context
+        from handtrack_ros.nodes.viewer import _autogroup, HandViewerNode
+        stop = threading.Event()
+        tid = []
+        t = threading.Thread(target=lambda: (tid.append(threading.get_native_id()),
+                                             stop.wait()), daemon=True)
+        t.start()
+        while not tid:
+            pass
+        def state():
+            g = _autogroup('self')
+            return [os.getpriority(os.PRIO_PROCESS, 0), os.getpriority(os.PRIO_PROCESS, tid[0]),
+                    '-' if g is None else g[1]]
+        before = state()
+        ctx = Context()
+        rclpy.init(context=ctx, domain_id=120)
+        node = HandViewerNode(own_process={own_process!r}, context=ctx,
+                              parameter_overrides=[rclpy.Parameter('port', value=0)])
+        after = state()
+        node.destroy_node()
+        ctx.try_shutdown()
+        stop.set()
+        print('NICE', *before, *after, node.nice)
+    '''
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                         timeout=120, check=True, start_new_session=True).stdout
+    return [ln for ln in out.splitlines() if ln.startswith('NICE ')][-1].split()[1:]
+
+
+def test_viewer_built_inside_another_process_leaves_its_priority_alone():
+    """hand_viewer's main lowers its own process (threads, and its autogroup when alone in
+    it); a HandViewerNode built inside another process must not lower that host (every
+    thread of a test runner or a container, and whatever they start later, inherited)."""
+    out = _viewer_in_process(False)
+    assert out[:3] == out[3:6], out
+    assert out[6] == out[0], out
+    out = _viewer_in_process(True)
+    main, thread, group = (int(out[3]), int(out[4]), out[5])
+    assert main == thread == min(19, int(out[0]) + 10), out
+    assert out[6] == str(main), out
+    assert group == '-' or int(group) == min(19, int(out[2]) + 10), out

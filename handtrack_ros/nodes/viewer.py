@@ -149,8 +149,13 @@ def joint_angles(msg: JointState) -> np.ndarray:
 
 
 class HandViewerNode(Node):
+    """The viewer. ``own_process``: the process is the viewer's own (its :func:`main`), so
+    ``nice`` lowers it (every thread, and its autogroup when alone in it). A viewer built
+    inside another process (a test, a container of several nodes) leaves that process's
+    priority alone: nice is per thread and lowering would take every thread of its host
+    with it, and the threads the host starts later inherit it."""
 
-    def __init__(self, **kwargs) -> None:
+    def __init__(self, own_process: bool = False, **kwargs) -> None:
         super().__init__('hand_viewer', **kwargs)
         port = declare(self, 'port', 8080, 'Port of the web page (taken: the next free '
                        'one; 0: any free port)', read_only=True, lo=0, hi=65535)
@@ -177,9 +182,14 @@ class HandViewerNode(Node):
         increment = declare(
             self, 'nice', 10, 'Added to the nice value of every thread of the viewer (0: '
             "leave the priority alone) and of its autogroup if it has one of its own: the "
-            'chain goes first', read_only=True, lo=0, hi=19)
-        self.nice = lower_priority(increment)
-        self.autogroup_nice = lower_autogroup(increment)
+            'chain goes first (hand_viewer as its own process only)', read_only=True, lo=0,
+            hi=19)
+        if own_process:
+            self.nice = lower_priority(increment)
+            self.autogroup_nice = lower_autogroup(increment)
+        else:
+            self.nice = os.getpriority(os.PRIO_PROCESS, 0)
+            self.autogroup_nice = None
         try:
             model = load_subject(subject_file or None)
         except SubjectError as exc:
@@ -387,7 +397,7 @@ def _unused(_msg) -> None:
 
 
 def main(args=None) -> int:
-    return run_node(HandViewerNode, args)
+    return run_node(lambda: HandViewerNode(own_process=True), args)
 
 
 if __name__ == '__main__':

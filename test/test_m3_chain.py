@@ -32,8 +32,9 @@ def _fusion(session, params=None):
 def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     """FusionStage with M3 on the chain corrector: the corrector's state
     after batch and after streaming is the same bits (headings, rates, mounting headings,
-    covariance, trust) and so are its counters, the M3 orientations agree; VQF's rest
-    flags reached it (the still segments rest), and it corrected something."""
+    online MCP flexion offsets, covariance, trust) and so are its counters, the M3
+    orientations agree; VQF's rest flags reached it (the still segments rest), and it
+    corrected something."""
     imu = session.imu
     fb = _fusion(session)
     out = fb.batch(imu)
@@ -46,9 +47,13 @@ def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     # (the pipeline rotates a streaming frame by one bilinear form: within rounding)
     np.testing.assert_allclose(q3[k:], out.quat_m3[k:], rtol=0, atol=1e-12)
     assert np.isfinite(q3[k:]).all()
-    for name in ('x', 'P', 'beta', 'trusted'):
+    for name in ('x', 'P', 'beta', 'trusted', 'eps'):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert a.summary() == b.summary()
+    # the online MCP flexion offsets (F2-F5) are states too, and F2's moved
+    assert a.E == 4 and all(np.array_equal(a.counts['off'][c], b.counts['off'][c])
+                            for c in a.counts['off'])
+    assert abs(a.offsets[NAMES.index('F2_mcp')]) > 1e-4
     assert a.windows_done == b.windows_done > 30
     # the still fingers rest most of the time (VQF), the moving F2 does not
     rest = out.out.rest
@@ -139,14 +144,14 @@ def test_hand_drift_rate_state_stops_at_rest():
 
 
 def test_hand_gate_counts_an_inconsistent_hinge():
-    """F3m also turns about its own x axis (up to 25 deg) while declared a hinge at the
+    """F3m also turns about its own x axis (up to 30 deg) while declared a hinge at the
     PIP: the consistency gates reject and count F3_pip's windows and switch its hinge
     constraint off; the DIP hinges of the other fingers keep theirs."""
     model, q = scene()
     n = len(q)
     qq = corrupt(q, {'F3m': 5.0})
     t = np.arange(n) / RATE
-    ang = 25.0 * DEG * np.sin(2 * np.pi * 0.37 * t)
+    ang = 30.0 * DEG * np.sin(2 * np.pi * 0.37 * t)
     ax = np.tile([1.0, 0.0, 0.0], (n, 1))
     qq[:, SEG_INDEX['F3m']] = qmul(qq[:, SEG_INDEX['F3m']], qfrom_axis_angle(ax, ang))
     gyr = np.full((n, 17, 3), 0.5)

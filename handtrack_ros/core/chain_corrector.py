@@ -121,6 +121,18 @@ class ChainParams:
     mount_heading_prior: float = 0.0
     min_excursion: float = 0.0     # rad, a window counts only if the joint's segments
     #                                 turned this far within it (0: off)
+    # smallest slope on a first-axis offset (on_initial_pose's offset_sd) that a sample
+    # needs to count towards it (the sine of the joint's second angle)
+    min_offset_slope: float = 0.1
+    # rad, model error of the no-axial-rotation constraint for the offsets (0: sigma_2d)
+    sigma_offset: float = 0.0
+    # the 2d constraint's own samples (the joint flexed) inform the offsets too (False:
+    # only the samples of the constraint 'off', the joint not flexed)
+    offset_from_2d: bool = True
+    # hinge joints (names) whose axis residual is taken whole, its horizontal part too
+    # (the constraint 'tilt', on the mounting headings; needs mount_heading_prior > 0)
+    hinge_tilt: tuple = ()
+    sigma_tilt: float = 0.0        # rad, its model error (0: sigma_hinge)
 
 
 def fuse_6d(gyr: np.ndarray, acc: np.ndarray, rate: float,
@@ -249,20 +261,84 @@ class ChainCorrector:
         self.beta_on = False
         self.n_imu = np.tile(ez, (S, 1))
         self._ax_p0, self._ax_c0 = self.ax_p, self.ax_c
+        self._offsets_off()
         self.reset()
 
-    def on_initial_pose(self, q6: np.ndarray) -> None:
+    def on_initial_pose(self, q6: np.ndarray, offset_sd: np.ndarray | None = None,
+                        heading_sd: np.ndarray | None = None) -> None:
         """The initial pose: q6 (S, 4) the IMUs' 6D orientations there (with the headings
         given at construction). Starts afresh (state, counters; the ring of rates is kept)
         and, with ``mount_heading_prior`` > 0, adds the mounting-heading states (see the
-        class): n_s, each IMU's axis that is vertical here."""
+        class): n_s, each IMU's axis that is vertical here. ``offset_sd`` (J,) rad, with
+        the mounting headings only: a 2d joint with a positive value gets a first-axis
+        offset state with that prior std (see :meth:`_offsets_on`). ``heading_sd`` (J,)
+        rad, with the mounting headings only: each joint's std of ``delta_j - (beta_child
+        - beta_parent)`` at the initial pose, the relative heading held there (default
+        ``heading_prior``; larger for a joint whose angle about the vertical there is not
+        known exactly, e.g. an MCP's abduction)."""
         ring, g = self._ring, self._g
         n = qrotate(qconj(np.asarray(q6, dtype=float)), np.array([0.0, 0.0, 1.0]))
         ok = np.isfinite(n).all(axis=-1)
         self.n_imu = np.where(ok[:, None], n, np.array([0.0, 0.0, 1.0]))
         self.beta_on = self.p.mount_heading_prior > 0
+        self._offsets_off()
+        if heading_sd is not None and self.beta_on:
+            hs = np.asarray(heading_sd, dtype=float)
+            if hs.shape != (self.J,) or not (np.isfinite(hs) & (hs >= 0)).all():
+                raise ChainError(f'heading_sd: expected ({self.J},) >= 0, got {hs.shape}')
+            self.heading_sd = hs
+        if offset_sd is not None and self.beta_on:
+            self._offsets_on(np.asarray(q6, dtype=float), np.asarray(offset_sd, dtype=float))
+        if self.p.hinge_tilt and self.beta_on:
+            names = [j.name for j in self.chain.joints]
+            for n_ in self.p.hinge_tilt:
+                if n_ not in names:
+                    raise ChainError(f'hinge_tilt: unknown joint {n_!r}')
+            self.tilt_j = np.array([k for k, j in enumerate(self.chain.joints)
+                                    if j.name in self.p.hinge_tilt and self.uses['hinge'][k]],
+                                   dtype=int)
         self.reset()
         self._ring, self._g = ring, g
+
+    # ------------------------------------------------------------------ offsets
+    def _offsets_off(self) -> None:
+        self.off_j = np.zeros(0, dtype=int)     # joints with a first-axis offset state
+        self.off_sd = np.zeros(0)
+        self.off_axis = np.zeros((0, 3))         # its axis in the child's IMU frame
+        self.slot = np.full(self.J, -1)          # joint -> its offset state (-1: none)
+        self.E = 0
+        self.tilt_j = np.zeros(0, dtype=int)     # hinges with the whole axis residual
+        self.heading_sd = np.full(self.J, self.p.heading_prior)
+
+    def _offsets_on(self, q6: np.ndarray, sd: np.ndarray) -> None:
+        """First-axis offsets of 2d joints: the angle about the parent's first axis in
+        the initial pose need not be the one assumed there (a finger's MCP held a few
+        degrees flexed), which turns the child's frame about that axis (seen in the
+        child's IMU frame at the initial pose) by a constant eps_j, prior N(0, sd_j^2).
+        The no-axial-rotation constraint sees it whenever the second angle moves
+        (df/deps = A · (v × u), A the axis in the world); a hinge about the same axis
+        does not, so only the 2d constraint's slope on it is taken. The child's axes turn
+        with it; its lever arms do not (no 2d joint child uses them in M3)."""
+        if sd.shape != (self.J,) or not np.isfinite(sd).all():
+            raise ChainError(f'offset_sd: expected ({self.J},) finite, got {sd.shape}')
+        js = np.flatnonzero((sd > 0) & self.uses['2d'])
+        if not js.size:
+            return
+        a = qrotate(qconj(q6[self.chi[js]]), qrotate(q6[self.par[js]], self._ax_p0[js]))
+        ok = np.isfinite(a).all(-1)
+        js, a = js[ok], a[ok]
+        self.off_j = js
+        self.off_sd = sd[js]
+        self.off_axis = a / np.linalg.norm(a, axis=-1, keepdims=True)
+        self.slot[js] = np.arange(js.size)
+        self.E = int(js.size)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        """(J,) rad, each joint's first-axis offset estimate (0 without the state)."""
+        out = np.zeros(self.J)
+        out[self.off_j] = self.eps
+        return out
 
     # ------------------------------------------------------------------ state
     def _p0(self) -> np.ndarray:
@@ -281,11 +357,13 @@ class ChainCorrector:
         M[np.arange(J), self.chi] = 1.0
         M[np.arange(J), self.par] = -1.0
         s2 = p.mount_heading_prior ** 2
-        P = np.zeros((2 * J + S, 2 * J + S))
-        P[:J, :J] = s2 * (M @ M.T) + p.heading_prior ** 2 * np.eye(J)
-        P[:J, 2 * J:] = s2 * M
-        P[2 * J:, :J] = s2 * M.T
-        P[2 * J:, 2 * J:] = s2 * np.eye(S)
+        E = self.E
+        P = np.zeros((2 * J + S + E, 2 * J + S + E))
+        P[2 * J + S:, 2 * J + S:] = np.diag(self.off_sd ** 2)
+        P[:J, :J] = s2 * (M @ M.T) + np.diag(self.heading_sd ** 2)
+        P[:J, 2 * J:2 * J + S] = s2 * M
+        P[2 * J:2 * J + S, :J] = s2 * M.T
+        P[2 * J:2 * J + S, 2 * J:2 * J + S] = s2 * np.eye(S)
         if p.rate_state:
             P[J:2 * J, J:2 * J] = 2.0 * p.bias_stability ** 2 * np.eye(J)
         return P
@@ -296,17 +374,21 @@ class ChainCorrector:
         self.x = np.zeros((J, 2))
         self.x[:, 0] = self.delta0
         self.beta = np.zeros(self.S)
+        self.eps = np.zeros(self.E)
         self.P = self._p0_full() if self.beta_on else self._p0()
         self.windows_done = 0
         self._axes()
         self.t_moving = np.zeros(J)                # moving time since the start (per joint)
-        self.counts = {c: {k: np.zeros(J, dtype=int) for k in COUNT_KEYS} for c in _CONS}
+        cons = _CONS + ('off', 'tilt')
+        self.counts = {c: {k: np.zeros(J, dtype=int) for k in COUNT_KEYS} for c in cons}
         self.enabled = {c: self.uses[c].copy() for c in _CONS}
+        self.enabled['off'] = self.slot >= 0
+        self.enabled['tilt'] = np.isin(np.arange(J), self.tilt_j)
         # a joint's estimate is applied once one of its constraints has passed probation
         self.trusted = np.full(J, not self.p.gates)
         self._hist = {c: np.zeros((self.disable_windows, J), dtype=int) - 1 for c in _CONS}
         self._hist_i = {c: np.zeros(J, dtype=int) for c in _CONS}
-        self._streak = {c: np.zeros(J, dtype=int) for c in _CONS}
+        self._streak = {c: np.zeros(J, dtype=int) for c in cons}
         self._ring = np.full((self.d, self.S, 3), np.nan)
         self._g = 0
         self._n = 0
@@ -325,8 +407,26 @@ class ChainCorrector:
         # plain 6D's relative heading at the initial-pose orientation (see the class)
         self._plain = self.delta0 + self.beta[self.chi] - self.beta[self.par]
         turn = qfrom_axis_angle(self.n_imu, -self.beta)
+        if self.E:             # the offsets turn their child's frame (after beta's turn)
+            off = np.tile([1.0, 0.0, 0.0, 0.0], (self.S, 1))
+            off[self.chi[self.off_j]] = qfrom_axis_angle(self.off_axis, self.eps)
+            turn = qmul(turn, off)
+            self._off_imu = qrotate(turn[self.chi[self.off_j]], self.off_axis)
         self.ax_p = qrotate(turn[self.par], self._ax_p0)
         self.ax_c = qrotate(turn[self.chi], self._ax_c0)
+
+    def _gated_index(self, L: int) -> np.ndarray:
+        """(J,) the full filter's index of each joint's state L (2: beta_child, 4: the
+        offset; a joint without an offset: its delta, never informative there)."""
+        if L == 2:
+            return 2 * self.J + self.chi
+        return np.where(self.slot >= 0, 2 * self.J + self.S + self.slot, np.arange(self.J))
+
+    def _var_gated(self, L: int) -> np.ndarray:
+        """(J,) the variance of each joint's state L (0: delta; see _gated_index)."""
+        if L == 0:
+            return self._var_delta()
+        return np.diagonal(self.P)[self._gated_index(L)].copy()
 
     def _var_delta(self) -> np.ndarray:
         """(J,) the variance of each joint's heading offset."""
@@ -372,8 +472,137 @@ class ChainCorrector:
         """One block's measurements (see :meth:`_measure_numpy`), by the compiled kernel
         when it is built (streaming and batch both come here: the same numbers)."""
         if self.kernels is None:
-            return self._measure_numpy(qa, gyr, acc, prev, valid, tau, ref)
-        return self._measure_compiled(self.kernels, qa, gyr, acc, prev, valid, tau, ref)
+            out = self._measure_numpy(qa, gyr, acc, prev, valid, tau, ref)
+        else:
+            out = self._measure_compiled(self.kernels, qa, gyr, acc, prev, valid, tau, ref)
+        if self.E:
+            out = self._with_offsets(out, qa, gyr, valid, tau)
+        if self.tilt_j.size:
+            out = self._with_tilt(out, qa, gyr, valid, tau)
+        return out
+
+    def _with_tilt(self, out, qa, gyr, valid, tau):
+        """The hinges' whole axis residual (``hinge_tilt``): ``e = u × v`` of the hinge
+        axis seen from both segments has, besides its vertical part (the constraint
+        'hinge'), a horizontal one, which the 6D tilts make meaningful: a common turn of
+        a finger's segments about their initial vertical (an MCP held abducted, the betas
+        of the finger alike) tilts the PIP's axis as it flexes, to first order, where the
+        vertical part sees it to second order only. Constraint 'tilt' (its two horizontal
+        components per sample, on delta, rho, beta_child, beta_parent; numpy)."""
+        m, ex = out
+        p = self.p
+        J = self.J
+        k = next(iter(m.values()))[0].shape[-1]
+        js = self.tilt_j
+        par, chi = self.par[js], self.chi[js]
+        d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
+        cz, sz = np.cos(d), np.sin(d)
+
+        def rz(v):
+            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1],
+                             v[..., 2]], -1)
+
+        qp, qc = qa[:, par], qa[:, chi]
+        ok = (valid[:, par] & valid[:, chi] & np.isfinite(qp[..., 0])
+              & np.isfinite(qc[..., 0]))
+        moving = (np.linalg.norm(gyr[:, par], axis=-1)
+                  + np.linalg.norm(gyr[:, chi], axis=-1)) > p.min_rate
+        u = qrotate(qp, self.ax_p[js])
+        v = rz(qrotate(qc, self.ax_c[js]))
+        e = cross(u, v)[..., :2]
+        ez = np.broadcast_to(np.array([0.0, 0.0, 1.0]), v.shape)
+        dd = cross(u, cross(ez, v))[..., :2]
+        mc = rz(qrotate(qc, self.n_imu[chi]))
+        mp = qrotate(qp, self.n_imu[par])
+        db_c = -cross(u, cross(mc, v))[..., :2]
+        db_p = -cross(cross(mp, u), v)[..., :2]
+        use = ok & moving & self.enabled['hinge'][js]
+        st = p.sigma_tilt if p.sigma_tilt > 0 else p.sigma_hinge
+        w = np.where(use, 1.0 / st ** 2, 0.0)
+        H = np.zeros(e.shape + (k,))                                  # (n, T, 2, k)
+        H[..., 0] = dd
+        if p.rate_state:
+            H[..., 1] = dd * tau[:, js, None]
+        H[..., 2] = db_c
+        H[..., 3] = db_p
+        H = np.where(use[..., None, None], H, 0.0)
+        e = np.where(use[..., None], e, 0.0)
+        Yt, yt = np.zeros((J, k, k)), np.zeros((J, k))
+        rt, nt = np.zeros(J), np.zeros(J, dtype=int)
+        Yt[js] = np.einsum('nt,ntca,ntcb->tab', w, H, H)
+        yt[js] = np.einsum('nt,ntca,ntc->ta', w, H, e)
+        rt[js] = np.einsum('nt,ntc,ntc->t', w, e, e)
+        nt[js] = 2 * np.count_nonzero(use, axis=0)
+        m = dict(m)
+        m['tilt'] = (Yt, yt, rt, nt)
+        return m, ex
+
+    def _with_offsets(self, out, qa, gyr, valid, tau):
+        """The measurements on (delta, rho, beta_child, beta_parent) widened by one slot,
+        the joint's first-axis offset (:meth:`_offsets_on`): the 2d constraint's slope on
+        it (numpy, for the offset joints only; the other constraints and joints get zeros
+        there)."""
+        m, ex = out
+        p = self.p
+        J = self.J
+        wide = {}
+        for name, (Y, y, r, n) in m.items():
+            Yw = np.zeros((J, 5, 5))
+            Yw[:, :4, :4] = Y
+            yw = np.zeros((J, 5))
+            yw[:, :4] = y
+            wide[name] = (Yw, yw, r, n)
+        js = self.off_j
+        par, chi = self.par[js], self.chi[js]
+        d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
+        cz, sz = np.cos(d), np.sin(d)
+
+        def rz(v):
+            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1],
+                             v[..., 2]], -1)
+
+        qp, qc = qa[:, par], qa[:, chi]
+        ok = (valid[:, par] & valid[:, chi] & np.isfinite(qp[..., 0])
+              & np.isfinite(qc[..., 0]))
+        moving = (np.linalg.norm(gyr[:, par], axis=-1)
+                  + np.linalg.norm(gyr[:, chi], axis=-1)) > p.min_rate
+        u = qrotate(qp, self.ax_p[js])
+        v = rz(qrotate(qc, self.ax_c[js]))
+        mc = cross(rz(qrotate(qc, self.n_imu[chi])), v)
+        mp = cross(qrotate(qp, self.n_imu[par]), u)
+        f2 = np.sum(u * v, -1) - self.cos2[js]
+        J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
+        use = ok & moving & self.enabled['2d'][js] & (np.abs(J2) > p.min_horizontal)
+        w = np.where(use, 1.0 / p.sigma_2d ** 2, 0.0)
+        so = p.sigma_offset if p.sigma_offset > 0 else p.sigma_2d
+        A = rz(qrotate(qc, self._off_imu))
+        je = np.sum(A * cross(v, u), -1)
+        cols = [J2, J2 * tau[:, js] if p.rate_state else 0.0 * J2, -np.sum(u * mc, -1),
+                -np.sum(mp * v, -1), je]
+        H = np.stack([np.where(use, c_, 0.0) for c_ in cols], -1)      # (n, E, 5)
+        f2a = np.where(use, f2, 0.0)
+        Yw, yw, r, n = wide['2d']
+        if p.offset_from_2d:
+            Ye = np.einsum('ne,nea,ne->ea', w, H, H[..., 4])
+            Yw[js, 4, :] = Ye
+            Yw[js, :, 4] = Ye
+            yw[js, 4] = np.einsum('ne,ne,ne->e', w, H[..., 4], f2a)
+        # the samples the 2d constraint does not take (its heading slope too small: the
+        # MCP not flexed) but whose offset slope is large enough (abducted): their own
+        # constraint 'off', gated on the offset
+        use_o = (ok & moving & self.enabled['2d'][js] & ~use
+                 & (np.abs(je) > p.min_offset_slope))
+        wo = np.where(use_o, 1.0 / so ** 2, 0.0)
+        Ho = np.stack([np.where(use_o, c_, 0.0) for c_ in cols], -1)
+        fo = np.where(use_o, f2, 0.0)
+        Yo, yo = np.zeros((J, 5, 5)), np.zeros((J, 5))
+        ro, no = np.zeros(J), np.zeros(J, dtype=int)
+        Yo[js] = np.einsum('ne,nea,neb->eab', wo, Ho, Ho)
+        yo[js] = np.einsum('ne,nea,ne->ea', wo, Ho, fo)
+        ro[js] = np.einsum('ne,ne,ne->e', wo, fo, fo)
+        no[js] = np.count_nonzero(use_o, axis=0)
+        wide['off'] = (Yo, yo, ro, no)
+        return wide, ex
 
     def _measure_compiled(self, kern, qa, gyr, acc, prev, valid, tau, ref):
         """:meth:`_measure_numpy` by ``kern.chain_measure`` (within rounding, ~1e-16)."""
@@ -526,31 +755,34 @@ class ChainCorrector:
                          np.where(still[:, None], 0.0, y), np.where(still, 0.0, r),
                          np.where(still, 0, n)) for c, (Y, y, r, n) in m.items()}
         c = 1.0 / p.correlated
-        k = 4 if self.beta_on else 2
+        k = (5 if self.E else 4) if self.beta_on else 2
         Ysum = np.zeros((self.J, k, k))
         ysum = np.zeros((self.J, k))
         switched = np.zeros(self.J, dtype=bool)
-        for name in _CONS:
+        for name in _CONS + (('off',) if self.E else ()) + (('tilt',) if self.tilt_j.size
+                                                            else ()):
             Y, y, r, n = m[name]
             cnt = self.counts[name]
-            inform = self.enabled[name] & (Y[:, 0, 0] > p.min_information)
+            # the state the constraint is gated on: delta, the offset, beta_child
+            L = {'off': 4, 'tilt': 2}.get(name, 0)
+            inform = self.enabled[name] & (Y[:, L, L] > p.min_information)
             if not inform.any():
                 continue
             cnt['windows'] += inform
-            Y00 = np.maximum(Y[:, 0, 0], 1e-12)
+            Y00 = np.maximum(Y[:, L, L], 1e-12)
             scale = np.ones(self.J)
             rej_r = np.zeros(self.J, dtype=bool)
             rej_i = np.zeros(self.J, dtype=bool)
             relock = np.zeros(self.J, dtype=bool)
             if p.gates:
-                rss = c * np.maximum(r - y[:, 0] ** 2 / Y00, 0.0)
+                rss = c * np.maximum(r - y[:, L] ** 2 / Y00, 0.0)
                 dof = np.maximum(c * n - 1.0, 1.0)
                 rej_r = inform & (rss > chi2_upper(1.0 - p.gate_alpha, dof))
                 down = inform & ~rej_r & (rss > dof)
                 scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
                 cnt['downweighted'] += down
-                nu = -y[:, 0] / Y00
-                var = 1.0 / (c * scale * Y00) + self._var_delta()
+                nu = -y[:, L] / Y00
+                var = 1.0 / (c * scale * Y00) + self._var_gated(L)
                 bad_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
                 streak = np.where(bad_i, self._streak[name] + 1, 0)
                 relock = bad_i & (streak >= max(1, p.relock))
@@ -560,7 +792,10 @@ class ChainCorrector:
                 cnt['rejected_innovation'] += rej_i
                 cnt['relocked'] += relock
                 if relock.any():
-                    if self.beta_on:
+                    if L:
+                        jr = self._gated_index(L)[relock]
+                        self.P[jr, jr] += nu[relock] ** 2
+                    elif self.beta_on:
                         jr = np.flatnonzero(relock)
                         self.P[jr, jr] += nu[relock] ** 2
                     else:
@@ -570,7 +805,8 @@ class ChainCorrector:
             s = np.where(acc_, c * scale, 0.0)
             Ysum += s[:, None, None] * Y
             ysum += s[:, None] * y
-            switched |= self._history(name, inform, rej_r | rej_i)
+            if not L:              # the offsets and tilts do not decide a joint's trust
+                switched |= self._history(name, inform, rej_r | rej_i)
         # a joint reset to 6D in this window takes none of it (linearised at the old state)
         Ysum[switched] = 0.0
         ysum[switched] = 0.0
@@ -619,6 +855,14 @@ class ChainCorrector:
                         self.P[:, i] = 0.0
                     self.P[j, j] = P0[j, 0, 0]
                     self.P[J + j, J + j] = P0[j, 1, 1]
+                    if self.slot[j] >= 0:       # its offset too, back to its prior
+                        i = 2 * J + self.S + self.slot[j]
+                        self.P[i, :] = 0.0
+                        self.P[:, i] = 0.0
+                        self.P[i, i] = self.off_sd[self.slot[j]] ** 2
+                        self.eps[self.slot[j]] = 0.0
+                if self.E:
+                    self._axes()
             else:
                 self.P[off] = P0[off]
         return off
@@ -652,13 +896,18 @@ class ChainCorrector:
         J, S = self.J, self.S
         if not (Y[:, 0, 0] > 0).any():
             return
-        nx = 2 * J + S
+        E = self.E
+        nx = 2 * J + S + E
         ar = np.arange(J)
-        idx = np.stack([ar, J + ar, 2 * J + self.chi, 2 * J + self.par], -1)
-        Yf = np.zeros((nx, nx))
+        cols = [ar, J + ar, 2 * J + self.chi, 2 * J + self.par]
+        if E:              # a joint without an offset state adds its (zero) slot to nx
+            cols.append(np.where(self.slot >= 0, 2 * J + S + self.slot, nx))
+        idx = np.stack(cols, -1)
+        Yf = np.zeros((nx + 1, nx + 1))
         np.add.at(Yf, (idx[:, :, None], idx[:, None, :]), Y)
-        yf = np.zeros(nx)
+        yf = np.zeros(nx + 1)
         np.add.at(yf, idx, y)
+        Yf, yf = Yf[:nx, :nx], yf[:nx]
         P = self.P.copy()
         if not p.rate_state:
             P[J:2 * J, J:2 * J] = np.eye(J)     # dummy rate variances; no information
@@ -667,7 +916,7 @@ class ChainCorrector:
         dx = -Pn @ yf
         lim = np.concatenate([np.full(J, p.max_step),
                               np.full(J, p.max_step / max(p.window, 1e-9)),
-                              np.full(S, p.max_step)])
+                              np.full(S + E, p.max_step)])
         dx = np.clip(dx, -lim, lim)
         if not p.rate_state:
             dx[J:2 * J] = 0.0
@@ -676,7 +925,9 @@ class ChainCorrector:
         self.P = Pn
         self.x[:, 0] += dx[:J]
         self.x[:, 1] += dx[J:2 * J]
-        self.beta = self.beta + dx[2 * J:]
+        self.beta = self.beta + dx[2 * J:2 * J + S]
+        if E:
+            self.eps = self.eps + dx[2 * J + S:]
         self._axes()
 
     def _predict_full(self, T: np.ndarray, rest_t: np.ndarray) -> None:

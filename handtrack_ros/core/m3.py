@@ -156,6 +156,26 @@ class M3Params:
     # informative windows before a joint's estimate is applied / a constraint may be
     # switched off (ChainParams.disable_min)
     disable_min: int = 10
+    # online, from the initial pose on: the MCP (F2-F5) flexion held at the initial pose,
+    # a state per finger (the corrector's first-axis offset of the 2d joint, seen by the
+    # no-axial-rotation constraint whenever the MCP's abduction moves), prior std
+    # pose_sd * sqrt(p_pose) (the calibration's probability of a deviating pose), turning
+    # the finger's three segments about the MCP's flexion axis (see HeadingCorrector)
+    online_mcp_flexion: bool = True
+    sigma_offset: float = 0.0      # rad, its constraint's model error (0: sigma_2dof)
+    mcp_flexion_from_flexed: bool = True   # ChainParams.offset_from_2d
+    # the PIP and DIP hinges of F2-F5 take their whole axis residual (its horizontal part
+    # too: an MCP held abducted tilts them as they flex; ChainParams.hinge_tilt), with
+    # that residual's model error (0: sigma_hinge)
+    hinge_tilt: bool = False
+    sigma_tilt: float = 0.0
+    # the MCP (F2-F5) abduction held at the initial pose is not taken as exact: the
+    # relative heading of those joints there has the prior std pose_sd (instead of
+    # heading_prior), so that the constraints can move it (0: off; a factor of pose_sd)
+    online_mcp_abduction: float = 0.0
+    # ... and the wrist's deviation: its relative heading there with the prior std this
+    # times pose_sd * pose_sd_wrist (0: off)
+    online_wrist_deviation: float = 0.0
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
@@ -186,6 +206,7 @@ def rotvec(q: np.ndarray) -> np.ndarray:
 
 
 _HINGES = tuple(j.name for j in JOINTS if len(j.axes) == 1)
+_FINGER_HINGES = tuple(f'{f}_{k}' for f in FINGERS[1:] for k in ('pip', 'dip'))
 # (joint, axis of the child segment's frame) of the initial-pose deviation that the
 # calibration takes as given, per M3Params.pose_given
 POSE_GIVEN: dict[str, frozenset] = {
@@ -555,6 +576,9 @@ class HeadingCorrector:
         self.n_seg = np.tile(EZ, (NSEG_ALL, 1))
         self.mount = self.mount0.copy()
         self.wrist_turn = None
+        self.eps = np.zeros(NJ)           # first-axis (flexion) offset per joint, online
+        self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
+        self.off_joint = np.full(NSEG_ALL, -1)
         self.p_pose = 1.0
         self.p_wrist = 1.0
         self._out = self.mount
@@ -599,8 +623,39 @@ class HeadingCorrector:
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
         self.delta = np.zeros(NJ)
         self.beta = np.zeros(NSEG_ALL)
+        self.eps = np.zeros(NJ)
+        self._offset_axes(seg)
         self.active = True
         self._chain_start(qa, wcs)
+
+    def _offset_axes(self, seg: np.ndarray) -> None:
+        """For the online MCP flexion (``online_mcp_flexion``): each finger segment
+        distal to an MCP of F2-F5 turns with that MCP's offset about the MCP's flexion
+        axis (the hand's z at the initial pose) seen in its own calibrated frame there
+        (``seg``, the segment frames ``qa ⊗ c0`` of the initial pose)."""
+        self.off_joint = np.full(NSEG_ALL, -1)
+        self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
+        if not self._mcp_offsets().any():
+            return
+        hand = SEG_INDEX['hand']
+        zw = qrotate(seg[hand], EZ)
+        for j in np.flatnonzero(self._mcp_offsets()):
+            f = JOINTS[j].child[:2]
+            for sg in FINGER_SEGMENTS[f]:
+                s_ = SEG_INDEX[sg]
+                a = qrotate(qconj(seg[s_]), zw)
+                if np.isfinite(a).all():
+                    self.off_joint[s_] = j
+                    self.off_axis[s_] = a / np.linalg.norm(a)
+
+    def _mcp_offsets(self) -> np.ndarray:
+        """(16,) the joints with an online flexion offset state: the MCPs of F2-F5 that
+        use the no-axial-rotation constraint."""
+        p = self.p
+        on = (p.online_mcp_flexion and p.mount_heading_prior > 0 and p.pose_sd > 0
+              and p.mounting_calibration)
+        mcp = np.array([j.name in ('F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp') for j in JOINTS])
+        return mcp & self.rot2 & on
 
     # ---------------------------------------------------------------- chain corrector
     def _chain_start(self, qa: np.ndarray, wcs: np.ndarray) -> None:
@@ -635,14 +690,26 @@ class HeadingCorrector:
                          max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
                          disable_min=p.disable_min,
                          mount_heading_prior=p.mount_heading_prior,
-                         min_excursion=p.min_excursion)
+                         min_excursion=p.min_excursion, sigma_offset=p.sigma_offset,
+                         offset_from_2d=p.mcp_flexion_from_flexed,
+                         hinge_tilt=_FINGER_HINGES if p.hinge_tilt else (),
+                         sigma_tilt=p.sigma_tilt)
         old = self.chain
         cc = ChainCorrector(chain, self.rate, cp, mount)
         cc.kernels = self.kernels               # the kernels this corrector was built with
         # the rates before the pose (for dω/dt): this corrector's ring, or the last one's
         src = self if old is None else old
         cc._ring, cc._g = src._ring.copy(), src._g
-        cc.on_initial_pose(qa)
+        sd = np.where(self._mcp_offsets(), p.pose_sd, 0.0)
+        hs = None
+        if (p.online_mcp_abduction > 0 or p.online_wrist_deviation > 0) and \
+                p.mounting_calibration:
+            mcp = np.array([j.name in ('F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp')
+                            for j in JOINTS])
+            hsd = np.where(mcp, p.online_mcp_abduction * p.pose_sd, 0.0)
+            hsd[WRIST] = p.online_wrist_deviation * p.pose_sd * p.pose_sd_wrist
+            hs = np.hypot(p.heading_prior, hsd)
+        cc.on_initial_pose(qa, sd if (sd > 0).any() else None, hs)
         self.chain = cc
         self._windows = 0
 
@@ -654,8 +721,10 @@ class HeadingCorrector:
             return
         self._windows = cc.windows_done
         self.delta = cc.delta
-        if (cc.beta != self.beta).any():
+        eps = cc.offsets
+        if (cc.beta != self.beta).any() or (eps != self.eps).any():
             self.beta = cc.beta.copy()
+            self.eps = eps
             self._renew_mount()
 
     # ---------------------------------------------------------------- streaming
@@ -713,9 +782,14 @@ class HeadingCorrector:
         return self.beta[CHILD] - self.beta[PARENT]
 
     def _renew_mount(self) -> None:
-        """``c = c0 ⊗ rot(n, -beta)`` per segment (a new array: what was handed out for
-        earlier samples stays as it was)."""
+        """``c = c0 ⊗ rot(n, -beta) ⊗ rot(a, eps)`` per segment (eps: the online flexion
+        offset of the finger's MCP about its axis a, see :meth:`_offset_axes`; a new
+        array: what was handed out for earlier samples stays as it was)."""
         self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -self.beta))
+        on = self.off_joint >= 0
+        if on.any():            # the online MCP flexion turns the finger's segments
+            ang = self.eps[self.off_joint[on]]
+            self.mount[on] = qmul(self.mount[on], qfrom_axis_angle(self.off_axis[on], ang))
         self._out = self._with_wrist(self.mount)
 
     def _wrist_prior(self, wcs: np.ndarray) -> np.ndarray | None:

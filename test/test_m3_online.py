@@ -1,0 +1,84 @@
+"""M3's online estimation of the MCP flexion held at the initial pose (the corrector's
+first-axis offsets of the F2-F5 MCPs): it converges towards a known offset when the MCP
+abducts, an exact pose stays put, and the hand held still does not move it."""
+import numpy as np
+import pytest
+
+import handtrack_ros.sim.virtual_hand as vh
+from handtrack_ros.core.m3 import M3Params
+from handtrack_ros.core.model import DOF_NAMES, JOINTS, subject_from_dict
+from handtrack_ros.core.pipeline import FusionStage, run_batch
+
+F2_MCP = [j.name for j in JOINTS].index('F2_mcp')
+
+
+def _session(monkeypatch, flex_deg: float):
+    """A-F2 (F2 abducting, 43 s, lab, seed 0, default sensors), the initial pose exact but
+    for F2's MCP held ``flex_deg`` flexed."""
+    orig = vh.initial_pose_deviation
+
+    def deviation(rng, sd_deg):
+        d = orig(rng, 0.0)
+        d[DOF_NAMES.index('f2_mcp_flexion')] = np.radians(flex_deg)
+        return d
+
+    with monkeypatch.context() as m:
+        m.setattr(vh, 'initial_pose_deviation', deviation)
+        s = vh.simulate('A-F2', seed=0, pose_sd_deg=1.0)
+    assert s.meta['initial_pose_deviation_deg']['f2_mcp_flexion'] == pytest.approx(flex_deg)
+    return s
+
+
+def _run(s, **kw):
+    """(F2 fingertip RMSE in cm after the initial pose, the corrector)."""
+    model = subject_from_dict(s.subject)
+    p = M3Params(**kw)
+    r = run_batch(s.imu, model, ('M3',), ipa_window=s.initial_pose, m3_params=p)['M3']
+    e = np.linalg.norm(r.fingertips - s.truth.fingertips, axis=-1)[:, 1]
+    rmse = 100.0 * float(np.sqrt(np.nanmean(e[np.asarray(r.aligned, dtype=bool)] ** 2)))
+    fs = FusionStage(model, s.imu.rate, ipa_window=s.initial_pose, m3_params=p)
+    fs.batch(s.imu)
+    return rmse, fs
+
+
+def test_known_mcp_flexion_offset_is_estimated_online(monkeypatch):
+    """F2's MCP held 6 deg flexed (the calibration finds the pose exact, p_pose < 0.1, and
+    leaves the 6 deg in F2's frames): the online offset moves towards +6 deg (more than
+    2 deg of it, not past it) and F2's fingertip error drops below the calibration-only
+    one by over 0.1 cm; the other MCPs' offsets stay within 0.5 deg."""
+    s = _session(monkeypatch, 6.0)
+    off, _ = _run(s, online_mcp_flexion=False)
+    on, fs = _run(s)
+    cc = fs.m3.chain
+    assert fs.m3.p_pose < 0.1
+    eps = np.degrees(cc.offsets)
+    assert 2.0 < eps[F2_MCP] < 6.5, eps
+    others = [k for k in cc.off_j if k != F2_MCP]
+    assert len(others) == 3 and np.all(np.abs(eps[others]) < 0.5), eps
+    assert cc.counts['off']['used'][F2_MCP] > 10
+    assert on < off - 0.1, (on, off)
+
+
+def test_exact_pose_stays_put_and_rest_does_not_move_it(monkeypatch):
+    """The same motion with an exact pose: every online offset within 0.5 deg of zero and
+    F2's fingertip error within 0.02 cm of the calibration-only one. Then the hand held
+    still for 5 s (the last sample repeated, gyros zero, at rest): the offsets, the
+    mounting headings and the covariance do not change."""
+    s = _session(monkeypatch, 0.0)
+    off, _ = _run(s, online_mcp_flexion=False)
+    on, fs = _run(s)
+    cc = fs.m3.chain
+    assert cc.E == 4
+    assert np.all(np.abs(np.degrees(cc.offsets)) < 0.5), np.degrees(cc.offsets)
+    assert on < off + 0.02, (on, off)
+    eps, beta, P = cc.eps.copy(), cc.beta.copy(), cc.P.copy()
+    n0 = cc.windows_done
+    q6 = np.tile([1.0, 0.0, 0.0, 0.0], (17, 1))
+    rest = np.ones(17, dtype=bool)
+    acc = np.tile([0.0, 0.0, 9.81], (17, 1))
+    for _ in range(500):                     # the corrector itself, sample by sample
+        cc.update_joints(q6, np.zeros((17, 3)), acc, rest)
+    assert cc.windows_done >= n0 + 4
+    assert np.array_equal(cc.eps, eps) and np.array_equal(cc.beta, beta)
+    k = 2 * cc.J                             # the block of the betas and the offsets
+    assert np.array_equal(cc.P[k:, k:], P[k:, k:])

@@ -82,3 +82,33 @@ def test_exact_pose_stays_put_and_rest_does_not_move_it(monkeypatch):
     assert np.array_equal(cc.eps, eps) and np.array_equal(cc.beta, beta)
     k = 2 * cc.J                             # the block of the betas and the offsets
     assert np.array_equal(cc.P[k:, k:], P[k:, k:])
+
+
+def test_study_options_batch_equals_streaming(monkeypatch):
+    """The options kept for studies (off by default): the common tilt, the hinges' whole
+    axis residual and the initial relative-heading priors of the MCPs and the wrist.
+    With all of them on, batch and streaming leave the corrector with the same bits
+    (states, covariance, counters of every constraint), the M3 orientations agree, and
+    each option did something (the tilt and 'tilt' constraint informed, the priors
+    wider)."""
+    s = _session(monkeypatch, 6.0)
+    model = subject_from_dict(s.subject)
+    p = M3Params(online_tilt_sd=0.05, hinge_tilt=True, online_mcp_abduction=1.0,
+                 online_wrist_deviation=1.0)
+    imu = s.imu
+    fb = FusionStage(model, imu.rate, ipa_window=s.initial_pose, m3_params=p)
+    out = fb.batch(imu)
+    fs = FusionStage(model, imu.rate, ipa_window=s.initial_pose, m3_params=p)
+    q3 = np.array([fs.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k],
+                             imu.present[k])[2] for k in range(len(imu))])
+    a, b = fb.m3.chain, fs.m3.chain
+    k = out.events[0].index
+    np.testing.assert_allclose(q3[k:], out.quat_m3[k:], rtol=0, atol=1e-12)
+    for name in ('x', 'P', 'beta', 'eps', 'trusted'):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    for c in a.counts:
+        for key in a.counts[c]:
+            assert np.array_equal(a.counts[c][key], b.counts[c][key]), (c, key)
+    assert a.E == 6 and a.n_tilt == 2 and np.abs(a.common_tilt).max() > 1e-5
+    assert a.counts['tilt']['used'][[j.name for j in JOINTS].index('F2_pip')] > 5
+    assert a.heading_sd[F2_MCP] > 10 * a.heading_sd[[j.name for j in JOINTS].index('F2_pip')]

@@ -265,7 +265,7 @@ class ChainCorrector:
         self.reset()
 
     def on_initial_pose(self, q6: np.ndarray, offset_sd: np.ndarray | None = None,
-                        heading_sd: np.ndarray | None = None) -> None:
+                        heading_sd: np.ndarray | None = None, tilt_sd: float = 0.0) -> None:
         """The initial pose: q6 (S, 4) the IMUs' 6D orientations there (with the headings
         given at construction). Starts afresh (state, counters; the ring of rates is kept)
         and, with ``mount_heading_prior`` > 0, adds the mounting-heading states (see the
@@ -275,7 +275,8 @@ class ChainCorrector:
         rad, with the mounting headings only: each joint's std of ``delta_j - (beta_child
         - beta_parent)`` at the initial pose, the relative heading held there (default
         ``heading_prior``; larger for a joint whose angle about the vertical there is not
-        known exactly, e.g. an MCP's abduction)."""
+        known exactly, e.g. an MCP's abduction). ``tilt_sd`` rad, with the mounting
+        headings only: a common tilt of all segment frames (see :meth:`_offsets_on`)."""
         ring, g = self._ring, self._g
         n = qrotate(qconj(np.asarray(q6, dtype=float)), np.array([0.0, 0.0, 1.0]))
         ok = np.isfinite(n).all(axis=-1)
@@ -287,8 +288,9 @@ class ChainCorrector:
             if hs.shape != (self.J,) or not (np.isfinite(hs) & (hs >= 0)).all():
                 raise ChainError(f'heading_sd: expected ({self.J},) >= 0, got {hs.shape}')
             self.heading_sd = hs
-        if offset_sd is not None and self.beta_on:
-            self._offsets_on(np.asarray(q6, dtype=float), np.asarray(offset_sd, dtype=float))
+        if (offset_sd is not None or tilt_sd > 0) and self.beta_on:
+            sd = np.zeros(self.J) if offset_sd is None else np.asarray(offset_sd, dtype=float)
+            self._offsets_on(np.asarray(q6, dtype=float), sd, float(tilt_sd))
         if self.p.hinge_tilt and self.beta_on:
             names = [j.name for j in self.chain.joints]
             for n_ in self.p.hinge_tilt:
@@ -303,42 +305,71 @@ class ChainCorrector:
     # ------------------------------------------------------------------ offsets
     def _offsets_off(self) -> None:
         self.off_j = np.zeros(0, dtype=int)     # joints with a first-axis offset state
-        self.off_sd = np.zeros(0)
-        self.off_axis = np.zeros((0, 3))         # its axis in the child's IMU frame
-        self.slot = np.full(self.J, -1)          # joint -> its offset state (-1: none)
+        self.slot = np.full(self.J, -1)          # joint -> its own offset state (-1: none)
+        self.st_sd = np.zeros(0)                 # prior std of each offset state
+        self.st_axis = np.zeros((0, self.S, 3))  # its axis per segment, IMU frame (0: none)
         self.E = 0
+        self.n_tilt = 0                          # of which the common tilt (the last ones)
         self.tilt_j = np.zeros(0, dtype=int)     # hinges with the whole axis residual
         self.heading_sd = np.full(self.J, self.p.heading_prior)
 
-    def _offsets_on(self, q6: np.ndarray, sd: np.ndarray) -> None:
-        """First-axis offsets of 2d joints: the angle about the parent's first axis in
-        the initial pose need not be the one assumed there (a finger's MCP held a few
-        degrees flexed), which turns the child's frame about that axis (seen in the
-        child's IMU frame at the initial pose) by a constant eps_j, prior N(0, sd_j^2).
-        The no-axial-rotation constraint sees it whenever the second angle moves
-        (df/deps = A · (v × u), A the axis in the world); a hinge about the same axis
-        does not, so only the 2d constraint's slope on it is taken. The child's axes turn
-        with it; its lever arms do not (no 2d joint child uses them in M3)."""
+    def _offsets_on(self, q6: np.ndarray, sd: np.ndarray, tilt_sd: float) -> None:
+        """Constant small rotations of segment frames, each about an axis fixed in them
+        (a state eps_e per rotation, prior N(0, sd_e^2)), seen by the no-axial-rotation
+        constraint of the 2d joints they touch (df/deps = A_c · (v × u) + A_p · (u × v),
+        A the axis in the world for the child and the parent, zero where the joint's
+        segment does not turn):
+
+        * first-axis offsets of 2d joints (``sd`` (J,) > 0): the angle about the parent's
+          first axis in the initial pose need not be the one assumed there (a finger's
+          MCP held a few degrees flexed); the child's frame turns about that axis (seen
+          in its IMU frame at the initial pose). The constraint sees it whenever the
+          second angle moves; a hinge about the same axis does not, so only the 2d
+          constraint's slope is taken;
+        * a common tilt (``tilt_sd`` > 0; two states): every segment's frame turned about
+          the same two horizontal axes of the initial pose, which is what an error of
+          the reference frame of a calibration at the initial pose (e.g. the hand's tilt)
+          does to all segments calibrated against it; relative orientations change only
+          as the joints move (a conjugation).
+
+        The segments' axes turn with them; their lever arms do not."""
         if sd.shape != (self.J,) or not np.isfinite(sd).all():
             raise ChainError(f'offset_sd: expected ({self.J},) finite, got {sd.shape}')
         js = np.flatnonzero((sd > 0) & self.uses['2d'])
-        if not js.size:
-            return
         a = qrotate(qconj(q6[self.chi[js]]), qrotate(q6[self.par[js]], self._ax_p0[js]))
         ok = np.isfinite(a).all(-1)
         js, a = js[ok], a[ok]
+        axes, sds = [], []
+        for k, j in enumerate(js):
+            ax = np.zeros((self.S, 3))
+            ax[self.chi[j]] = a[k] / np.linalg.norm(a[k])
+            axes.append(ax)
+            sds.append(sd[j])
         self.off_j = js
-        self.off_sd = sd[js]
-        self.off_axis = a / np.linalg.norm(a, axis=-1, keepdims=True)
         self.slot[js] = np.arange(js.size)
-        self.E = int(js.size)
+        if tilt_sd > 0:
+            for e in np.eye(3)[:2]:
+                ax = qrotate(qconj(q6), e)
+                ax = np.where(np.isfinite(ax), ax, 0.0)
+                axes.append(ax)
+                sds.append(tilt_sd)
+            self.n_tilt = 2
+        if axes:
+            self.st_axis = np.array(axes)
+            self.st_sd = np.array(sds, dtype=float)
+            self.E = len(axes)
 
     @property
     def offsets(self) -> np.ndarray:
         """(J,) rad, each joint's first-axis offset estimate (0 without the state)."""
         out = np.zeros(self.J)
-        out[self.off_j] = self.eps
+        out[self.off_j] = self.eps[:self.off_j.size]
         return out
+
+    @property
+    def common_tilt(self) -> np.ndarray:
+        """(2,) rad, the common tilt's estimate (zeros without it)."""
+        return self.eps[self.E - self.n_tilt:].copy() if self.n_tilt else np.zeros(2)
 
     # ------------------------------------------------------------------ state
     def _p0(self) -> np.ndarray:
@@ -359,7 +390,7 @@ class ChainCorrector:
         s2 = p.mount_heading_prior ** 2
         E = self.E
         P = np.zeros((2 * J + S + E, 2 * J + S + E))
-        P[2 * J + S:, 2 * J + S:] = np.diag(self.off_sd ** 2)
+        P[2 * J + S:, 2 * J + S:] = np.diag(self.st_sd ** 2)
         P[:J, :J] = s2 * (M @ M.T) + np.diag(self.heading_sd ** 2)
         P[:J, 2 * J:2 * J + S] = s2 * M
         P[2 * J:2 * J + S, :J] = s2 * M.T
@@ -407,20 +438,36 @@ class ChainCorrector:
         # plain 6D's relative heading at the initial-pose orientation (see the class)
         self._plain = self.delta0 + self.beta[self.chi] - self.beta[self.par]
         turn = qfrom_axis_angle(self.n_imu, -self.beta)
-        if self.E:             # the offsets turn their child's frame (after beta's turn)
-            off = np.tile([1.0, 0.0, 0.0, 0.0], (self.S, 1))
-            off[self.chi[self.off_j]] = qfrom_axis_angle(self.off_axis, self.eps)
-            turn = qmul(turn, off)
-            self._off_imu = qrotate(turn[self.chi[self.off_j]], self.off_axis)
+        if self.E:             # the offsets turn their segments' frames (after beta's turn)
+            E0 = self.off_j.size
+            if E0:             # each joint's own offset turns its child only
+                c = self.chi[self.off_j]
+                own = self.st_axis[np.arange(E0), c]
+                rot = np.tile([1.0, 0.0, 0.0, 0.0], (self.S, 1))
+                rot[c] = qfrom_axis_angle(own, self.eps[:E0])
+                turn = qmul(turn, rot)
+            for e in range(E0, self.E):       # the common tilt turns every segment
+                turn = qmul(turn, qfrom_axis_angle(self.st_axis[e],
+                                                   np.full(self.S, self.eps[e])))
+            # the own offsets' axes in their child's IMU frame, the tilt's per segment
+            self._own_imu = qrotate(turn[self.chi[self.off_j]],
+                                    self.st_axis[np.arange(E0), self.chi[self.off_j]])
+            self._tilt_imu = [qrotate(turn, self.st_axis[e]) for e in range(E0, self.E)]
         self.ax_p = qrotate(turn[self.par], self._ax_p0)
         self.ax_c = qrotate(turn[self.chi], self._ax_c0)
 
     def _gated_index(self, L: int) -> np.ndarray:
-        """(J,) the full filter's index of each joint's state L (2: beta_child, 4: the
+        """(J,) the full filter's index of each joint's state L (2: beta_child, 4: its own
         offset; a joint without an offset: its delta, never informative there)."""
         if L == 2:
             return 2 * self.J + self.chi
         return np.where(self.slot >= 0, 2 * self.J + self.S + self.slot, np.arange(self.J))
+
+    def _lead(self, L: int) -> np.ndarray:
+        """(J,) the column of the window's measurements a constraint is gated on."""
+        if L == 4:
+            return 4 + np.maximum(self.slot, 0)
+        return np.full(self.J, L)
 
     def _var_gated(self, L: int) -> np.ndarray:
         """(J,) the variance of each joint's state L (0: delta; see _gated_index)."""
@@ -538,21 +585,29 @@ class ChainCorrector:
         return m, ex
 
     def _with_offsets(self, out, qa, gyr, valid, tau):
-        """The measurements on (delta, rho, beta_child, beta_parent) widened by one slot,
-        the joint's first-axis offset (:meth:`_offsets_on`): the 2d constraint's slope on
-        it (numpy, for the offset joints only; the other constraints and joints get zeros
-        there)."""
+        """The measurements on (delta, rho, beta_child, beta_parent) widened by the
+        offset states (:meth:`_offsets_on`): the 2d constraint's slopes on them (numpy,
+        for the 2d joints; the other constraints get zeros there), and the constraint
+        'off': the samples the 2d constraint does not take (its heading slope too small:
+        an MCP not flexed) but whose slope on the joint's own offset is large enough
+        (abducted), gated on that offset."""
         m, ex = out
         p = self.p
-        J = self.J
+        J, E = self.J, self.E
+        K = 4 + E
         wide = {}
         for name, (Y, y, r, n) in m.items():
-            Yw = np.zeros((J, 5, 5))
+            Yw = np.zeros((J, K, K))
             Yw[:, :4, :4] = Y
-            yw = np.zeros((J, 5))
+            yw = np.zeros((J, K))
             yw[:, :4] = y
             wide[name] = (Yw, yw, r, n)
-        js = self.off_j
+        # the joints the offsets touch: those with an own offset, with the common tilt
+        # every 2d joint
+        js = (np.flatnonzero(self.uses['2d']) if self.n_tilt else self.off_j)
+        js = js[self.enabled['2d'][js]]
+        if not js.size:
+            return wide, ex
         par, chi = self.par[js], self.chi[js]
         d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
         cz, sz = np.cos(d), np.sin(d)
@@ -572,34 +627,48 @@ class ChainCorrector:
         mp = cross(qrotate(qp, self.n_imu[par]), u)
         f2 = np.sum(u * v, -1) - self.cos2[js]
         J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
-        use = ok & moving & self.enabled['2d'][js] & (np.abs(J2) > p.min_horizontal)
+        use = ok & moving & (np.abs(J2) > p.min_horizontal)
         w = np.where(use, 1.0 / p.sigma_2d ** 2, 0.0)
         so = p.sigma_offset if p.sigma_offset > 0 else p.sigma_2d
-        A = rz(qrotate(qc, self._off_imu))
-        je = np.sum(A * cross(v, u), -1)
-        cols = [J2, J2 * tau[:, js] if p.rate_state else 0.0 * J2, -np.sum(u * mc, -1),
-                -np.sum(mp * v, -1), je]
-        H = np.stack([np.where(use, c_, 0.0) for c_ in cols], -1)      # (n, E, 5)
+        vu = cross(v, u)
+        n_ = qa.shape[0]
+        Hall = np.zeros((n_, js.size, K))                             # (n, j, K)
+        Hall[..., 0] = J2
+        if p.rate_state:
+            Hall[..., 1] = J2 * tau[:, js]
+        Hall[..., 2] = -np.sum(u * mc, -1)
+        Hall[..., 3] = -np.sum(mp * v, -1)
+        own = self.slot[js]
+        ho = np.flatnonzero(own >= 0)
+        if ho.size:            # an own offset turns the child: A_c · (v × u)
+            Ac = qrotate(qc[:, ho], self._own_imu[own[ho]])
+            c_, s_ = cz[:, ho], sz[:, ho]
+            Ac = np.stack([c_ * Ac[..., 0] - s_ * Ac[..., 1], s_ * Ac[..., 0] + c_ * Ac[..., 1],
+                           Ac[..., 2]], -1)
+            Hall[:, ho, 4 + own[ho]] = np.sum(Ac * vu[:, ho], -1)
+        for k, ti in enumerate(self._tilt_imu):    # the child's turn minus the parent's
+            Ac = rz(qrotate(qc, ti[chi]))
+            Ap = qrotate(qp, ti[par])
+            Hall[..., 4 + E - self.n_tilt + k] = np.sum((Ac - Ap) * vu, -1)
+        H = np.where(use[..., None], Hall, 0.0)
         f2a = np.where(use, f2, 0.0)
         Yw, yw, r, n = wide['2d']
         if p.offset_from_2d:
-            Ye = np.einsum('ne,nea,ne->ea', w, H, H[..., 4])
-            Yw[js, 4, :] = Ye
-            Yw[js, :, 4] = Ye
-            yw[js, 4] = np.einsum('ne,ne,ne->e', w, H[..., 4], f2a)
-        # the samples the 2d constraint does not take (its heading slope too small: the
-        # MCP not flexed) but whose offset slope is large enough (abducted): their own
-        # constraint 'off', gated on the offset
-        use_o = (ok & moving & self.enabled['2d'][js] & ~use
-                 & (np.abs(je) > p.min_offset_slope))
+            Ye = np.einsum('nj,nja,njb->jab', w, H, H[..., 4:])
+            Yw[js, :, 4:] = Ye
+            Yw[js, 4:, :] = np.swapaxes(Ye, 1, 2)
+            yw[js, 4:] = np.einsum('nj,nja,nj->ja', w, H[..., 4:], f2a)
+        je = np.take_along_axis(Hall[..., 4:], np.maximum(own, 0)[None, :, None],
+                                -1)[..., 0]
+        use_o = (ok & moving & ~use & (own >= 0) & (np.abs(je) > p.min_offset_slope))
         wo = np.where(use_o, 1.0 / so ** 2, 0.0)
-        Ho = np.stack([np.where(use_o, c_, 0.0) for c_ in cols], -1)
+        Ho = np.where(use_o[..., None], Hall, 0.0)
         fo = np.where(use_o, f2, 0.0)
-        Yo, yo = np.zeros((J, 5, 5)), np.zeros((J, 5))
+        Yo, yo = np.zeros((J, K, K)), np.zeros((J, K))
         ro, no = np.zeros(J), np.zeros(J, dtype=int)
-        Yo[js] = np.einsum('ne,nea,neb->eab', wo, Ho, Ho)
-        yo[js] = np.einsum('ne,nea,ne->ea', wo, Ho, fo)
-        ro[js] = np.einsum('ne,ne,ne->e', wo, fo, fo)
+        Yo[js] = np.einsum('nj,nja,njb->jab', wo, Ho, Ho)
+        yo[js] = np.einsum('nj,nja,nj->ja', wo, Ho, fo)
+        ro[js] = np.einsum('nj,nj,nj->j', wo, fo, fo)
         no[js] = np.count_nonzero(use_o, axis=0)
         wide['off'] = (Yo, yo, ro, no)
         return wide, ex
@@ -755,7 +824,7 @@ class ChainCorrector:
                          np.where(still[:, None], 0.0, y), np.where(still, 0.0, r),
                          np.where(still, 0, n)) for c, (Y, y, r, n) in m.items()}
         c = 1.0 / p.correlated
-        k = (5 if self.E else 4) if self.beta_on else 2
+        k = 4 + self.E if self.beta_on else 2
         Ysum = np.zeros((self.J, k, k))
         ysum = np.zeros((self.J, k))
         switched = np.zeros(self.J, dtype=bool)
@@ -765,23 +834,24 @@ class ChainCorrector:
             cnt = self.counts[name]
             # the state the constraint is gated on: delta, the offset, beta_child
             L = {'off': 4, 'tilt': 2}.get(name, 0)
-            inform = self.enabled[name] & (Y[:, L, L] > p.min_information)
+            ar, lc = np.arange(self.J), self._lead(L)
+            inform = self.enabled[name] & (Y[ar, lc, lc] > p.min_information)
             if not inform.any():
                 continue
             cnt['windows'] += inform
-            Y00 = np.maximum(Y[:, L, L], 1e-12)
+            Y00 = np.maximum(Y[ar, lc, lc], 1e-12)
             scale = np.ones(self.J)
             rej_r = np.zeros(self.J, dtype=bool)
             rej_i = np.zeros(self.J, dtype=bool)
             relock = np.zeros(self.J, dtype=bool)
             if p.gates:
-                rss = c * np.maximum(r - y[:, L] ** 2 / Y00, 0.0)
+                rss = c * np.maximum(r - y[ar, lc] ** 2 / Y00, 0.0)
                 dof = np.maximum(c * n - 1.0, 1.0)
                 rej_r = inform & (rss > chi2_upper(1.0 - p.gate_alpha, dof))
                 down = inform & ~rej_r & (rss > dof)
                 scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
                 cnt['downweighted'] += down
-                nu = -y[:, L] / Y00
+                nu = -y[ar, lc] / Y00
                 var = 1.0 / (c * scale * Y00) + self._var_gated(L)
                 bad_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
                 streak = np.where(bad_i, self._streak[name] + 1, 0)
@@ -859,7 +929,7 @@ class ChainCorrector:
                         i = 2 * J + self.S + self.slot[j]
                         self.P[i, :] = 0.0
                         self.P[:, i] = 0.0
-                        self.P[i, i] = self.off_sd[self.slot[j]] ** 2
+                        self.P[i, i] = self.st_sd[self.slot[j]] ** 2
                         self.eps[self.slot[j]] = 0.0
                 if self.E:
                     self._axes()
@@ -900,14 +970,12 @@ class ChainCorrector:
         nx = 2 * J + S + E
         ar = np.arange(J)
         cols = [ar, J + ar, 2 * J + self.chi, 2 * J + self.par]
-        if E:              # a joint without an offset state adds its (zero) slot to nx
-            cols.append(np.where(self.slot >= 0, 2 * J + S + self.slot, nx))
+        cols += [np.full(J, 2 * J + S + e) for e in range(E)]
         idx = np.stack(cols, -1)
-        Yf = np.zeros((nx + 1, nx + 1))
+        Yf = np.zeros((nx, nx))
         np.add.at(Yf, (idx[:, :, None], idx[:, None, :]), Y)
-        yf = np.zeros(nx + 1)
+        yf = np.zeros(nx)
         np.add.at(yf, idx, y)
-        Yf, yf = Yf[:nx, :nx], yf[:nx]
         P = self.P.copy()
         if not p.rate_state:
             P[J:2 * J, J:2 * J] = np.eye(J)     # dummy rate variances; no information

@@ -50,9 +50,10 @@ def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     for name in ('x', 'P', 'beta', 'trusted', 'eps'):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert a.summary() == b.summary()
-    # the online MCP flexion offsets (F2-F5) are states too, and F2's moved
-    assert a.E == 4 and all(np.array_equal(a.counts['off'][c], b.counts['off'][c])
-                            for c in a.counts['off'])
+    # the online MCP flexion offsets (F2-F5) and the common tilt are states too, and
+    # F2's offset moved
+    assert a.off_j.size == 4 and a.n_tilt == 2
+    assert all(np.array_equal(a.counts['off'][c], b.counts['off'][c]) for c in a.counts['off'])
     assert abs(a.offsets[NAMES.index('F2_mcp')]) > 1e-4
     assert a.windows_done == b.windows_done > 30
     # the still fingers rest most of the time (VQF), the moving F2 does not

@@ -519,14 +519,19 @@ class ChainCorrector:
         """One block's measurements (see :meth:`_measure_numpy`), by the compiled kernel
         when it is built (streaming and batch both come here: the same numbers)."""
         if self.kernels is None:
-            out = self._measure_numpy(qa, gyr, acc, prev, valid, tau, ref)
-        else:
-            out = self._measure_compiled(self.kernels, qa, gyr, acc, prev, valid, tau, ref)
+            return self._measure_numpy(qa, gyr, acc, prev, valid, tau, ref)
+        return self._measure_compiled(self.kernels, qa, gyr, acc, prev, valid, tau, ref)
+
+    def _extras(self, tot, qa, gyr, valid, tau):
+        """A whole window's measurements (``tot``, summed over its blocks) with the
+        offsets' slopes and the hinges' whole axis residual added, from the window's
+        measured samples at once (numpy; once per window, batch as streaming: the same
+        sums)."""
         if self.E:
-            out = self._with_offsets(out, qa, gyr, valid, tau)
+            tot = self._with_offsets(tot, qa, gyr, valid, tau)
         if self.tilt_j.size:
-            out = self._with_tilt(out, qa, gyr, valid, tau)
-        return out
+            tot = self._with_tilt(tot, qa, gyr, valid, tau)
+        return tot
 
     def _with_tilt(self, out, qa, gyr, valid, tau):
         """The hinges' whole axis residual (``hinge_tilt``): ``e = u × v`` of the hinge
@@ -1089,7 +1094,11 @@ class ChainCorrector:
             self._rest_t = self._rest_t + dt * ~mv
         self._n += 1
         if self._n == self.span:
-            self._window(self._tot, self._tau, self._rest_t)
+            tot = self._tot
+            if self.E or self.tilt_j.size:
+                bq, bg, _, _, bv, bt = self._buf
+                tot = self._extras(tot, bq, bg, bv, bt)
+            self._window(tot, self._tau, self._rest_t)
             self._n = 0
             self._tau = np.zeros(self.J)
             self._rest_t = np.zeros(self.J)
@@ -1139,7 +1148,10 @@ class ChainCorrector:
             out[a:b] = self._delta_out(tau)
             sel = slice(a, b, d)
             blk = [np.ascontiguousarray(v[sel]) for v in (q6, gyr, acc, prev, valid)]
-            tot = self._measure_blocks(*blk, np.ascontiguousarray(tau[::d]))
+            tw = np.ascontiguousarray(tau[::d])
+            tot = self._measure_blocks(*blk, tw)
+            if self.E or self.tilt_j.size:
+                tot = self._extras(tot, blk[0], blk[1], blk[4], tw)
             self._window(tot, cum[-1], rest_t)
             a = b
         return out

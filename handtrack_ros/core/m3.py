@@ -165,9 +165,9 @@ class M3Params:
     sigma_offset: float = 0.0      # rad, its constraint's model error (0: sigma_2dof)
     mcp_flexion_from_flexed: bool = True   # ChainParams.offset_from_2d
     # rad, prior std of a common tilt of all segment frames (the hand's calibrated tilt
-    # that every finger's calibration inherits), estimated with the MCP offsets through
-    # the same constraint and not applied to the output (0: none)
-    online_tilt_sd: float = 0.0
+    # that every finger's calibration inherits), times sqrt(p_pose), estimated with the
+    # MCP offsets through the same constraint and not applied to the output (0: none)
+    online_tilt_sd: float = 0.05
     # the PIP and DIP hinges of F2-F5 take their whole axis residual (its horizontal part
     # too: an MCP held abducted tilts them as they flex; ChainParams.hinge_tilt), with
     # that residual's model error (0: sigma_hinge)
@@ -713,8 +713,12 @@ class HeadingCorrector:
             hsd = np.where(mcp, p.online_mcp_abduction * p.pose_sd, 0.0)
             hsd[WRIST] = p.online_wrist_deviation * p.pose_sd * p.pose_sd_wrist
             hs = np.hypot(p.heading_prior, hsd)
+        # the common tilt only with the MCP offsets (a nuisance of their constraint), its
+        # prior weighted by the calibration's probability of a deviating pose or tilted
+        # hand (an exactly held pose on a flat hand leaves no tilt to find)
+        tilt = p.online_tilt_sd * np.sqrt(min(max(self.p_pose, 0.0), 1.0))
         cc.on_initial_pose(qa, sd if (sd > 0).any() else None, hs,
-                           p.online_tilt_sd if p.mount_heading_prior > 0 else 0.0)
+                           tilt if (sd > 0).any() else 0.0)
         self.chain = cc
         self._windows = 0
 

@@ -44,8 +44,8 @@ def _run(s, **kw):
 def test_known_mcp_flexion_offset_is_estimated_online(monkeypatch):
     """F2's MCP held 6 deg flexed (the calibration finds the pose exact, p_pose < 0.1, and
     leaves the 6 deg in F2's frames): in these 43 s the online offset moves towards
-    +6 deg (more than 1.2 deg of it, not past it) and F2's fingertip error drops below
-    the calibration-only one by over 0.08 cm; the other MCPs' offsets stay within
+    +6 deg (more than 2 deg of it, not past it) and F2's fingertip error drops below
+    the calibration-only one by over 0.1 cm; the other MCPs' offsets stay within
     0.5 deg."""
     s = _session(monkeypatch, 6.0)
     off, _ = _run(s, online_mcp_flexion=False)
@@ -53,11 +53,11 @@ def test_known_mcp_flexion_offset_is_estimated_online(monkeypatch):
     cc = fs.m3.chain
     assert fs.m3.p_pose < 0.1
     eps = np.degrees(cc.offsets)
-    assert 1.2 < eps[F2_MCP] < 6.5, eps
+    assert 2.0 < eps[F2_MCP] < 6.5, eps
     others = [k for k in cc.off_j if k != F2_MCP]
     assert len(others) == 3 and np.all(np.abs(eps[others]) < 0.5), eps
     assert cc.counts['off']['used'][F2_MCP] > 10
-    assert on < off - 0.08, (on, off)
+    assert on < off - 0.1, (on, off)
 
 
 def test_exact_pose_stays_put_and_rest_does_not_move_it(monkeypatch):

@@ -145,14 +145,14 @@ def test_hand_drift_rate_state_stops_at_rest():
 
 
 def test_hand_gate_counts_an_inconsistent_hinge():
-    """F3m also turns about its own x axis (up to 30 deg) while declared a hinge at the
+    """F3m also turns about its own x axis (up to 25 deg) while declared a hinge at the
     PIP: the consistency gates reject and count F3_pip's windows and switch its hinge
     constraint off; the DIP hinges of the other fingers keep theirs."""
     model, q = scene()
     n = len(q)
     qq = corrupt(q, {'F3m': 5.0})
     t = np.arange(n) / RATE
-    ang = 30.0 * DEG * np.sin(2 * np.pi * 0.37 * t)
+    ang = 25.0 * DEG * np.sin(2 * np.pi * 0.37 * t)
     ax = np.tile([1.0, 0.0, 0.0], (n, 1))
     qq[:, SEG_INDEX['F3m']] = qmul(qq[:, SEG_INDEX['F3m']], qfrom_axis_angle(ax, ang))
     gyr = np.full((n, 17, 3), 0.5)

@@ -609,6 +609,9 @@ class HeadingCorrector:
         :func:`mounting_calibration`), which weighs the wrist prior (see _wrist_prior)."""
         self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
                        else np.asarray(mount, dtype=float))
+        # the online pose offsets are deviations from the calibrated nominal pose: only
+        # with a mounting calibration (an initial pose of arbitrary joint angles has none)
+        self._pose_calibrated = mount is not None
         self.mount = self.mount0
         self.p_pose = float(p_pose)
         self.wrist_turn = self._wrist_prior(wcs)
@@ -657,7 +660,7 @@ class HeadingCorrector:
         use the no-axial-rotation constraint."""
         p = self.p
         on = (p.online_mcp_flexion and p.mount_heading_prior > 0 and p.pose_sd > 0
-              and p.mounting_calibration)
+              and p.mounting_calibration and getattr(self, '_pose_calibrated', False))
         mcp = np.array([j.name in ('F2_mcp', 'F3_mcp', 'F4_mcp', 'F5_mcp') for j in JOINTS])
         return mcp & self.rot2 & on
 

@@ -32,8 +32,9 @@ def _fusion(session, params=None):
 def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     """FusionStage with M3 on the chain corrector: the corrector's state
     after batch and after streaming is the same bits (headings, rates, mounting headings,
-    covariance, trust) and so are its counters, the M3 orientations agree; VQF's rest
-    flags reached it (the still segments rest), and it corrected something."""
+    online MCP flexion offsets, covariance, trust) and so are its counters, the M3
+    orientations agree; VQF's rest flags reached it (the still segments rest), and it
+    corrected something."""
     imu = session.imu
     fb = _fusion(session)
     out = fb.batch(imu)
@@ -46,9 +47,14 @@ def test_hand_batch_equals_streaming_through_the_chain_corrector(session):
     # (the pipeline rotates a streaming frame by one bilinear form: within rounding)
     np.testing.assert_allclose(q3[k:], out.quat_m3[k:], rtol=0, atol=1e-12)
     assert np.isfinite(q3[k:]).all()
-    for name in ('x', 'P', 'beta', 'trusted'):
+    for name in ('x', 'P', 'beta', 'trusted', 'eps'):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     assert a.summary() == b.summary()
+    # the online MCP flexion offsets (F2-F5) and the common tilt are states too, and
+    # F2's offset moved
+    assert a.off_j.size == 4 and a.n_tilt == 2
+    assert all(np.array_equal(a.counts['off'][c], b.counts['off'][c]) for c in a.counts['off'])
+    assert abs(a.offsets[NAMES.index('F2_mcp')]) > 1e-4
     assert a.windows_done == b.windows_done > 30
     # the still fingers rest most of the time (VQF), the moving F2 does not
     rest = out.out.rest

@@ -42,6 +42,7 @@ from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
                                          declare_frame_prefix, diag_name, run_node,
                                          StartupError)
 from handtrack_ros.nodes.supervisor import Supervisor
+from handtrack_ros.nodes.timing_log import COLUMNS, TimingLog
 from handtrack_ros.driver.transport import open_transport, RecordingTransport, TransportError
 
 OK, WARN, ERROR, STALE = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR,
@@ -91,6 +92,9 @@ PARAMETERS = {
                   IntegerRange(from_value=1, to_value=1000, step=0)),
     'record_file': ('', 'if set, write every byte read to this raw capture (.htcap) for '
                     'replay with port:=replay:PATH', True, None),
+    'timing_log': ('', 'write per-frame timings (stamp, bytes read, decoded, last Imu and '
+                   'last MagneticField published; ns, CLOCK_MONOTONIC) to this .npy file '
+                   "at shutdown ('': off)", True, None),
 }
 
 
@@ -121,6 +125,8 @@ class ImuDriverNode(Node):
         check_input_file(self, 'calibration_file', p['calibration_file'],
                          'a calibration YAML file')
         check_output_file(self, 'record_file', p['record_file'], 'a capture file to write')
+        check_output_file(self, 'timing_log', p['timing_log'], 'a .npy file to write')
+        self._timing = TimingLog(p['timing_log'], 1 + len(COLUMNS['imu_driver']))
         try:
             cal = load_calibration(p['calibration_file'] or None)
             fs = FullScale(p['acc_range_g'], p['gyr_range_dps'], p['mag_range_ut'])
@@ -140,6 +146,8 @@ class ImuDriverNode(Node):
         self._pub_imu = [self.create_publisher(Imu, imu_topic(s), qos) for s in SEGMENTS]
         self._pub_mag = [self.create_publisher(MagneticField, mag_topic(s), qos)
                          for s in SEGMENTS]
+        self._send_imu = [p.publish for p in self._pub_imu]
+        self._send_mag = [p.publish for p in self._pub_mag]
         self._pub_diag = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.add_on_set_parameters_callback(self._on_parameters)
 
@@ -182,15 +190,22 @@ class ImuDriverNode(Node):
 
     # ------------------------------------------------------------ hot path
     def _handle(self, samples, t_read_ns: int) -> None:
-        """Publish the samples of one read (PortLoop, reader thread)."""
+        """Publish the samples of one read (PortLoop, reader thread): per sample the
+        present IMUs' ``Imu`` messages, then their ``MagneticField`` messages."""
+        t_decoded = time.perf_counter_ns()
+        tl = self._timing
+        send_imu, send_mag = self._send_imu, self._send_mag
         with self._lock:
             with_mag = self._p['publish_mag']
             for s in samples:
                 imu_msgs, mag_msgs = self._builder.build(s, with_mag)
                 for i, m in imu_msgs:
-                    self._pub_imu[i].publish(m)
+                    send_imu[i](m)
+                t_imu = time.perf_counter_ns() if tl.enabled else 0
                 for i, m in mag_msgs:
-                    self._pub_mag[i].publish(m)
+                    send_mag[i](m)
+                if tl.enabled:
+                    tl.add(s.stamp_ns, t_read_ns, t_decoded, t_imu, time.perf_counter_ns())
         if samples:
             self._last_present = samples[-1].present
 
@@ -267,6 +282,11 @@ class ImuDriverNode(Node):
                 self._transport.finish()
             else:
                 self._transport.close()
+        if hasattr(self, '_timing'):
+            try:
+                self._timing.save()
+            except OSError as exc:
+                self.get_logger().error(f'timing_log {self._timing.path}: {exc}')
         super().destroy_node()
 
 

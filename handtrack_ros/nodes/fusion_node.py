@@ -17,6 +17,7 @@ from __future__ import annotations
 from functools import partial
 import math
 import struct
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Pose, PoseArray
@@ -37,12 +38,14 @@ from ..core.pipeline import FusionStage
 from ..ros_conv import quat_to_msg_fields
 from .assembly import AssembledFrame, FrameAssembler
 from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
-from .runtime import (check_input_file, check_parameter_keys, declare_frame_prefix,
+from .runtime import (check_input_file, check_output_file, check_parameter_keys,
+                      declare_frame_prefix,
                       DIAG_OK, DIAG_WARN,
                       StartupError, declare, diag_array, diag_hardware_id, diag_name,
                       diag_status, latched_qos,
                       output_qos, run_node, sensor_qos)
 from .supervisor import Supervisor
+from .timing_log import COLUMNS, TimingLog
 
 __all__ = ['SegmentFusionNode', 'main', 'STRIPS', 'topic_name', 'declare_initial_pose',
            'fill_pose_array']
@@ -158,11 +161,18 @@ class SegmentFusionNode(Node):
                          lo=1.0, hi=1000.0)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        timing = declare(self, 'timing_log', '', 'Write per-frame timings (stamp, first '
+                         'message of the frame received, frame complete, fused, published; '
+                         "ns, CLOCK_MONOTONIC) to this .npy file at shutdown ('': off)",
+                         read_only=True)
         self.supervisor = sup = Supervisor(self, diag_period, what='IMU messages')
         self.frame_prefix = declare_frame_prefix(self)
         self.world = f'{self.frame_prefix}enu'
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
+        check_output_file(self, 'timing_log', timing, 'a .npy file to write')
+        self._timing = TimingLog(timing, 1 + len(COLUMNS['segment_fusion']))
+        self._t_first: dict[int, int] = {}      # stamp -> first message received (timing)
 
         try:
             self.model = load_subject(self.subject_file or None)
@@ -246,6 +256,8 @@ class SegmentFusionNode(Node):
             self.bad_messages += 1
             return
         self._rx = True
+        if self._timing.enabled:
+            self._first_received(st)
         for f in self.assembler.add_imu(seg, st, w, a, self._now):
             self._process(f)
 
@@ -258,8 +270,17 @@ class SegmentFusionNode(Node):
         if self.stage is None and len(self._mag_stamps) < 4 * self.warmup:
             self._mag_stamps.append(st)
         self._rx = True
+        if self._timing.enabled:
+            self._first_received(st)
         for f in self.assembler.add_mag(seg, st, m, self._now):
             self._process(f)
+
+    def _first_received(self, st: int) -> None:
+        t = self._t_first
+        if st not in t:
+            if len(t) > 1000:                   # stamps that never made a frame
+                t.clear()
+            t[st] = time.perf_counter_ns()
 
     def _on_poll(self) -> None:
         # a frame times out only after a poll interval without any message, in which this
@@ -332,7 +353,9 @@ class SegmentFusionNode(Node):
         self._fuse(frame)
 
     def _fuse(self, f: AssembledFrame) -> None:
+        t_complete = time.perf_counter_ns()
         q6, q9, q3, valid, ev = self.stage.update(f.t, f.gyr, f.acc, f.mag, f.present)
+        t_fused = time.perf_counter_ns()
         stamp = Time(sec=f.stamp // 1_000_000_000, nanosec=f.stamp % 1_000_000_000)
         if ev is not None:
             self.events += 1
@@ -347,6 +370,9 @@ class SegmentFusionNode(Node):
         self.pub9.publish(raw.encode(f.stamp, pose_array_values(q9)))
         self.pub6.publish(raw.encode(f.stamp, pose_array_values(q6)))
         self.pub3.publish(raw.encode(f.stamp, pose_array_values(q3)))
+        if self._timing.enabled:
+            self._timing.add(f.stamp, self._t_first.pop(f.stamp, 0), t_complete, t_fused,
+                             time.perf_counter_ns())
         if self.pub_imu:
             self._publish_imu(f, q9, stamp)
 
@@ -432,6 +458,14 @@ class SegmentFusionNode(Node):
         self._win_incomplete = 0
         self._win_missing = {k: 0 for k in STRIPS}
         self._win_start = now
+
+    def destroy_node(self) -> None:
+        if hasattr(self, '_timing'):
+            try:
+                self._timing.save()
+            except OSError as exc:
+                self.get_logger().error(f'timing_log {self._timing.path}: {exc}')
+        super().destroy_node()
 
 
 def main(args=None) -> int:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 import math
+import time
 
 from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import Point, Pose, PoseArray
@@ -35,11 +36,12 @@ from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
 from .contract import declare_output_contract, LatencyMonitor
-from .runtime import (check_input_file, check_parameter_keys, declare,
+from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
                       declare_frame_prefix, diag_array, diag_hardware_id, diag_name, DIAG_OK,
                       diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
                       run_node, StartupError)
 from .supervisor import Supervisor
+from .timing_log import COLUMNS, TimingLog
 from .tf_out import TfOutput
 
 __all__ = ['HandSolverNode', 'main', 'poses_to_quats', 'TrackOutputs']
@@ -257,6 +259,10 @@ class HandSolverNode(Node):
                                   lo=2, hi=100000)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        timing = declare(self, 'timing_log', '', 'Write per-frame timings (stamp, first '
+                         'and last orientation message received, solved, published; ns, '
+                         "CLOCK_MONOTONIC) to this .npy file at shutdown ('': off)",
+                         read_only=True)
         self.contract = declare_output_contract(self)
         self.latency = LatencyMonitor()
         self.supervisor = sup = Supervisor(self, diag_period, what='orientation messages')
@@ -264,6 +270,10 @@ class HandSolverNode(Node):
         self.tf = TfOutput(self, self.frame_prefix)
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
+        check_output_file(self, 'timing_log', timing, 'a .npy file to write')
+        self._timing = TimingLog(timing, 1 + len(COLUMNS['hand_solver']))
+        self._t_first: dict[int, int] = {}      # stamp -> first message received (timing)
+        self._t_all = 0
         try:
             self.model = load_subject(self.subject_file or None)
         except SubjectError as exc:
@@ -346,6 +356,7 @@ class HandSolverNode(Node):
         return True
 
     def _on_orient(self, data: bytes, kind: int) -> None:
+        t_rx = time.perf_counter_ns() if self._timing.enabled else 0
         try:
             st, vals = parse_pose_array(data)
         except RawFormatError:
@@ -354,14 +365,18 @@ class HandSolverNode(Node):
         pair = self._half.get(st)
         if pair is None:
             pair = self._half[st] = [None, None, None]
+            if t_rx:
+                self._t_first[st] = t_rx
         pair[kind] = pose_values_to_quats(vals)
         if pair[0] is None or pair[1] is None or pair[2] is None:
             if len(self._half) > 8:          # a partner that never came
                 for k in sorted(self._half)[:-8]:
                     del self._half[k]
+                    self._t_first.pop(k, None)
                     self.unpaired += 1
             return
         del self._half[st]
+        self._t_all = t_rx
         q6, q9, q3 = pair
         self._ring[st] = (q6, q9, q3)
         while len(self._ring) > self.buffer_len:
@@ -372,8 +387,12 @@ class HandSolverNode(Node):
 
     def _solve(self, st: int, q6: np.ndarray, q9: np.ndarray, q3: np.ndarray) -> None:
         r = self.solver.update(q6, q9, q3=q3)
+        t_solved = time.perf_counter_ns() if self._timing.enabled else 0
         self.pub_tips.publish(self.out.fingertips_raw(st, r))
         self.pub_joints.publish(self.out.joint_states_raw(st, r))
+        if t_solved:
+            self._timing.add(st, self._t_first.pop(st, 0), self._t_all, t_solved,
+                             time.perf_counter_ns())
         self.latency.add(self.get_clock().now().nanoseconds, st, self.contract.max_latency)
         self.tf.update(st, r)
         self.frames += 1
@@ -424,6 +443,14 @@ class HandSolverNode(Node):
         self._win_frames = 0
         self._win_valid[:] = 0
         self._win_start = now
+
+    def destroy_node(self) -> None:
+        if hasattr(self, '_timing'):
+            try:
+                self._timing.save()
+            except OSError as exc:
+                self.get_logger().error(f'timing_log {self._timing.path}: {exc}')
+        super().destroy_node()
 
 
 def main(args=None) -> int:

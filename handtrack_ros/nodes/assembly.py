@@ -96,7 +96,8 @@ class AssembledFrame:
 class _Pending:
     """One stamp being assembled. ``done[s]``: segment s delivered this stamp or a later
     one (``ndone`` of them); ``npresent``: segments that delivered this stamp."""
-    __slots__ = ('stamp', 'gyr', 'acc', 'present', 'first', 'done', 'ndone', 'npresent')
+    __slots__ = ('stamp', 'gyr', 'acc', 'present', 'first', 'done', 'ndone', 'npresent',
+                 'scan')
 
     def __init__(self, stamp: int, nseg: int, now: float, done: list) -> None:
         self.stamp = stamp
@@ -107,6 +108,7 @@ class _Pending:
         self.done = done
         self.ndone = sum(done)
         self.npresent = 0
+        self.scan = 0                  # the segment _complete found the frame waiting for
 
 
 def _now(now) -> float:
@@ -353,22 +355,37 @@ class FrameAssembler:
     def _complete(self, p: _Pending) -> bool:
         if p.ndone < self._nexp:
             return False
+        # the check resumes at the segment it stopped at last time (the frame's
+        # magnetometer samples come one by one, in segment order) and a frame found
+        # complete from there is checked once more from the start: the same answer as a
+        # full pass, without 17 passes per frame
+        start = p.scan
+        s = self._waiting_segment(p, start, self.nseg)
+        if s < 0 and start > 0:
+            s = self._waiting_segment(p, 0, start)
+        if s >= 0:
+            p.scan = s
+            return False
+        return True
+
+    def _waiting_segment(self, p: _Pending, lo: int, hi: int) -> int:
+        """The first segment in [lo, hi) the frame still waits for, or -1."""
         f, k, done = self.frames, self.recent_frames, p.done
         heard, last = self._heard, self._last_imu
         per, lmag = self._mag_period, self._last_mag
         half = self._period_ns // 2
         st = p.stamp
-        for s in range(self.nseg):
+        for s in range(lo, hi):
             if f - heard[s] > k:
                 continue                    # not expected
             if not done[s]:
-                return False
+                return s
             # a due magnetometer sample is waited for until the segment moved on to a
             # later stamp (the driver sends a frame's magnetometer with its gyr/acc)
             if (per[s] > 0 and lmag[s] < st - half and abs(lmag[s] + per[s] - st) <= half
                     and last[s] <= st):
-                return False
-        return True
+                return s
+        return -1
 
     def _drain(self, now, timeouts: bool) -> list[AssembledFrame]:
         out = []

@@ -37,6 +37,7 @@ from handtrack_ros.driver.protocol import FullScale
 from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
 from handtrack_ros.nodes.portloop import PortLoop
+from handtrack_ros.nodes.rawmsg import RawSampleMessages
 from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
                                          check_override, check_parameter_keys,
                                          declare_frame_prefix, diag_name, run_node,
@@ -140,6 +141,9 @@ class ImuDriverNode(Node):
         self._builder = MessageBuilder(p['angular_velocity_variance'],
                                        p['linear_acceleration_variance'],
                                        p['magnetic_field_variance'], self.frame_prefix)
+        # the messages are published serialised (nodes/rawmsg.py): the builder's objects,
+        # serialised once per segment, with stamp and vectors written per frame
+        self._raw = RawSampleMessages(self._builder)
         self._lock = threading.Lock()
         qos = QoSProfile(depth=p['qos_depth'], history=HistoryPolicy.KEEP_LAST,
                          reliability=ReliabilityPolicy.RELIABLE)
@@ -184,6 +188,7 @@ class ImuDriverNode(Node):
                 self._builder.set_covariances(self._p['angular_velocity_variance'],
                                               self._p['linear_acceleration_variance'],
                                               self._p['magnetic_field_variance'])
+                self._raw.refresh()
             if 'reconnect_interval' in new:
                 self._loop.reconnect_interval = float(new['reconnect_interval'])
         return SetParametersResult(successful=True)
@@ -194,16 +199,18 @@ class ImuDriverNode(Node):
         present IMUs' ``Imu`` messages, then their ``MagneticField`` messages."""
         t_decoded = time.perf_counter_ns()
         tl = self._timing
-        send_imu, send_mag = self._send_imu, self._send_mag
+        send_imu, send_mag, raw = self._send_imu, self._send_mag, self._raw
         with self._lock:
             with_mag = self._p['publish_mag']
             for s in samples:
-                imu_msgs, mag_msgs = self._builder.build(s, with_mag)
-                for i, m in imu_msgs:
+                # each message is published as soon as it is made: the first leaves at
+                # once and segment_fusion takes it while the others follow
+                for i, m in raw.imu(s):
                     send_imu[i](m)
                 t_imu = time.perf_counter_ns() if tl.enabled else 0
-                for i, m in mag_msgs:
-                    send_mag[i](m)
+                if with_mag:
+                    for i, m in raw.mag(s):
+                        send_mag[i](m)
                 if tl.enabled:
                     tl.add(s.stamp_ns, t_read_ns, t_decoded, t_imu, time.perf_counter_ns())
         if samples:

@@ -209,7 +209,7 @@ class SegmentFusionNode(Node):
         for i, seg in enumerate(SEGMENTS):
             self.subs.append(self.create_subscription(
                 Imu, topic_name(seg, 'data_raw'),
-                sup.guard(partial(self._on_imu, i), 'imu', data=True), qos, raw=True))
+                sup.guard(self._imu_callback(i), 'imu', data=True), qos, raw=True))
             self.subs.append(self.create_subscription(
                 MagneticField, topic_name(seg, 'mag'),
                 sup.guard(partial(self._on_mag, i), 'mag', data=True), qos, raw=True))
@@ -250,16 +250,26 @@ class SegmentFusionNode(Node):
 
     # ---------------------------------------------------------------- callbacks
     def _on_imu(self, seg: int, data: bytes) -> None:
-        try:
-            st, w, a = parse_imu(data)
-        except (RawFormatError, struct.error):
-            self.bad_messages += 1
-            return
-        self._rx = True
-        if self._timing.enabled:
-            self._first_received(st)
-        for f in self.assembler.add_imu(seg, st, w, a, self._now):
-            self._process(f)
+        self._imu_callback(seg)(data)
+
+    def _imu_callback(self, seg: int):
+        """The callback of one segment's ``Imu`` topic: the hot path (17 calls a frame),
+        with what it uses bound once."""
+        add, parse, process = self.assembler.add_imu, parse_imu, self._process
+        now, timing = self._now, self._timing
+
+        def on_imu(data: bytes) -> None:
+            try:
+                st, w, a = parse(data)
+            except (RawFormatError, struct.error):
+                self.bad_messages += 1
+                return
+            self._rx = True
+            if timing.enabled:
+                self._first_received(st)
+            for f in add(seg, st, w, a, now):
+                process(f)
+        return on_imu
 
     def _on_mag(self, seg: int, data: bytes) -> None:
         try:

@@ -26,7 +26,7 @@ import numpy as np
 from rclpy.serialization import deserialize_message, serialize_message
 
 __all__ = ['parse_imu', 'parse_mag', 'parse_pose_array', 'RawLayout', 'RawTemplate',
-           'RawFormatError']
+           'RawFormatError', 'RawSampleMessages']
 
 _STAMP = {True: struct.Struct('<iII'), False: struct.Struct('>iII')}   # sec, nsec, len(frame)
 _D3 = {True: struct.Struct('<3d'), False: struct.Struct('>3d')}
@@ -196,3 +196,76 @@ def _find_all(data: bytes, key: bytes) -> list[int]:
         out.append(i)
         i = data.find(key, i + 1)
     return out
+
+
+_STAMP_LE = struct.Struct('<iI')
+_D3_LE = struct.Struct('<3d')
+
+
+def _field_offset(raw: bytes) -> int:
+    """Offset of the first float64 field after the Header of little-endian CDR bytes."""
+    le, _, off = _header(raw)
+    if not le:
+        raise RawFormatError('not little-endian CDR')
+    return off
+
+
+class RawSampleMessages:
+    """imu_driver's per-frame messages as serialised bytes: for each segment the
+    ``Imu`` and ``MagneticField`` of a :class:`~handtrack_ros.driver.messages.
+    MessageBuilder` (frame ids, covariances, the unused orientation) are serialised by
+    rclpy once; per message only the stamp and the three vectors are written into that
+    segment's buffer (the same values bit for bit as the object route,
+    test/test_driver_rawpub.py). :meth:`refresh` re-serialises the templates after the
+    builder's covariances changed."""
+
+    def __init__(self, builder) -> None:
+        self.builder = builder
+        self.refresh()
+
+    def refresh(self) -> None:
+        b = self.builder
+        self._imu = [bytearray(serialize_message(m)) for m in b.imu]
+        self._mag = [bytearray(serialize_message(m)) for m in b.mag]
+        # Imu: orientation 4 and its covariance 9 doubles, angular_velocity, covariance 9,
+        # linear_acceleration; MagneticField: magnetic_field first
+        self._imu_off = [(_field_offset(r) + 13 * 8, _field_offset(r) + 25 * 8)
+                         for r in self._imu]
+        self._mag_off = [_field_offset(r) for r in self._mag]
+
+    def imu(self, sample):
+        """``(index, bytes)`` of each present IMU's ``Imu``, in segment order, made one at a
+        time (a generator: the caller publishes each before the next is made, so that the
+        first message of a frame leaves without waiting for the others)."""
+        sec, nsec = divmod(int(sample.stamp_ns), 1_000_000_000)
+        gyr = sample.gyr.tolist()
+        acc = sample.acc.tolist()
+        stamp, d3 = _STAMP_LE.pack_into, _D3_LE.pack_into
+        bufs, offs = self._imu, self._imu_off
+        for i in np.flatnonzero(sample.present).tolist():
+            buf = bufs[i]
+            o_g, o_a = offs[i]
+            stamp(buf, 4, sec, nsec)
+            d3(buf, o_g, *gyr[i])
+            d3(buf, o_a, *acc[i])
+            yield i, bytes(buf)
+
+    def mag(self, sample):
+        """``(index, bytes)`` of each ``MagneticField`` of the sample (a generator)."""
+        if not sample.mag_present.any():
+            return
+        sec, nsec = divmod(int(sample.stamp_ns), 1_000_000_000)
+        mag = sample.mag.tolist()
+        stamp, d3 = _STAMP_LE.pack_into, _D3_LE.pack_into
+        bufs, offs = self._mag, self._mag_off
+        for i in np.flatnonzero(sample.mag_present).tolist():
+            buf = bufs[i]
+            stamp(buf, 4, sec, nsec)
+            d3(buf, offs[i], *mag[i])
+            yield i, bytes(buf)
+
+    def encode(self, sample, with_mag: bool = True) -> tuple[list, list]:
+        """``([(index, bytes), ...], [(index, bytes), ...])`` as
+        :meth:`MessageBuilder.build` gives message objects (present IMUs; those with a
+        magnetometer sample when ``with_mag``)."""
+        return list(self.imu(sample)), (list(self.mag(sample)) if with_mag else [])

@@ -129,20 +129,26 @@ class MachineSampler:
 
     @staticmethod
     def _threads(pid: int) -> tuple[int, int]:
-        """(runqueue wait ns, involuntary context switches) over the threads of pid."""
+        """(runqueue wait ns of the process's hot threads - the main thread, where the
+        executor runs, and a serial reader thread -, involuntary context switches of all
+        its threads)."""
         wait = invol = 0
         try:
             tids = os.listdir(f'/proc/{pid}/task')
         except OSError:
             return 0, 0
         for tid in tids:
+            base = f'/proc/{pid}/task/{tid}'
             try:
-                with open(f'/proc/{pid}/task/{tid}/schedstat', encoding='ascii') as fh:
-                    wait += int(fh.read().split()[1])
-                with open(f'/proc/{pid}/task/{tid}/status', encoding='ascii') as fh:
+                with open(f'{base}/status', encoding='ascii') as fh:
                     for line in fh:
                         if line.startswith('nonvoluntary_ctxt_switches'):
                             invol += int(line.split()[1])
+                with open(f'{base}/comm', encoding='ascii') as fh:
+                    hot = int(tid) == pid or 'read' in fh.read()
+                if hot:
+                    with open(f'{base}/schedstat', encoding='ascii') as fh:
+                        wait += int(fh.read().split()[1])
             except (OSError, IndexError, ValueError):
                 continue
         return wait, invol
@@ -186,13 +192,16 @@ def _window_delta(table: np.ndarray, col: int, t0: np.ndarray, t1: np.ndarray,
 
 
 def tail_causes(hops: dict, sent: np.ndarray, recv: np.ndarray, machine: np.ndarray,
-                limit_ms: float) -> dict:
+                limit_ms: float, reader: np.ndarray | None = None) -> dict:
     """Frames later than ``limit_ms``: how many, the hop with the largest share of each
-    (counted per hop), and how many of them saw steal time or a runqueue wait of the
-    nodes' threads above 1 ms within their time."""
+    (counted per hop), how many of them saw steal time or a runqueue wait of the nodes'
+    hot threads above 1 ms within their time, and of those whose largest hop is
+    ``written->read``, how many had imu_driver's reader waiting for a CPU (``reader``:
+    the sampler's driver table) - the others got their bytes late from the kernel."""
     lat = (recv - sent) * 1e-6
     late = np.flatnonzero(lat > limit_ms)
-    out = {'late': int(len(late)), 'by_hop': {}, 'with_steal': 0, 'with_wait': 0}
+    out = {'late': int(len(late)), 'by_hop': {}, 'with_steal': 0, 'with_wait': 0,
+           'read_late': 0, 'reader_waited': 0}
     if len(late) == 0:
         return out
     arr = np.stack([hops[h][late] for h in HOPS])
@@ -205,6 +214,12 @@ def tail_causes(hops: dict, sent: np.ndarray, recv: np.ndarray, machine: np.ndar
         out['with_steal'] = int((steal > 0).sum())
         out['with_wait'] = int((wait > 1e6).sum())
         out['wait_ms_max'] = float(wait.max() * 1e-6)
+    rd = late[top == 0]
+    out['read_late'] = int(len(rd))
+    if reader is not None and len(reader) >= 2 and len(rd):
+        t_read = sent[rd] + hops['written->read'][rd]
+        w = _window_delta(reader, 1, sent[rd], t_read, 0)
+        out['reader_waited'] = int((w > 1e6).sum())
     return out
 
 
@@ -251,7 +266,7 @@ def run_split(rate: float, duration: float, domain: int, work: Path, realtime: i
     row['joined'] = int(ok.sum())
     row['hops'] = {h: v for h, v in hops.items()}
     row['tail'] = tail_causes(hops, sent[ok], recv[ok], sampler.table(),
-                              TAIL_MS.get(rate, 10.0))
+                              TAIL_MS.get(rate, 10.0), sampler.node_table('driver'))
     row['invol'] = {}
     for key in ('driver', 'fusion', 'solver'):
         t = sampler.node_table(key)
@@ -269,8 +284,10 @@ def _print_split(r: dict) -> None:
     print(' ' * 13 + f"late frames (> {TAIL_MS.get(r['rate'], 10.0):g} ms): {t['late']}"
           + ('' if not t['late'] else
              f"; largest hop: {', '.join(f'{k} {n}' for k, n in t['by_hop'].items())}; "
-             f"with steal {t['with_steal']}, with runqueue wait > 1 ms {t['with_wait']}"
-             f" (max {t.get('wait_ms_max', 0.0):.1f} ms)"))
+             f"with steal {t['with_steal']}, with a hot thread waiting > 1 ms for a CPU "
+             f"{t['with_wait']} (max {t.get('wait_ms_max', 0.0):.1f} ms); of the "
+             f"{t['read_late']} late at written->read, the reader waited for a CPU in "
+             f"{t['reader_waited']}"))
     print(' ' * 13 + f"steal {r['steal_pct']:.2f} % of the CPUs; involuntary switches "
           + ', '.join(f'{k} {v}' for k, v in r['invol'].items()))
 

@@ -79,16 +79,17 @@ def hop_split(stamps: np.ndarray, sent: np.ndarray, recv: np.ndarray, driver: np
 class MachineSampler:
     """A thread reading the machine's steal time and the scheduling of the chain's
     threads every ``period`` s: rows of (time ns, steal ticks of all CPUs, runqueue wait
-    ns summed over the nodes' threads, involuntary context switches summed), and per
+    ns summed over the nodes' hot threads, their involuntary context switches summed), and per
     process key the same two counters."""
 
-    def __init__(self, period: float = 0.01) -> None:
+    def __init__(self, period: float = 0.02) -> None:
         self.period = period
         self.rows: list[tuple] = []
         self.per_node: dict[str, list] = {}
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True, name='machine_sampler')
         self._pids: dict[int, str] = {}
+        self._hot: dict[int, list[str]] = {}
         self._next_scan = 0.0
 
     def start(self) -> 'MachineSampler':
@@ -106,7 +107,8 @@ class MachineSampler:
         return int(parts[8]) if len(parts) > 8 else 0
 
     def _scan(self) -> None:
-        """The chain's processes: children of this process, by their module."""
+        """The chain's processes (children of this process, by their module) and their
+        hot threads: the main thread (the executor) and a serial reader thread."""
         me = os.getpid()
         kids: set[int] = set()
         try:
@@ -116,39 +118,40 @@ class MachineSampler:
         except OSError:
             return
         for pid in kids:
-            if pid in self._pids:
-                continue
+            key = self._pids.get(pid)
+            if key is None:
+                try:
+                    with open(f'/proc/{pid}/cmdline', 'rb') as fh:
+                        argv = fh.read().decode(errors='replace').split('\0')
+                except OSError:
+                    continue
+                key = next((k for mod, k in NODE_KEYS.items() if mod in argv), None)
+                if key is None:
+                    continue
+                self._pids[pid] = key
+            hot = []
             try:
-                with open(f'/proc/{pid}/cmdline', 'rb') as fh:
-                    argv = fh.read().decode(errors='replace').split('\0')
+                for tid in os.listdir(f'/proc/{pid}/task'):
+                    with open(f'/proc/{pid}/task/{tid}/comm', encoding='ascii') as fh:
+                        if int(tid) == pid or 'read' in fh.read():
+                            hot.append(f'/proc/{pid}/task/{tid}')
             except OSError:
                 continue
-            for mod, key in NODE_KEYS.items():
-                if mod in argv:
-                    self._pids[pid] = key
+            self._hot[pid] = hot
 
-    @staticmethod
-    def _threads(pid: int) -> tuple[int, int]:
-        """(runqueue wait ns of the process's hot threads - the main thread, where the
-        executor runs, and a serial reader thread -, involuntary context switches of all
-        its threads)."""
+    def _threads(self, pid: int) -> tuple[int, int]:
+        """(runqueue wait ns, involuntary context switches) of the process's hot
+        threads (two small reads each: the sampler must not load the machine it
+        watches)."""
         wait = invol = 0
-        try:
-            tids = os.listdir(f'/proc/{pid}/task')
-        except OSError:
-            return 0, 0
-        for tid in tids:
-            base = f'/proc/{pid}/task/{tid}'
+        for base in self._hot.get(pid, ()):
             try:
+                with open(f'{base}/schedstat', encoding='ascii') as fh:
+                    wait += int(fh.read().split()[1])
                 with open(f'{base}/status', encoding='ascii') as fh:
                     for line in fh:
                         if line.startswith('nonvoluntary_ctxt_switches'):
                             invol += int(line.split()[1])
-                with open(f'{base}/comm', encoding='ascii') as fh:
-                    hot = int(tid) == pid or 'read' in fh.read()
-                if hot:
-                    with open(f'{base}/schedstat', encoding='ascii') as fh:
-                        wait += int(fh.read().split()[1])
             except (OSError, IndexError, ValueError):
                 continue
         return wait, invol
@@ -158,7 +161,7 @@ class MachineSampler:
             now = time.monotonic()
             if now >= self._next_scan:
                 self._scan()
-                self._next_scan = now + 0.5
+                self._next_scan = now + 1.0
             t = time.perf_counter_ns()
             wait = invol = 0
             for pid, key in list(self._pids.items()):
@@ -270,8 +273,8 @@ def run_split(rate: float, duration: float, domain: int, work: Path, realtime: i
     row['invol'] = {}
     for key in ('driver', 'fusion', 'solver'):
         t = sampler.node_table(key)
-        if len(t) >= 2:
-            row['invol'][key] = int(t[-1, 2] - t[0, 2])
+        if len(t) >= 2:         # increases only: a thread that ends lowers the sum
+            row['invol'][key] = int(np.maximum(np.diff(t[:, 2]), 0).sum())
     return row
 
 
@@ -288,8 +291,8 @@ def _print_split(r: dict) -> None:
              f"{t['with_wait']} (max {t.get('wait_ms_max', 0.0):.1f} ms); of the "
              f"{t['read_late']} late at written->read, the reader waited for a CPU in "
              f"{t['reader_waited']}"))
-    print(' ' * 13 + f"steal {r['steal_pct']:.2f} % of the CPUs; involuntary switches "
-          + ', '.join(f'{k} {v}' for k, v in r['invol'].items()))
+    print(' ' * 13 + f"steal {r['steal_pct']:.2f} % of the CPUs; involuntary switches of "
+          'the hot threads ' + ', '.join(f'{k} {v}' for k, v in r['invol'].items()))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -300,8 +303,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--realtime', type=int, default=0, metavar='PRIO')
     ap.add_argument('--domain', type=int, default=int(os.environ.get('HANDTRACK_BENCH_DOMAIN',
                                                                      '36')))
-    ap.add_argument('--sample', type=float, default=0.01,
-                    help='period of the machine sampler, s (default 0.01)')
+    ap.add_argument('--sample', type=float, default=0.02,
+                    help='period of the machine sampler, s (default 0.02)')
     ap.add_argument('--floor', type=float, default=2.0,
                     help='seconds of a bare pty before each run (0: off)')
     ap.add_argument('--param', action='append', default=[], metavar='NODE.NAME:=VALUE',

@@ -111,8 +111,8 @@ class ImuDriverNode(Node):
                 d.floating_point_range = [rng]
             elif isinstance(rng, IntegerRange):
                 d.integer_range = [rng]
-            check_override(self, name, default, *((rng.from_value, rng.to_value)
-                                                   if rng is not None else (None, None)))
+            bounds = (rng.from_value, rng.to_value) if rng is not None else (None, None)
+            check_override(self, name, default, *bounds)
             self.declare_parameter(name, default, d)
         p = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._p = p

@@ -192,8 +192,8 @@ class TrackOutputs:
     def skeleton(self, r: TrackResult):
         """The skeleton's geometry: bone end points (2 * NBONES, 3) in pairs, their
         visibility (2 * NBONES,), fingertips (5, 3) and theirs (5,). Invisible parts (an
-        invalid finger, a non-finite pose) are at the origin; the layout never changes, so that markers can
-        be serialised from a fixed template."""
+        invalid finger, a non-finite pose) are at the origin; the layout never changes, so
+        that markers can be serialised from a fixed template."""
         poses = r.poses
         org = dq_translation_part(poses)                        # (17, 3) segment origins
         hand = poses[1]

@@ -71,6 +71,7 @@ setup(
             'handtrack-bench-core = handtrack_ros.tools.bench_core:main',
             'handtrack-bench-live = handtrack_ros.tools.bench_live:main',
             'handtrack-bench-hotpath = handtrack_ros.tools.bench_hotpath:main',
+            'handtrack-bench-separate = handtrack_ros.tools.bench_separate:main',
             'handtrack-m3-study = handtrack_ros.tools.m3_study:main',
             'handtrack-chain = handtrack_ros.tools.chain_run:main',
             'handtrack-urdf = handtrack_ros.tools.urdf:main',

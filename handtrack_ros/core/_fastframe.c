@@ -25,6 +25,9 @@
  *   and joint: information, gradient, residual sum and count; the excursion) as loops
  *   over samples and joints, the numpy forms' operations in their order (sums of rounding
  *   differences: ~1e-16).
+ * chain_offsets: chain_corrector.ChainCorrector._with_offsets_numpy's sums (the offset
+ *   states' slopes of the 2d constraint and the constraint 'off', once per window), as
+ *   loops over samples and joints (within rounding of numpy's).
  *
  * Only the C compiler and the Python headers are needed: arrays come through the buffer
  * protocol (C-contiguous, float64 'd', bool '?'), their sizes are checked.
@@ -1239,6 +1242,191 @@ fast_chain_measure(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
+/* ---------------------------------------------------------------- chain offsets */
+
+static inline double
+dot3(const double *a, const double *b)
+{
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+}
+
+enum { CO_NB = 18 };
+
+/* ChainCorrector._with_offsets_numpy's sums for the joints of `table` (rows: joint,
+ * parent, child, own offset slot or -1): the 2d constraint's slopes on the offset states
+ * (Ye (m, K, E), ye (m, E)) and the constraint 'off' (Yo (m, K, K), yo (m, K), ro, no (m,)),
+ * K = 4 + E, E = E0 own offsets + nt common tilt states. */
+static PyObject *
+fast_chain_offsets(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != 21) {
+        PyErr_SetString(PyExc_TypeError,
+                        "chain_offsets(qa, gyr, valid, tau, x, table, ax_p, ax_c, n_imu, "
+                        "cos2, own_imu, tilt, params, Ye, ye, Yo, yo, ro, no, n, shape)");
+        return NULL;
+    }
+    Py_ssize_t n = PyLong_AsSsize_t(args[19]);
+    PyObject *shape = args[20];
+    if (n < 1 || !PyTuple_Check(shape) || PyTuple_GET_SIZE(shape) != 5) {
+        if (!PyErr_Occurred())
+            PyErr_SetString(PyExc_ValueError,
+                            "chain_offsets: n or shape (S, J, m, E0, nt) out of range");
+        return NULL;
+    }
+    long dim[5];
+    for (int i = 0; i < 5; i++)
+        dim[i] = PyLong_AsLong(PyTuple_GET_ITEM(shape, i));
+    if (PyErr_Occurred())
+        return NULL;
+    const long S = dim[0], J = dim[1], m = dim[2], E0 = dim[3], nt = dim[4];
+    const long E = E0 + nt, K = 4 + E;
+    if (S < 2 || S > 64 || J < 1 || J > 64 || m < 1 || m > J || E0 < 0 || nt < 0
+            || E < 1 || K > 64 || n > PY_SSIZE_T_MAX / (S * 4 * 8)) {
+        PyErr_SetString(PyExc_ValueError,
+                        "chain_offsets: n or shape (S, J, m, E0, nt) out of range");
+        return NULL;
+    }
+    /* params: min_rate, min_horizontal, sigma_2d, sigma_offset, min_offset_slope,
+     * rate_state, offset_from_2d */
+    PyObject *pt = args[12];
+    if (!PyTuple_Check(pt) || PyTuple_GET_SIZE(pt) != 7) {
+        PyErr_SetString(PyExc_TypeError, "chain_offsets: params must be a tuple of 7 floats");
+        return NULL;
+    }
+    double par[7];
+    for (int i = 0; i < 7; i++) {
+        par[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(pt, i));
+        if (par[i] == -1.0 && PyErr_Occurred())
+            return NULL;
+    }
+    static const char *name[CO_NB] = {"qa", "gyr", "valid", "tau", "x", "table", "ax_p",
+                                      "ax_c", "n_imu", "cos2", "own_imu", "tilt", "Ye", "ye",
+                                      "Yo", "yo", "ro", "no"};
+    const Py_ssize_t size[CO_NB] = {n * S * 4, n * S * 3, n * S, n * J, J * 2, m * 4, J * 3,
+                                    J * 3, S * 3, J, E0 * 3, nt * S * 3, m * K * E, m * E,
+                                    m * K * K, m * K, m, m};
+    Py_buffer b[CO_NB];
+    char got[CO_NB] = {0};
+    int fail = 0;
+    for (int i = 0; i < CO_NB && !fail; i++) {
+        const int arg = i < 12 ? i : i + 1;
+        fail = get_buf(args[arg], &b[i], size[i], i == 2 ? '?' : 'd', i >= 12, name[i]) < 0;
+        got[i] = !fail;
+    }
+    int jj[64], pi[64], ci[64], oi[64];
+    if (!fail) {
+        const double *tab = b[5].buf;
+        for (long i = 0; i < m && !fail; i++) {
+            const double *row = tab + 4 * i;
+            const double lo[4] = {0, 0, 0, -1}, hi[4] = {J, S, S, E0};
+            for (int c = 0; c < 4; c++)
+                if (!(row[c] >= lo[c] && row[c] < hi[c]) || row[c] != floor(row[c]))
+                    fail = 1;
+            if (fail) {
+                PyErr_SetString(PyExc_ValueError, "chain_offsets: table out of range");
+                break;
+            }
+            jj[i] = (int)row[0];
+            pi[i] = (int)row[1];
+            ci[i] = (int)row[2];
+            oi[i] = (int)row[3];
+        }
+    }
+    if (!fail) {
+        const double *qa = b[0].buf, *gyr = b[1].buf, *tau = b[3].buf, *x = b[4].buf;
+        const char *valid = b[2].buf;
+        const double *ax_p = b[6].buf, *ax_c = b[7].buf, *n_imu = b[8].buf;
+        const double *cos2 = b[9].buf, *own_imu = b[10].buf, *tilt = b[11].buf;
+        double *Ye = b[12].buf, *ye = b[13].buf, *Yo = b[14].buf, *yo = b[15].buf;
+        double *ro = b[16].buf, *no = b[17].buf;
+        const double min_rate = par[0], mh = par[1], w_2d = 1.0 / (par[2] * par[2]);
+        const double w_o = 1.0 / (par[3] * par[3]), slope = par[4];
+        const int rate_state = par[5] != 0.0, from_2d = par[6] != 0.0;
+        memset(Ye, 0, sizeof(double) * (size_t)(m * K * E));
+        memset(ye, 0, sizeof(double) * (size_t)(m * E));
+        memset(Yo, 0, sizeof(double) * (size_t)(m * K * K));
+        memset(yo, 0, sizeof(double) * (size_t)(m * K));
+        memset(ro, 0, sizeof(double) * (size_t)m);
+        memset(no, 0, sizeof(double) * (size_t)m);
+        double H[64];
+        for (Py_ssize_t t = 0; t < n; t++) {
+            const double *q_t = qa + t * S * 4, *g_t = gyr + t * S * 3;
+            const char *v_t = valid + t * S;
+            for (long i = 0; i < m; i++) {
+                const int j = jj[i], ip = pi[i], ic = ci[i], o = oi[i];
+                const double *qp = q_t + 4 * ip, *qc = q_t + 4 * ic;
+                if (!(v_t[ip] && v_t[ic] && isfinite(qp[0]) && isfinite(qc[0])))
+                    continue;
+                const double *gp = g_t + 3 * ip, *gc = g_t + 3 * ic;
+                const double np_ = sqrt(gp[0] * gp[0] + gp[1] * gp[1] + gp[2] * gp[2]);
+                const double nc_ = sqrt(gc[0] * gc[0] + gc[1] * gc[1] + gc[2] * gc[2]);
+                if (!(np_ + nc_ > min_rate))
+                    continue;
+                const double tj = tau[t * J + j];
+                const double d = x[2 * j] + x[2 * j + 1] * tj;
+                const double cz = cos(d), sz = sin(d);
+                double u[3], v[3], vu[3], vz[3], gcv[3], gpv[3];
+                q_rotate(qp, ax_p + 3 * j, u);
+                q_rotate(qc, ax_c + 3 * j, v);
+                rot_z(cz, sz, v);
+                const double f2 = u[0] * v[0] + u[1] * v[1] + u[2] * v[2] - cos2[j];
+                const double J2 = -u[0] * v[1] + u[1] * v[0];
+                const int use = fabs(J2) > mh;
+                if (!use && o < 0)
+                    continue;
+                /* every other slope: a segment-turned vector dotted with v x u, that is
+                 * the IMU-frame vector dotted with v x u turned back into the IMU frame */
+                v_cross(v, u, vu);
+                vz[0] = cz * vu[0] + sz * vu[1];
+                vz[1] = cz * vu[1] - sz * vu[0];
+                vz[2] = vu[2];
+                const double qcc[4] = {qc[0], -qc[1], -qc[2], -qc[3]};
+                const double qpc[4] = {qp[0], -qp[1], -qp[2], -qp[3]};
+                q_rotate(qcc, vz, gcv);
+                q_rotate(qpc, vu, gpv);
+                for (long a = 0; a < K; a++)
+                    H[a] = 0.0;
+                H[0] = J2;
+                H[1] = rate_state ? J2 * tj : 0.0;
+                H[2] = -dot3(gcv, n_imu + 3 * ic);
+                H[3] = dot3(gpv, n_imu + 3 * ip);
+                if (o >= 0)
+                    H[4 + o] = dot3(gcv, own_imu + 3 * o);
+                for (long e = 0; e < nt; e++) {
+                    const double *te = tilt + e * S * 3;
+                    H[4 + E0 + e] = dot3(gcv, te + 3 * ic) - dot3(gpv, te + 3 * ip);
+                }
+                if (use) {
+                    if (from_2d) {
+                        double *Yi = Ye + i * K * E, *yi = ye + i * E;
+                        for (long a = 0; a < K; a++)
+                            for (long e = 0; e < E; e++)
+                                Yi[a * E + e] += w_2d * H[a] * H[4 + e];
+                        for (long e = 0; e < E; e++)
+                            yi[e] += w_2d * H[4 + e] * f2;
+                    }
+                } else if (fabs(H[4 + o]) > slope) {
+                    double *Yi = Yo + i * K * K, *yi = yo + i * K;
+                    for (long a = 0; a < K; a++) {
+                        for (long c = 0; c < K; c++)
+                            Yi[a * K + c] += w_o * H[a] * H[c];
+                        yi[a] += w_o * H[a] * f2;
+                    }
+                    ro[i] += w_o * f2 * f2;
+                    no[i] += 1.0;
+                }
+            }
+        }
+    }
+    for (int i = 0; i < CO_NB; i++)
+        if (got[i])
+            PyBuffer_Release(&b[i]);
+    if (fail)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef module_methods[] = {
     {"rotate_heading", (PyCFunction)(void (*)(void))fast_rotate_heading, METH_FASTCALL,
      "rotate_heading(c (n,), s (n,), q (n, 4), out (n, 4), n): qz(h) * q into out."},
@@ -1250,6 +1438,11 @@ static PyMethodDef module_methods[] = {
      "x (J, 2), table (J, 5), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), r_p, r_c (J, 3), "
      "ref (S, 4) or None, params (9 floats), Y (3, J, k, k), y (3, J, k), r, cnt (3, J), "
      "ex (J,), n, (S, J)): ChainCorrector._measure_numpy into Y .. ex."},
+    {"chain_offsets", (PyCFunction)(void (*)(void))fast_chain_offsets, METH_FASTCALL,
+     "chain_offsets(qa (n, S, 4), gyr (n, S, 3), valid (n, S) bool, tau (n, J), x (J, 2), "
+     "table (m, 4), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), own_imu (E0, 3), "
+     "tilt (nt, S, 3), params (7 floats), Ye (m, K, E), ye (m, E), Yo (m, K, K), yo (m, K), "
+     "ro, no (m,), n, (S, J, m, E0, nt)): ChainCorrector._with_offsets_numpy's sums."},
     {"feed", (PyCFunction)(void (*)(void))fast_feed, METH_FASTCALL,
      "feed(feeds, get6, get9, q6 (n, 4), q9 (n, 4)): calls update(gyr, acc, mag) of every "
      "(update, gyr, acc, mag) in feeds, then every 6D and every 9D getter, and copies "

@@ -68,6 +68,7 @@ COUNT_KEYS = ('windows', 'used', 'downweighted', 'rejected_residual', 'rejected_
               'relocked', 'disabled')
 _CONS = ('hinge', '2d', 'acc')
 DEG = np.pi / 180.0
+_EZ = np.array([0.0, 0.0, 1.0])  # a stand-in axis (its rotation unused)
 _CHI2_CACHE: dict[tuple[float, float], float] = {}
 
 
@@ -449,10 +450,20 @@ class ChainCorrector:
             for e in range(E0, self.E):       # the common tilt turns every segment
                 turn = qmul(turn, qfrom_axis_angle(self.st_axis[e],
                                                    np.full(self.S, self.eps[e])))
-            # the own offsets' axes in their child's IMU frame, the tilt's per segment
-            self._own_imu = qrotate(turn[self.chi[self.off_j]],
-                                    self.st_axis[np.arange(E0), self.chi[self.off_j]])
-            self._tilt_imu = [qrotate(turn, self.st_axis[e]) for e in range(E0, self.E)]
+            # the own offsets' axes in their child's IMU frame, the tilt's per segment, and
+            # the joint axes: one rotation call for all (elementwise: the same numbers)
+            J, S, c = self.J, self.S, self.chi[self.off_j]
+            nt = self.E - E0
+            q = np.concatenate([turn[self.par], turn[self.chi], turn[c]]
+                               + [turn] * nt)
+            v = np.concatenate([self._ax_p0, self._ax_c0, self.st_axis[np.arange(E0), c]]
+                               + [self.st_axis[e] for e in range(E0, self.E)])
+            r = qrotate(q, v)
+            self.ax_p, self.ax_c = r[:J], r[J:2 * J]
+            self._own_imu = r[2 * J:2 * J + E0]
+            self._tilt_imu = [r[2 * J + E0 + k * S:2 * J + E0 + (k + 1) * S]
+                              for k in range(nt)]
+            return
         self.ax_p = qrotate(turn[self.par], self._ax_p0)
         self.ax_c = qrotate(turn[self.chi], self._ax_c0)
 
@@ -591,8 +602,9 @@ class ChainCorrector:
 
     def _with_offsets(self, out, qa, gyr, valid, tau):
         """The measurements on (delta, rho, beta_child, beta_parent) widened by the
-        offset states (:meth:`_offsets_on`): the 2d constraint's slopes on them (numpy,
-        for the 2d joints; the other constraints get zeros there), and the constraint
+        offset states (:meth:`_offsets_on`): the 2d constraint's slopes on them (the
+        compiled kernel or numpy, for the 2d joints; the other constraints get zeros
+        there), and the constraint
         'off': the samples the 2d constraint does not take (its heading slope too small:
         an MCP not flexed) but whose slope on the joint's own offset is large enough
         (abducted), gated on that offset."""
@@ -613,6 +625,29 @@ class ChainCorrector:
         js = js[self.enabled['2d'][js]]
         if not js.size:
             return wide, ex
+        kern = self.kernels
+        if kern is not None and hasattr(kern, 'chain_offsets'):
+            Ye, ye, Yo, yo, ro, no = self._offset_sums_compiled(kern, js, qa, gyr, valid, tau)
+        else:
+            Ye, ye, Yo, yo, ro, no = self._offset_sums_numpy(js, qa, gyr, valid, tau)
+        Yw, yw, r, n = wide['2d']
+        if p.offset_from_2d:
+            Yw[js, :, 4:] = Ye
+            Yw[js, 4:, :] = np.swapaxes(Ye, 1, 2)
+            yw[js, 4:] = ye
+        Yf, yf = np.zeros((J, K, K)), np.zeros((J, K))
+        rf, nf = np.zeros(J), np.zeros(J, dtype=int)
+        Yf[js], yf[js], rf[js], nf[js] = Yo, yo, ro, no
+        wide['off'] = (Yf, yf, rf, nf)
+        return wide, ex
+
+    def _offset_sums_numpy(self, js, qa, gyr, valid, tau):
+        """:meth:`_with_offsets`' sums over the window's samples for the joints ``js``:
+        the 2d constraint's slopes on the offset states (Ye (m, K, E), ye (m, E)) and the
+        constraint 'off' (Yo (m, K, K), yo (m, K), ro, no (m,))."""
+        p = self.p
+        E = self.E
+        K = 4 + E
         par, chi = self.par[js], self.chi[js]
         d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
         cz, sz = np.cos(d), np.sin(d)
@@ -628,55 +663,82 @@ class ChainCorrector:
                   + np.linalg.norm(gyr[:, chi], axis=-1)) > p.min_rate
         u = qrotate(qp, self.ax_p[js])
         v = rz(qrotate(qc, self.ax_c[js]))
-        mc = cross(rz(qrotate(qc, self.n_imu[chi])), v)
-        mp = cross(qrotate(qp, self.n_imu[par]), u)
         f2 = np.sum(u * v, -1) - self.cos2[js]
         J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
         use = ok & moving & (np.abs(J2) > p.min_horizontal)
         w = np.where(use, 1.0 / p.sigma_2d ** 2, 0.0)
         so = p.sigma_offset if p.sigma_offset > 0 else p.sigma_2d
+        # every slope but delta's and rho's is a vector turned with a segment dotted with
+        # v × u (the triple product: u · (m_c × v) = m_c · (v × u)), so v × u is turned
+        # back into each IMU frame once, gc = qc* (Rz(-delta) (v × u)), gp = qp* (v × u),
+        # and dotted with the IMU-frame vectors there: n_imu, the own offset's axis and
+        # the common tilt's (the rotations of these by the samples were most of the cost)
         vu = cross(v, u)
+        vz = np.stack([cz * vu[..., 0] + sz * vu[..., 1], cz * vu[..., 1] - sz * vu[..., 0],
+                       vu[..., 2]], -1)
+        gc = qrotate(qconj(qc), vz)
+        gp = qrotate(qconj(qp), vu)
+        own = self.slot[js]
+        ho = np.flatnonzero(own >= 0)
+        nt = len(self._tilt_imu)
+        ac = np.zeros((js.size, 3, 2 + nt))        # child: n_imu, own axis, tilts
+        ap = np.zeros((js.size, 3, 1 + nt))        # parent: n_imu, tilts
+        ac[:, :, 0], ap[:, :, 0] = self.n_imu[chi], self.n_imu[par]
+        ac[ho, :, 1] = self._own_imu[own[ho]]
+        for k, ti in enumerate(self._tilt_imu):
+            ac[:, :, 2 + k], ap[:, :, 1 + k] = ti[chi], ti[par]
+        dc = np.matmul(gc[:, :, None, :], ac)[:, :, 0]             # (n, j, 2 + nt)
+        dp = np.matmul(gp[:, :, None, :], ap)[:, :, 0]             # (n, j, 1 + nt)
         n_ = qa.shape[0]
         Hall = np.zeros((n_, js.size, K))                             # (n, j, K)
         Hall[..., 0] = J2
         if p.rate_state:
             Hall[..., 1] = J2 * tau[:, js]
-        Hall[..., 2] = -np.sum(u * mc, -1)
-        Hall[..., 3] = -np.sum(mp * v, -1)
-        own = self.slot[js]
-        ho = np.flatnonzero(own >= 0)
+        Hall[..., 2] = -dc[..., 0]                 # -u · (m_c × v)
+        Hall[..., 3] = dp[..., 0]                  # -(m_p × u) · v
         if ho.size:            # an own offset turns the child: A_c · (v × u)
-            Ac = qrotate(qc[:, ho], self._own_imu[own[ho]])
-            c_, s_ = cz[:, ho], sz[:, ho]
-            Ac = np.stack([c_ * Ac[..., 0] - s_ * Ac[..., 1], s_ * Ac[..., 0] + c_ * Ac[..., 1],
-                           Ac[..., 2]], -1)
-            Hall[:, ho, 4 + own[ho]] = np.sum(Ac * vu[:, ho], -1)
-        for k, ti in enumerate(self._tilt_imu):    # the child's turn minus the parent's
-            Ac = rz(qrotate(qc, ti[chi]))
-            Ap = qrotate(qp, ti[par])
-            Hall[..., 4 + E - self.n_tilt + k] = np.sum((Ac - Ap) * vu, -1)
-        H = np.where(use[..., None], Hall, 0.0)
+            Hall[:, ho, 4 + own[ho]] = dc[:, ho, 1]
+        if nt:                 # the common tilt: the child's turn minus the parent's
+            Hall[..., 4 + E - nt:] = dc[..., 2:] - dp[..., 1:]
+        # the sums over the samples as batched products (j, K, n) @ (j, n, .)
+        Hw = np.where(use[..., None], Hall * w[..., None], 0.0).transpose(1, 2, 0)
         f2a = np.where(use, f2, 0.0)
-        Yw, yw, r, n = wide['2d']
-        if p.offset_from_2d:
-            Ye = np.einsum('nj,nja,njb->jab', w, H, H[..., 4:])
-            Yw[js, :, 4:] = Ye
-            Yw[js, 4:, :] = np.swapaxes(Ye, 1, 2)
-            yw[js, 4:] = np.einsum('nj,nja,nj->ja', w, H[..., 4:], f2a)
-        je = np.take_along_axis(Hall[..., 4:], np.maximum(own, 0)[None, :, None],
-                                -1)[..., 0]
+        Ye = np.matmul(Hw, np.where(use[..., None], Hall[..., 4:], 0.0).transpose(1, 0, 2))
+        ye = np.matmul(Hw[:, 4:], f2a.T[:, :, None])[..., 0]
+        je = Hall[:, np.arange(js.size), 4 + np.maximum(own, 0)]
         use_o = (ok & moving & ~use & (own >= 0) & (np.abs(je) > p.min_offset_slope))
         wo = np.where(use_o, 1.0 / so ** 2, 0.0)
-        Ho = np.where(use_o[..., None], Hall, 0.0)
+        Ho = np.where(use_o[..., None], Hall, 0.0).transpose(1, 0, 2)      # (j, n, K)
         fo = np.where(use_o, f2, 0.0)
-        Yo, yo = np.zeros((J, K, K)), np.zeros((J, K))
-        ro, no = np.zeros(J), np.zeros(J, dtype=int)
-        Yo[js] = np.einsum('nj,nja,njb->jab', wo, Ho, Ho)
-        yo[js] = np.einsum('nj,nja,nj->ja', wo, Ho, fo)
-        ro[js] = np.einsum('nj,nj,nj->j', wo, fo, fo)
-        no[js] = np.count_nonzero(use_o, axis=0)
-        wide['off'] = (Yo, yo, ro, no)
-        return wide, ex
+        Hwo = np.swapaxes(Ho * wo.T[..., None], 1, 2)                      # (j, K, n)
+        Yo = np.matmul(Hwo, Ho)
+        yo = np.matmul(Hwo, fo.T[:, :, None])[..., 0]
+        ro = np.sum(wo * fo * fo, 0)
+        no = np.count_nonzero(use_o, axis=0)
+        return Ye, ye, Yo, yo, ro, no
+
+    def _offset_sums_compiled(self, kern, js, qa, gyr, valid, tau):
+        """:meth:`_offset_sums_numpy` by ``kern.chain_offsets`` (within rounding)."""
+        p = self.p
+        E0, E = self.off_j.size, self.E
+        nt = E - E0
+        K, m = 4 + E, js.size
+        c = np.ascontiguousarray
+        table = c(np.stack([js, self.par[js], self.chi[js], self.slot[js]], -1), dtype=float)
+        tilt = (c(np.stack(self._tilt_imu), dtype=float) if nt
+                else np.zeros((0, self.S, 3)))
+        so = p.sigma_offset if p.sigma_offset > 0 else p.sigma_2d
+        Ye, ye = np.empty((m, K, E)), np.empty((m, E))
+        Yo, yo = np.empty((m, K, K)), np.empty((m, K))
+        ro, no = np.empty(m), np.empty(m)
+        kern.chain_offsets(
+            c(qa, float), c(gyr, float), c(valid, bool), c(tau, float), c(self.x, float),
+            table, c(self.ax_p, float), c(self.ax_c, float), c(self.n_imu, float),
+            c(self.cos2, float), c(self._own_imu, float).reshape(-1, 3), tilt,
+            (float(p.min_rate), float(p.min_horizontal), float(p.sigma_2d), float(so),
+             float(p.min_offset_slope), float(p.rate_state), float(p.offset_from_2d)),
+            Ye, ye, Yo, yo, ro, no, qa.shape[0], (self.S, self.J, m, E0, nt))
+        return Ye, ye, Yo, yo, ro, no.astype(int)
 
     def _measure_compiled(self, kern, qa, gyr, acc, prev, valid, tau, ref):
         """:meth:`_measure_numpy` by ``kern.chain_measure`` (within rounding, ~1e-16)."""
@@ -977,10 +1039,10 @@ class ChainCorrector:
         cols = [ar, J + ar, 2 * J + self.chi, 2 * J + self.par]
         cols += [np.full(J, 2 * J + S + e) for e in range(E)]
         idx = np.stack(cols, -1)
-        Yf = np.zeros((nx, nx))
-        np.add.at(Yf, (idx[:, :, None], idx[:, None, :]), Y)
-        yf = np.zeros(nx)
-        np.add.at(yf, idx, y)
+        # scattered sums in the order of the entries (np.add.at's numbers, cheaper)
+        flat = (idx[:, :, None] * nx + idx[:, None, :]).ravel()
+        Yf = np.bincount(flat, weights=Y.ravel(), minlength=nx * nx).reshape(nx, nx)
+        yf = np.bincount(idx.ravel(), weights=y.ravel(), minlength=nx)
         P = self.P.copy()
         if not p.rate_state:
             P[J:2 * J, J:2 * J] = np.eye(J)     # dummy rate variances; no information

@@ -14,25 +14,30 @@ Every streaming configuration is timed ``--repeat`` times (baseline first, in th
 repeat); min / median / max over the repeats and the load average are printed.
 
 Usage: ``handtrack-bench-core [--minutes 10] [--repeat 5] [--frames 2000]
-[--methods M2,M3,M1,B] [--skip-batch] [--skip-streaming]``; which per-frame kernels run
-(compiled or pure Python, ``HANDTRACK_PURE_PYTHON=1``) is printed first. Also runs against
+[--methods M2,M3,M1,B] [--skip-batch] [--skip-streaming] [--m3 KEY=VALUE]``
+(``--m3 online_mcp_flexion=False``: an option of M3 for the streaming figures); which
+per-frame kernels run (compiled or pure Python, ``HANDTRACK_PURE_PYTHON=1``) is printed
+first. Also runs against
 another tree's core (``PYTHONPATH=TREE python handtrack_ros/tools/bench_core.py``): the
 per-step lines are left out where that tree has no such steps.
 """
 from __future__ import annotations
 
 import argparse
+import ast
 import gc
 import os
 import statistics
 import sys
 import time
+from dataclasses import fields
 from typing import Callable
 
 import numpy as np
 from vqf import VQF
 
 from handtrack_ros.core.fusion import SegmentFusion
+from handtrack_ros.core.m3 import M3Params
 from handtrack_ros.core.model import SEG_INDEX, load_subject
 from handtrack_ros.core.pipeline import HandTracker, run_batch
 from handtrack_ros.core.session import ImuStreams
@@ -122,8 +127,27 @@ def plain_vqf(imu: ImuStreams, n: int, segments=range(17), kind: str = '9d'
     return _timed({'9d': step9, '6d': step6, 'both': step_both}[kind], n)
 
 
+def m3_options(items: list[str]) -> M3Params | None:
+    """M3Params from ``key=value`` items (``--m3``; values as Python literals)."""
+    if not items:
+        return None
+    known = {f.name for f in fields(M3Params)}
+    kw = {}
+    for it in items:
+        key, sep, val = it.partition('=')
+        if not sep or key not in known:
+            raise SystemExit(f'--m3 {it!r}: expected key=value, key one of M3Params')
+        kw[key] = ast.literal_eval(val)
+    return M3Params(**kw)
+
+
+# M3's options of the streaming trackers (--m3; None: the defaults)
+M3_OPTIONS: M3Params | None = None
+
+
 def _tracker(model, imu: ImuStreams, method: str, m3: bool) -> HandTracker:
-    tr = HandTracker(model, imu.rate, method=method, mag_rate=imu.mag_rate, m3=m3)
+    tr = HandTracker(model, imu.rate, method=method, mag_rate=imu.mag_rate, m3=m3,
+                     m3_params=M3_OPTIONS)
     for k in range(WARM):
         tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
     return tr
@@ -302,7 +326,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--methods', default='M2,M3,M1,B')
     ap.add_argument('--skip-batch', action='store_true', help='streaming figures only')
     ap.add_argument('--skip-streaming', action='store_true', help='batch figures only')
+    ap.add_argument('--m3', action='append', default=[], metavar='KEY=VALUE',
+                    help="M3's option of the streaming figures (repeatable), e.g. "
+                         "online_mcp_flexion=False")
     args = ap.parse_args(argv)
+    global M3_OPTIONS
+    M3_OPTIONS = m3_options(args.m3)
     methods = [m.strip().upper() for m in args.methods.split(',') if m.strip()]
     model = load_subject()
     print(f'start: {load()}')

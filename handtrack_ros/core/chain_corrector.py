@@ -68,7 +68,6 @@ COUNT_KEYS = ('windows', 'used', 'downweighted', 'rejected_residual', 'rejected_
               'relocked', 'disabled')
 _CONS = ('hinge', '2d', 'acc')
 DEG = np.pi / 180.0
-_EZ = np.array([0.0, 0.0, 1.0])  # a stand-in axis (its rotation unused)
 _CHI2_CACHE: dict[tuple[float, float], float] = {}
 
 

@@ -100,3 +100,25 @@ def test_timing_log_keeps_rows_and_counts_overflow(tmp_path):
     assert tl.overflow == 1
     tl.save()
     np.testing.assert_array_equal(np.load(path), [[1, 2, 3], [4, 5, 6]])
+
+
+def test_timing_log_unwritable_file_is_logged_not_raised(tmp_path):
+    """At a node's shutdown a timing log that cannot be written is one error line on the
+    node's logger; the shutdown goes on."""
+    class Logger:
+        def __init__(self):
+            self.lines = []
+
+        def error(self, text):
+            self.lines.append(text)
+
+    log = Logger()
+    tl = TimingLog(str(tmp_path / 'missing_dir' / 't.npy'), 2, capacity=4)
+    tl.add(1, 2)
+    tl.save_logged(log)
+    assert len(log.lines) == 1 and 'missing_dir' in log.lines[0]
+    ok = TimingLog(str(tmp_path / 'ok.npy'), 2, capacity=4)
+    ok.add(3, 4)
+    ok.save_logged(log)
+    assert len(log.lines) == 1
+    np.testing.assert_array_equal(np.load(tmp_path / 'ok.npy'), [[3, 4]])

@@ -290,10 +290,7 @@ class ImuDriverNode(Node):
             else:
                 self._transport.close()
         if hasattr(self, '_timing'):
-            try:
-                self._timing.save()
-            except OSError as exc:
-                self.get_logger().error(f'timing_log {self._timing.path}: {exc}')
+            self._timing.save_logged(self.get_logger())
         super().destroy_node()
 
 

@@ -471,10 +471,7 @@ class SegmentFusionNode(Node):
 
     def destroy_node(self) -> None:
         if hasattr(self, '_timing'):
-            try:
-                self._timing.save()
-            except OSError as exc:
-                self.get_logger().error(f'timing_log {self._timing.path}: {exc}')
+            self._timing.save_logged(self.get_logger())
         super().destroy_node()
 
 

@@ -48,3 +48,11 @@ class TimingLog:
         """Write the rows kept so far (raises OSError when the file cannot be written)."""
         if self.enabled:
             np.save(Path(self.path), self.table())
+
+    def save_logged(self, logger) -> None:
+        """:meth:`save` at a node's shutdown: a file that cannot be written is logged as an
+        error on ``logger`` (the node still shuts down)."""
+        try:
+            self.save()
+        except OSError as exc:
+            logger.error(f'timing_log {self.path}: {exc}')

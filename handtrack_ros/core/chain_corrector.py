@@ -543,19 +543,14 @@ class ChainCorrector:
             tot = self._with_tilt(tot, qa, gyr, valid, tau)
         return tot
 
-    def _with_tilt(self, out, qa, gyr, valid, tau):
-        """The hinges' whole axis residual (``hinge_tilt``): ``e = u × v`` of the hinge
-        axis seen from both segments has, besides its vertical part (the constraint
-        'hinge'), a horizontal one, which the 6D tilts make meaningful: a common turn of
-        a finger's segments about their initial vertical (an MCP held abducted, the betas
-        of the finger alike) tilts the PIP's axis as it flexes, to first order, where the
-        vertical part sees it to second order only. Constraint 'tilt' (its two horizontal
-        components per sample, on delta, rho, beta_child, beta_parent; numpy)."""
-        m, ex = out
+    def _pair_frames(self, js, qa, gyr, valid, tau):
+        """What :meth:`_with_tilt` and :meth:`_offset_sums_numpy` take for the joints
+        ``js`` over a window: their parent and child segments, the heading turn of the
+        child side (cos, sin and the turn ``rz`` about z by the joints' delta + rho tau),
+        the two segments' orientations, the samples where both are valid and finite and
+        where they turn (``min_rate``), and the joint axis seen from the parent (u) and,
+        turned, from the child (v)."""
         p = self.p
-        J = self.J
-        k = next(iter(m.values()))[0].shape[-1]
-        js = self.tilt_j
         par, chi = self.par[js], self.chi[js]
         d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
         cz, sz = np.cos(d), np.sin(d)
@@ -571,6 +566,23 @@ class ChainCorrector:
                   + np.linalg.norm(gyr[:, chi], axis=-1)) > p.min_rate
         u = qrotate(qp, self.ax_p[js])
         v = rz(qrotate(qc, self.ax_c[js]))
+        return par, chi, cz, sz, rz, qp, qc, ok, moving, u, v
+
+    def _with_tilt(self, out, qa, gyr, valid, tau):
+        """The hinges' whole axis residual (``hinge_tilt``): ``e = u × v`` of the hinge
+        axis seen from both segments has, besides its vertical part (the constraint
+        'hinge'), a horizontal one, which the 6D tilts make meaningful: a common turn of
+        a finger's segments about their initial vertical (an MCP held abducted, the betas
+        of the finger alike) tilts the PIP's axis as it flexes, to first order, where the
+        vertical part sees it to second order only. Constraint 'tilt' (its two horizontal
+        components per sample, on delta, rho, beta_child, beta_parent; numpy)."""
+        m, ex = out
+        p = self.p
+        J = self.J
+        k = next(iter(m.values()))[0].shape[-1]
+        js = self.tilt_j
+        par, chi, cz, sz, rz, qp, qc, ok, moving, u, v = self._pair_frames(
+            js, qa, gyr, valid, tau)
         e = cross(u, v)[..., :2]
         ez = np.broadcast_to(np.array([0.0, 0.0, 1.0]), v.shape)
         dd = cross(u, cross(ez, v))[..., :2]
@@ -647,21 +659,8 @@ class ChainCorrector:
         p = self.p
         E = self.E
         K = 4 + E
-        par, chi = self.par[js], self.chi[js]
-        d = self.x[js, 0] + self.x[js, 1] * tau[:, js]
-        cz, sz = np.cos(d), np.sin(d)
-
-        def rz(v):
-            return np.stack([cz * v[..., 0] - sz * v[..., 1], sz * v[..., 0] + cz * v[..., 1],
-                             v[..., 2]], -1)
-
-        qp, qc = qa[:, par], qa[:, chi]
-        ok = (valid[:, par] & valid[:, chi] & np.isfinite(qp[..., 0])
-              & np.isfinite(qc[..., 0]))
-        moving = (np.linalg.norm(gyr[:, par], axis=-1)
-                  + np.linalg.norm(gyr[:, chi], axis=-1)) > p.min_rate
-        u = qrotate(qp, self.ax_p[js])
-        v = rz(qrotate(qc, self.ax_c[js]))
+        par, chi, cz, sz, rz, qp, qc, ok, moving, u, v = self._pair_frames(
+            js, qa, gyr, valid, tau)
         f2 = np.sum(u * v, -1) - self.cos2[js]
         J2 = -u[..., 0] * v[..., 1] + u[..., 1] * v[..., 0]
         use = ok & moving & (np.abs(J2) > p.min_horizontal)

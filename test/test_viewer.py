@@ -272,7 +272,7 @@ def test_bench_view_browser_launcher_lowers_its_own_autogroup_only(tmp_path):
     lowers that session's autogroup to its nice; started in the caller's session it leaves
     the caller's group alone."""
     from handtrack_ros.tools.bench_view import browser_launcher, CHROMIUM
-    from handtrack_ros.nodes.viewer import _autogroup, AUTOGROUP_SWITCH
+    from handtrack_ros.nodes.viewer import AUTOGROUP_SWITCH
     if not Path(AUTOGROUP_SWITCH).exists() or Path(AUTOGROUP_SWITCH).read_text().strip() != '1':
         pytest.skip('no autogroup scheduling on this kernel')
     path = browser_launcher(tmp_path, 7, True)
@@ -282,7 +282,10 @@ def test_bench_view_browser_launcher_lowers_its_own_autogroup_only(tmp_path):
     shared = subprocess.run([str(path)], capture_output=True, text=True, timeout=30,
                             check=True).stdout.split()
     assert own[-1] == '7', own
-    assert shared[-1] == str(_autogroup('self')[1]), shared
+    # in the caller's session the child reads the caller's group, untouched; that read is
+    # empty when the caller is in the kernel's default group (not an autogroup, e.g. a
+    # service started by init), as on a CI runner
+    assert shared == Path('/proc/self/autogroup').read_text().split(), shared
 
 
 class _Handle:

@@ -25,7 +25,7 @@
  *   and joint: information, gradient, residual sum and count; the excursion) as loops
  *   over samples and joints, the numpy forms' operations in their order (sums of rounding
  *   differences: ~1e-16).
- * chain_offsets: chain_corrector.ChainCorrector._with_offsets_numpy's sums (the offset
+ * chain_offsets: chain_corrector.ChainCorrector._offset_sums_numpy's sums (the offset
  *   states' slopes of the 2d constraint and the constraint 'off', once per window), as
  *   loops over samples and joints (within rounding of numpy's).
  *
@@ -1252,7 +1252,7 @@ dot3(const double *a, const double *b)
 
 enum { CO_NB = 18 };
 
-/* ChainCorrector._with_offsets_numpy's sums for the joints of `table` (rows: joint,
+/* ChainCorrector._offset_sums_numpy's sums for the joints of `table` (rows: joint,
  * parent, child, own offset slot or -1): the 2d constraint's slopes on the offset states
  * (Ye (m, K, E), ye (m, E)) and the constraint 'off' (Yo (m, K, K), yo (m, K), ro, no (m,)),
  * K = 4 + E, E = E0 own offsets + nt common tilt states. */
@@ -1442,7 +1442,7 @@ static PyMethodDef module_methods[] = {
      "chain_offsets(qa (n, S, 4), gyr (n, S, 3), valid (n, S) bool, tau (n, J), x (J, 2), "
      "table (m, 4), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), own_imu (E0, 3), "
      "tilt (nt, S, 3), params (7 floats), Ye (m, K, E), ye (m, E), Yo (m, K, K), yo (m, K), "
-     "ro, no (m,), n, (S, J, m, E0, nt)): ChainCorrector._with_offsets_numpy's sums."},
+     "ro, no (m,), n, (S, J, m, E0, nt)): ChainCorrector._offset_sums_numpy's sums."},
     {"feed", (PyCFunction)(void (*)(void))fast_feed, METH_FASTCALL,
      "feed(feeds, get6, get9, q6 (n, 4), q9 (n, 4)): calls update(gyr, acc, mag) of every "
      "(update, gyr, acc, mag) in feeds, then every 6D and every 9D getter, and copies "

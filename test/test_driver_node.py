@@ -1,7 +1,6 @@
 """End to end with real rclpy + DDS: virtual device on a pty -> imu_driver subprocess ->
 subscribers in this process."""
 import threading
-import time
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ from diagnostic_msgs.msg import DiagnosticArray  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from rclpy.serialization import deserialize_message  # noqa: E402
 from sensor_msgs.msg import Imu, MagneticField  # noqa: E402
 
 from driver_helpers import kill, nonidentity_calibration, ROOT, spawn, wait_for  # noqa: E402
@@ -24,29 +24,89 @@ from handtrack_ros.driver.virtual_device import builtin_session, VirtualDevice  
 PARAMS = str(ROOT / 'config' / 'imu_driver.yaml')
 
 
+# History depths. The listener takes 19 topics at 100 Hz in Python; on a loaded machine it
+# falls seconds behind. Its readers keep 50 s of frames (what it has not taken yet is not
+# lost), and the driver's reliable keep-last writers 10 s (the most qos_depth allows; the
+# default, 0.2 s, would drop a sample lost on the way before the reader asks for it again).
+DEPTH = 1000
+READER_DEPTH = 5000
+# s of the device's session: it still streams (port open) while a lagging listener catches
+# up with the unplug at 11-13 s
+DEVICE_TIME = 30.0
+
+
+def _unused(_msg) -> None:
+    """Callback of the readers that ``Listener._take`` empties itself."""
+
+
+class Received:
+    """The messages of one topic in arrival order, kept serialised as taken and
+    deserialised when read."""
+
+    def __init__(self, kind) -> None:
+        self.kind = kind
+        self.raw: list[bytes] = []
+        self._msgs: list = []
+
+    def append(self, data: bytes) -> None:
+        self.raw.append(data)
+
+    def __len__(self) -> int:
+        return len(self.raw)
+
+    def __getitem__(self, i):
+        n = len(self.raw)
+        self._msgs += [deserialize_message(b, self.kind) for b in self.raw[len(self._msgs):n]]
+        return self._msgs[:n][i]
+
+    def __iter__(self):
+        return iter(self[:])
+
+
 class Listener:
-    """Subscribes to all 17 Imu topics, two mag topics and /diagnostics; spins in a thread."""
+    """Subscribes to all 17 Imu topics, two mag topics and /diagnostics. The data topics
+    (1900 messages a second) are taken by a thread of their own straight from their
+    readers, serialised (an executor's round per message costs several times more: on a
+    loaded machine the listener fell so far behind that the writers' history ran out);
+    /diagnostics is spun by an executor in another thread."""
 
     def __init__(self, domain: int, ns: str = '/hand') -> None:
         self.ctx = rclpy.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('driver_test_listener', context=self.ctx)
-        qos = QoSProfile(depth=500, reliability=ReliabilityPolicy.RELIABLE)
-        self.imu = {s: [] for s in SEGMENTS}
-        self.mag = {s: [] for s in ('hand', 'F3p')}
+        self.data_node = rclpy.create_node('driver_test_data', context=self.ctx)  # not spun
+        qos = QoSProfile(depth=READER_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        self.imu = {s: Received(Imu) for s in SEGMENTS}
+        self.mag = {s: Received(MagneticField) for s in ('hand', 'F3p')}
         self.diag = []
-        for s in SEGMENTS:
-            self.node.create_subscription(Imu, f'{ns}/{s.lower()}/imu/data_raw',
-                                          lambda m, s=s: self.imu[s].append(m), qos)
-        for s in self.mag:
-            self.node.create_subscription(MagneticField, f'{ns}/{s.lower()}/imu/mag',
-                                          lambda m, s=s: self.mag[s].append(m), qos)
+        self._data = [(self.data_node.create_subscription(
+            Imu, f'{ns}/{s.lower()}/imu/data_raw', _unused, qos, raw=True), self.imu[s])
+            for s in SEGMENTS]
+        self._data += [(self.data_node.create_subscription(
+            MagneticField, f'{ns}/{s.lower()}/imu/mag', _unused, qos, raw=True), self.mag[s])
+            for s in self.mag]
         self.node.create_subscription(DiagnosticArray, '/diagnostics',
                                       lambda m: self.diag.append(m), 50)
         self.ex = SingleThreadedExecutor(context=self.ctx)
         self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self.taker = threading.Thread(target=self._take, daemon=True)
+        self.taker.start()
         self.thread = threading.Thread(target=self._spin, daemon=True)
         self.thread.start()
+
+    def _take(self) -> None:
+        """Every message waiting in the data readers, in each reader's order; a 2 ms nap
+        when none was."""
+        while not self._stop.is_set():
+            took = False
+            for sub, into in self._data:
+                with sub.handle:
+                    while (got := sub.handle.take_message(sub.msg_type, True)) is not None:
+                        into.append(got[0])
+                        took = True
+            if not took:
+                self._stop.wait(0.002)
 
     def _spin(self) -> None:
         try:
@@ -56,19 +116,40 @@ class Listener:
             pass                       # close() shut the context down
 
     def close(self) -> None:
+        self._stop.set()
+        self.taker.join(3)
         self.ctx.try_shutdown()
         self.thread.join(3)
         self.ex.shutdown()
+        self.data_node.destroy_node()
         self.node.destroy_node()
+
+    def statuses(self, which: str) -> list:
+        """(level, message, values) of every status whose name ends with ``which``, in the
+        order received."""
+        return [(int.from_bytes(st.level, 'little'), st.message,
+                 {kv.key: kv.value for kv in st.values})
+                for arr in list(self.diag) for st in arr.status if st.name.endswith(which)]
+
+    def reports(self) -> list[dict]:
+        """Per /diagnostics message received with both of the driver's statuses, in order:
+        {'serial link': (level, message, values), 'sensor strips': (...)}."""
+        out = []
+        for arr in list(self.diag):
+            r = {}
+            for st in arr.status:
+                for which in ('serial link', 'sensor strips'):
+                    if st.name.endswith(which):
+                        r[which] = (int.from_bytes(st.level, 'little'), st.message,
+                                    {kv.key: kv.value for kv in st.values})
+            if len(r) == 2:
+                out.append(r)
+        return out
 
     def status(self, which: str):
         """Latest (level, message, values) of the status whose name ends with ``which``."""
-        for arr in reversed(self.diag):
-            for st in arr.status:
-                if st.name.endswith(which):
-                    return (int.from_bytes(st.level, 'little'), st.message,
-                            {kv.key: kv.value for kv in st.values})
-        return None
+        found = self.statuses(which)
+        return found[-1] if found else None
 
 
 def stamp_ns(m) -> int:
@@ -109,7 +190,7 @@ def calibration_file(tmp_path):
 def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
     cal, cal_path = calibration_file
     fs = FullScale()
-    session = builtin_session(20.0)
+    session = builtin_session(DEVICE_TIME)
     dev = VirtualDevice(session, cal, fs)
     exp = DriverStream(cal, fs).feed(b''.join(dev.frame(i) for i in range(len(dev))), 1)
     expected = np.concatenate([np.stack([s.gyr for s in exp]),
@@ -128,14 +209,15 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
         driver = spawn('handtrack_ros.nodes.driver_node', [
             '--ros-args', '-r', '__ns:=/hand', '--params-file', str(params_file),
             '-p', f'port:={link}', '-p', f'calibration_file:={cal_path}',
-            '-p', 'reconnect_interval:=0.1', '-p', 'diagnostics_period:=0.5'],
+            '-p', 'reconnect_interval:=0.1', '-p', 'diagnostics_period:=0.5',
+            '-p', f'qos_depth:={DEPTH}'],
             11, tmp_path / 'driver.log')
         assert wait_for(lambda: listener.status('serial link') is not None, 20), \
             'no diagnostics from the driver: ' + (tmp_path / 'driver.log').read_text()
         level, msg, vals = listener.status('serial link')
         assert level == 2 and vals['port_state'] == 'waiting'          # ERROR, no port yet
         device = spawn('handtrack_ros.nodes.virtual_device', [
-            '--link', str(link), '--duration', '20', '--unplug', 'F2:11.0:13.0',
+            '--link', str(link), '--duration', str(DEVICE_TIME), '--unplug', 'F2:11.0:13.0',
             '--calibration', str(cal_path)], None, tmp_path / 'device.log')
         assert wait_for(lambda: all(listener.imu[s] for s in SEGMENTS), 15), \
             'not all segments arrive: ' + (tmp_path / 'driver.log').read_text()
@@ -145,7 +227,7 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
         # 100 Hz) may lag on a loaded machine, and what it has not taken yet is not lost.
         start = {s: len(listener.imu[s]) for s in SEGMENTS}
         assert wait_for(lambda: all(len(listener.imu[s]) - start[s] >= 300
-                                    for s in SEGMENTS), 20), \
+                                    for s in SEGMENTS), 60), \
             {s: len(listener.imu[s]) - start[s] for s in SEGMENTS}
         window = {s: listener.imu[s][start[s]:start[s] + 300] for s in SEGMENTS}
         tol = {k: 0.5 * fs.lsb(k) * np.abs(cal._m[k]).sum(axis=2).max() * 1.01
@@ -182,17 +264,17 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
         assert np.abs(gm - session.imu.mag[mrows, 1]).max() <= tol['mag']
         assert 20e-6 < np.linalg.norm(gm, axis=1).mean() < 80e-6           # tesla
 
-        # ---- unplug F2 from 11 s to 13 s, replug
-        def hand_row():
-            return match.row('hand', listener.imu['hand'][-1])
-        saw_absent = []
+        # ---- unplug F2 from 11 s to 13 s, replug. Waited for on every segment (the
+        # listener takes the topics in no fixed order and may lag by seconds), and the
+        # strip's state from every diagnostics message received, not only the newest
+        def last_rows():
+            return [match.row(s, listener.imu[s][-1]) for s in SEGMENTS]
 
-        def watch():
-            st = listener.status('sensor strips')
-            if st is not None and st[2].get('F2') == 'absent':
-                saw_absent.append(st)
-            return hand_row() >= 1400
-        assert wait_for(watch, 20), 'device time did not reach 14 s'
+        def absent():
+            return [st for st in listener.statuses('sensor strips') if st[2].get('F2') == 'absent']
+        assert wait_for(lambda: min(last_rows()) >= 1400, 60), \
+            f'device time did not reach 14 s: {dict(zip(SEGMENTS, last_rows()))}'
+        saw_absent = absent()
         assert saw_absent and saw_absent[-1][0] == 1 and 'F2' in saw_absent[-1][1]
         for s in FINGER_SEGMENTS['F2']:
             rows = np.array([match.row(s, m) for m in listener.imu[s][start[s]:]])
@@ -202,10 +284,22 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
             assert np.all(np.diff(later) == 1)
         rows = np.array([match.row('F3p', m) for m in listener.imu['F3p'][start['F3p']:]])
         assert np.all(np.diff(rows) == 1)                 # other strips unaffected
-        assert wait_for(lambda: listener.status('sensor strips')[2].get('F2') == 'present',
-                        3)
-        level, msg, vals = listener.status('serial link')
-        assert vals['port_state'] == 'open' and vals['crc_errors'] == '0'
+        # the driver reports the strip back, the port still open and no CRC error (in its
+        # first report after the absent ones: the newest may be from after the device's
+        # end, the listener's diagnostics being ahead of its data)
+
+        def back():
+            reports = listener.reports()
+            f2 = [r['sensor strips'][2].get('F2') for r in reports]
+            if 'absent' not in f2:
+                return None
+            after = len(f2) - f2[::-1].index('absent')
+            return next((r for r, x in zip(reports[after:], f2[after:]) if x == 'present'),
+                        None)
+        assert wait_for(back, 10), [r['sensor strips'][2].get('F2') for r in listener.reports()]
+        vals = back()['serial link'][2]
+        assert vals['port_state'] == 'open' and vals['crc_errors'] == '0', vals
+        assert listener.status('serial link')[2]['crc_errors'] == '0'
         assert driver.poll() is None
     finally:
         kill(device)

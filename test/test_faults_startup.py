@@ -9,6 +9,7 @@ applies. The line comes from the node's own logger, so /rosout carries it too (l
 """
 from __future__ import annotations
 
+import ctypes
 import os
 from pathlib import Path
 import subprocess
@@ -27,6 +28,7 @@ MODULES = {'imu_driver': 'handtrack_ros.nodes.driver_node',
            'hand_solver': 'handtrack_ros.nodes.solver_node',
            'hand_composed': 'handtrack_ros.nodes.composed'}
 WITH_PORT = ('imu_driver', 'hand_composed')
+ROOT_USER = os.geteuid() == 0
 
 
 class Pty:
@@ -52,9 +54,11 @@ def pty():
     p.close()
 
 
-def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float = 30.0):
+def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float = 30.0,
+          unprivileged: bool = False):
     """Run ``node`` with ``args`` (after ``--ros-args``); for a node with a port, on the
-    pty and (the driver) with a capture file. Returns (code, stdout, stderr lines)."""
+    pty and (the driver) with a capture file; ``unprivileged``: as root, without the
+    capabilities to read any file. Returns (code, stdout, stderr lines)."""
     extra = []
     if node in WITH_PORT:
         extra += ['-p', f'port:={pty.path}']
@@ -62,13 +66,14 @@ def start(node: str, args: list[str], pty: Pty, tmp_path: Path, timeout: float =
         extra += ['-p', f'record_file:={tmp_path / "capture.htcap"}']
     p = subprocess.run([sys.executable, '-m', MODULES[node], '--ros-args', '-r',
                         '__ns:=/hand', *extra, *args], cwd=ROOT, env=env(DOMAIN),
-                       capture_output=True, timeout=timeout)
+                       capture_output=True, timeout=timeout,
+                       preexec_fn=_without_file_override if unprivileged and ROOT_USER else None)
     err = [ln for ln in p.stderr.decode(errors='replace').splitlines() if ln.strip()]
     return p.returncode, p.stdout.decode(errors='replace'), err
 
 
-def assert_one_line(node, args, pty, tmp_path, *says):
-    code, out, err = start(node, args, pty, tmp_path)
+def assert_one_line(node, args, pty, tmp_path, *says, unprivileged: bool = False):
+    code, out, err = start(node, args, pty, tmp_path, unprivileged=unprivileged)
     text = '\n'.join(err) + out
     assert code == 1, text
     assert len(err) == 1, text
@@ -170,14 +175,34 @@ def test_folder_instead_of_a_file(tmp_path, pty, node, param, what):
                     f"parameter '{param}' = '{tmp_path}' is a directory, expected {what}")
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason='root reads any file')
+PR_CAPBSET_DROP = 24                                   # <linux/prctl.h>
+CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH = 1, 2           # <linux/capability.h>
+
+
+def _without_file_override() -> None:
+    """In the child before exec: drop the capabilities by which root reads any file from
+    the bounding set, so that root's program after exec has them neither (mode bits then
+    apply to root too, access(2) included)."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    for cap in (CAP_DAC_OVERRIDE, CAP_DAC_READ_SEARCH):
+        if libc.prctl(PR_CAPBSET_DROP, cap, 0, 0, 0) != 0:
+            raise OSError(ctypes.get_errno(), f'prctl(PR_CAPBSET_DROP, {cap})')
+
+
 @pytest.mark.parametrize('node,param,what', FILES[:2])
 def test_unreadable_file(tmp_path, pty, node, param, what):
+    """A file of mode 0. Root reads any file (a CI runner runs as root): there the node
+    runs without the capabilities that allow it, as any other user would."""
     f = tmp_path / 'locked.yaml'
     f.write_text('{}\n')
     f.chmod(0)
+    code = (f'import os; os.open({str(f)!r}, os.O_RDONLY)')
+    probe = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True,
+                           timeout=30, preexec_fn=_without_file_override if ROOT_USER else None)
+    assert probe.returncode != 0 and 'PermissionError' in probe.stderr, probe.stderr
     assert_one_line(node, ['-p', f'{param}:={f}'], pty, tmp_path,
-                    f"parameter '{param}' = '{f}' is not readable, expected {what}")
+                    f"parameter '{param}' = '{f}' is not readable, expected {what}",
+                    unprivileged=True)
 
 
 def test_bad_yaml_content(tmp_path, pty):

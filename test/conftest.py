@@ -1,12 +1,36 @@
 """Shared fixtures of the test suite."""
 from __future__ import annotations
 
+import os
 from pathlib import Path
+import shutil
+import tempfile
 
 import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
+_LOG_DIR_VAR = 'ROS_LOG_DIR'
+_own_log_dir: list[str] = []
+
+
+def pytest_configure(config) -> None:
+    """ROS's log files (every rclpy context, in this process and in the nodes it starts)
+    go to a folder of the run's own, removed at its end, unless ROS_LOG_DIR is set: by
+    default they go to ~/.ros/log, and rclpy.init fails outright when HOME is unset or
+    not writable (a CI runner's service account, env -i)."""
+    if not os.environ.get(_LOG_DIR_VAR):
+        d = tempfile.mkdtemp(prefix='handtrack-test-roslog-')
+        os.environ[_LOG_DIR_VAR] = d
+        _own_log_dir.append(d)
+
+
+def pytest_unconfigure(config) -> None:
+    for d in _own_log_dir:
+        if os.environ.get(_LOG_DIR_VAR) == d:
+            del os.environ[_LOG_DIR_VAR]
+        shutil.rmtree(d, ignore_errors=True)
+    _own_log_dir.clear()
 
 
 @pytest.fixture(scope='session')

@@ -47,11 +47,16 @@ def env(domain: int | None = None) -> dict[str, str]:
     return e
 
 
-def spawn(module: str, args: list[str], domain: int | None, log: Path) -> subprocess.Popen:
-    """``python -m module args`` in its own process group, output to ``log``."""
+def spawn(module: str, args: list[str], domain: int | None, log: Path,
+          own_session: bool = True) -> subprocess.Popen:
+    """``python -m module args`` in its own process group, output to ``log``; in a session
+    of its own (``own_session``, as a node started by a launch tool of its own) or in the
+    test runner's session (and so, under the kernel's autogroup scheduling, its CPU group:
+    as a node started from the chain's terminal or launch file)."""
     fh = open(log, 'wb')
+    group = {'start_new_session': True} if own_session else {'process_group': 0}
     return subprocess.Popen([sys.executable, '-m', module, *args], cwd=ROOT, env=env(domain),
-                            stdout=fh, stderr=subprocess.STDOUT, start_new_session=True)
+                            stdout=fh, stderr=subprocess.STDOUT, **group)
 
 
 def kill(proc: subprocess.Popen | None, timeout: float = 5.0) -> None:

@@ -35,6 +35,7 @@ from std_srvs.srv import Trigger  # noqa: E402
 from driver_helpers import kill, spawn, wait_for  # noqa: E402
 from handtrack_ros.core.model import DOF_NAMES, FINGERS  # noqa: E402
 from handtrack_ros.nodes.runtime import output_qos  # noqa: E402
+from handtrack_ros.nodes.viewer import _autogroup  # noqa: E402
 from viewer_browser import (blue, changed, dilate, ensure_chromium, erode, free_port,  # noqa
                             green, grey, red, skin, stable_shot)
 
@@ -173,9 +174,14 @@ def test_viewer_page_in_chromium(tmp_path, browser):
     viewer = None
     errors: list[str] = []
     try:
+        before_group = _autogroup('self')
+        # in this process's session, as from the chain's terminal or launch file: the
+        # viewer lowers its threads only, not the CPU group it shares (in a session of its
+        # own it would lower its autogroup to nice 10, and a loaded machine's other groups
+        # would starve it: test_viewer.py checks that case without a page)
         viewer = spawn('handtrack_ros.nodes.viewer',
                        ['--ros-args', '-r', f'__ns:={NS}', '-p', f'port:={port}'],
-                       DOMAIN, tmp_path / 'viewer.log')
+                       DOMAIN, tmp_path / 'viewer.log', own_session=False)
         page = browser.new_page(viewport={'width': 1000, 'height': 700})
         page.on('console', lambda m: errors.append(m.text) if m.type == 'error' else None)
         page.on('pageerror', lambda e: errors.append(str(e)))
@@ -191,6 +197,12 @@ def test_viewer_page_in_chromium(tmp_path, browser):
         # live data and diagnostics shown
         assert wait_for(lambda: 'ms old' in _body(page) and 'F4 absent' in _body(page)
                         and '100 Hz' in _body(page), 30.0), _body(page)
+        # the viewer is done with its start (it sends data) and left the CPU group it
+        # shares alone (an autogroup shared with this process, or the kernel's default
+        # group on a CI runner: '-' either way)
+        log = (tmp_path / 'viewer.log').read_text()
+        assert 'hand_viewer: http://' in log and 'autogroup nice -)' in log, log
+        assert _autogroup('self') == before_group, (before_group, _autogroup('self'))
         text = ' '.join(_body(page).split())
         assert 'Method: M2' in text and 'Alignment: tracking, aligned' in text, text
         assert 'Fingers: F1 ok F2 ok F3 ok F4 ok F5 ok' in text, text

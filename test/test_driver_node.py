@@ -308,6 +308,13 @@ def test_end_to_end_all_segments_unplug_replug(tmp_path, calibration_file):
             listener.close()
 
 
+def link_state(listener: Listener) -> tuple[int | None, str | None]:
+    """(level, port_state) of the newest 'serial link' status; (None, None) before the
+    first (waited for, not indexed: none may have arrived yet on a loaded machine)."""
+    st = listener.status('serial link')
+    return (None, None) if st is None else (st[0], st[2].get('port_state'))
+
+
 def test_port_loss_and_reconnect(tmp_path):
     link = tmp_path / 'ttyR'
     driver = device = listener = None
@@ -324,11 +331,10 @@ def test_port_loss_and_reconnect(tmp_path):
             n0 = len(listener.imu['hand'])
             assert wait_for(lambda: len(listener.imu['hand']) > n0 + 50, 20), \
                 (tmp_path / 'driver.log').read_text()
-            assert wait_for(lambda: listener.status('serial link')[0] == 0, 5)
+            assert wait_for(lambda: link_state(listener)[0] == 0, 20), link_state(listener)
             kill(device)                                 # the port disappears
-            assert wait_for(lambda: listener.status('serial link')[2]['port_state']
-                            in ('lost', 'waiting') and
-                            listener.status('serial link')[0] == 2, 5)
+            assert wait_for(lambda: link_state(listener) in ((2, 'lost'), (2, 'waiting')),
+                            20), link_state(listener)
             assert driver.poll() is None
         assert int(listener.status('serial link')[2]['reconnects']) >= 1
         assert 'reconnecting' in (tmp_path / 'driver.log').read_text()

@@ -54,7 +54,12 @@ def spawn(module: str, args: list[str], domain: int | None, log: Path,
     test runner's session (and so, under the kernel's autogroup scheduling, its CPU group:
     as a node started from the chain's terminal or launch file)."""
     fh = open(log, 'wb')
-    group = {'start_new_session': True} if own_session else {'process_group': 0}
+    if own_session:
+        group = {'start_new_session': True}
+    elif sys.version_info >= (3, 11):
+        group = {'process_group': 0}
+    else:                                   # Python 3.10: no process_group
+        group = {'preexec_fn': os.setpgrp}
     return subprocess.Popen([sys.executable, '-m', module, *args], cwd=ROOT, env=env(domain),
                             stdout=fh, stderr=subprocess.STDOUT, **group)
 

@@ -49,6 +49,29 @@ TRACKING_FROM = 700                         # well after the initial pose
 # in the middle of a frame for longer than half of it may cut that frame (see Run.stalled)
 FRAME_TIMEOUT = 3.0
 STALL = 0.5 * FRAME_TIMEOUT / RATE
+# The chain runs in real time (a 100 Hz stream, the fusion's frame timeout in wall time):
+# on a loaded machine each process's fair share (a fifth of a core at load 10 on two cores)
+# is less than the fusion needs, and whole frames were cut or lost. So the two nodes and
+# this process, while it sends, run under SCHED_FIFO at this priority (process.realtime_
+# priority, as on a clinic PC) where allowed (root or an rtprio limit); where refused,
+# under normal scheduling, as before (logged, and in the failure messages).
+RT_PRIORITY = 10
+
+
+def _realtime_while_sending(priority: int) -> str:
+    """Every thread of this process under SCHED_FIFO at ``priority`` ('fifo:N'), or
+    'other' if refused."""
+    from handtrack_ros.nodes.runtime import set_process_realtime
+    return set_process_realtime(priority)
+
+
+def _normal_scheduling() -> None:
+    """Every thread of this process back under SCHED_OTHER."""
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:                 # a thread that ended meanwhile
+            pass
 
 
 def _gap_frames() -> set:
@@ -227,9 +250,11 @@ def chain_run(tmp_path_factory) -> Run:
             chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
                              {'rate': RATE, 'rate_from_stamps': False,
                               'mag_rate': RATE / 2, 'diagnostics_period': 0.5,
-                              'frame_timeout': FRAME_TIMEOUT})
+                              'frame_timeout': FRAME_TIMEOUT,
+                              'process.realtime_priority': RT_PRIORITY})
             chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
-                             {'method': 'M2', 'diagnostics_period': 0.5})
+                             {'method': 'M2', 'diagnostics_period': 0.5,
+                              'process.realtime_priority': RT_PRIORITY})
             topics = {f'{seg.lower()}/imu/{leaf}': (1, 1) for seg in SEGMENTS
                       for leaf in ('data_raw', 'mag')}
             topics.update({'segment_orientations': (1, 1), 'fingertips': (1, 1)})
@@ -238,19 +263,33 @@ def chain_run(tmp_path_factory) -> Run:
             rec.spin_for(0.5)
             late_slots = 0
             stalled = []
-            start = time.monotonic() + 0.1
-            for i, sl in enumerate(payload):
-                target = start + i / RATE
-                while (now := time.monotonic()) < target:
-                    rec.executor.spin_once(timeout_sec=target - now)
-                if now - target > 0.02:
-                    late_slots += 1
-                for s, kind, data in sl:
-                    pubs[s, kind].publish(data)
-                if time.monotonic() - now > STALL:
-                    stalled.append(i)
+            sched = _realtime_while_sending(RT_PRIORITY)
+            try:
+                start = time.monotonic() + 0.1
+                chain.cpu_mark()
+                for i, sl in enumerate(payload):
+                    target = start + i / RATE
+                    while (now := time.monotonic()) < target:
+                        rec.executor.spin_once(timeout_sec=target - now)
+                    if now - target > 0.02:
+                        late_slots += 1
+                    for s, kind, data in sl:
+                        pubs[s, kind].publish(data)
+                    if time.monotonic() - now > STALL:
+                        stalled.append(i)
+                cpu = chain.cpu_share()
+            finally:
+                _normal_scheduling()
             rec.spin_for(3.0)
             logs = chain.log('segment_fusion')[-3000:] + chain.log('hand_solver')[-3000:]
+            # what each process got of a core while the session was sent (a failure under
+            # load shows whether the chain had the CPU to run in real time)
+            cpu_line = ('CPU while sending, % of a core: '
+                        + ', '.join(f'{k} {v:.0f}' for k, v in cpu.items())
+                        + f'; late slots {late_slots}, stalled {len(stalled)}; this '
+                        f'process {sched}')
+            print(cpu_line)
+            logs += '\n' + cpu_line
         finally:
             if rec is not None:
                 rec.close()
@@ -478,9 +517,10 @@ def test_bag_play_of_a_bag_with_a_50ms_dropout_recovers(tmp_path):
                                          output_qos(100), raw=True)
             chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
                              {'rate': RATE, 'rate_from_stamps': False, 'mag_rate': RATE / 2,
-                              'diagnostics_period': 0.5})
+                              'diagnostics_period': 0.5,
+                              'process.realtime_priority': RT_PRIORITY})
             chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
-                             {'method': 'M2'})
+                             {'method': 'M2', 'process.realtime_priority': RT_PRIORITY})
             assert rec.wait_graph({'forearm/imu/data_raw': (0, 1), 'f5d/imu/mag': (0, 1),
                                    'fingertips': (1, 1)}, 60.0), chain.log('segment_fusion')
             chain.start('bag_play', [sys.executable, '-m', 'handtrack_ros.nodes.bag_play',

@@ -19,6 +19,7 @@ valid stays within 2 cm of the fault-free run, and the drop counters in /diagnos
 from __future__ import annotations
 
 import os
+import shutil
 import time
 
 import numpy as np
@@ -63,6 +64,21 @@ def _realtime_while_sending(priority: int) -> str:
     'other' if refused."""
     from handtrack_ros.nodes.runtime import set_process_realtime
     return set_process_realtime(priority)
+
+
+def _realtime_prefix(priority: int) -> list[str]:
+    """``chrt -f N`` to start a program (bag_play, which has no process.* parameters) under
+    SCHED_FIFO, if this process may use it; else nothing (normal scheduling)."""
+    chrt = shutil.which('chrt')
+    if chrt is None:
+        return []
+    try:
+        old = os.sched_getscheduler(0), os.sched_getparam(0)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, old[0], old[1])
+    except OSError:
+        return []
+    return [chrt, '-f', str(priority)]
 
 
 def _normal_scheduling() -> None:
@@ -523,7 +539,8 @@ def test_bag_play_of_a_bag_with_a_50ms_dropout_recovers(tmp_path):
                              {'method': 'M2', 'process.realtime_priority': RT_PRIORITY})
             assert rec.wait_graph({'forearm/imu/data_raw': (0, 1), 'f5d/imu/mag': (0, 1),
                                    'fingertips': (1, 1)}, 60.0), chain.log('segment_fusion')
-            chain.start('bag_play', [sys.executable, '-m', 'handtrack_ros.nodes.bag_play',
+            chain.start('bag_play', [*_realtime_prefix(RT_PRIORITY),
+                                     sys.executable, '-m', 'handtrack_ros.nodes.bag_play',
                                      str(bag), '--wait-for', '/imu/',
                                      '--ros-args', '-r', '__ns:=/hand'])
             last = start + (n - 1) * P

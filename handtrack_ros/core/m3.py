@@ -181,6 +181,13 @@ class M3Params:
     # ... and the wrist's deviation: its relative heading there with the prior std this
     # times pose_sd * pose_sd_wrist (0: off)
     online_wrist_deviation: float = 0.0
+    # with the mounting calibration, a 2-DoF joint's child axis (its abduction axis) is the
+    # model's (the child's x) in the calibrated child frame, not the parent's x seen through
+    # the calibrated relative orientation at the initial pose: that one takes the joint's
+    # flexion there as zero and so undoes the calibration's share of a held flexion (the
+    # online MCP offsets then converge to the whole held flexion, not to what is left of it
+    # in the frames; see HeadingCorrector.on_initial_pose). False: the old axes (studies)
+    calibrated_child_axes: bool = True
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
@@ -662,7 +669,10 @@ class HeadingCorrector:
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
-        relative orientation at the initial pose (joint angles zero there). ``p_pose``:
+        relative orientation at the initial pose (joint angles zero there), but with the
+        mounting calibration a 2-DoF joint's child axis is the model's x in the calibrated
+        child frame (``calibrated_child_axes``: the calibration's share of a held flexion
+        stays in the frames and is not undone by the axis). ``p_pose``:
         the probability that the pose deviated from the nominal one (``info['p_pose']`` of
         :func:`mounting_calibration`), which weighs the wrist prior (see _wrist_prior)."""
         self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
@@ -686,6 +696,10 @@ class HeadingCorrector:
         # child axis: hinge axis (hinge), abduction axis = parent's dorsal axis (2-DoF)
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
+        if self._pose_calibrated and self.p.calibrated_child_axes:
+            # the calibrated frames are the model's: the abduction axis is the child's x
+            # (Eqs. (20)-(22), z then x), whatever flexion the calibration found held
+            self.axis_c[TWO_DOF] = EX
         self.delta = np.zeros(NJ)
         self.beta = np.zeros(NSEG_ALL)
         self.eps = np.zeros(NJ)

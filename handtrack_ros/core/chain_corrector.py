@@ -133,6 +133,13 @@ class ChainParams:
     # (the constraint 'tilt', on the mounting headings; needs mount_heading_prior > 0)
     hinge_tilt: tuple = ()
     sigma_tilt: float = 0.0        # rad, its model error (0: sigma_hinge)
+    # each offset state (own offsets and the common tilt) is kept within this many of its
+    # prior std of zero (a constrained update: see ChainCorrector._bound; 0: unbounded)
+    offset_bound: float = 3.0
+    # the lever arms (IMU to joint centre, for the joint-centre accelerations) turn with
+    # their segment's frame (the mounting heading, the offsets, the common tilt) like the
+    # axes do (False: fixed in the IMU frames at the mounting given)
+    turn_levers: bool = True
 
 
 def fuse_6d(gyr: np.ndarray, acc: np.ndarray, rate: float,
@@ -261,6 +268,7 @@ class ChainCorrector:
         self.beta_on = False
         self.n_imu = np.tile(ez, (S, 1))
         self._ax_p0, self._ax_c0 = self.ax_p, self.ax_c
+        self._r_p0, self._r_c0 = self.r_p, self.r_c
         self._offsets_off()
         self.reset()
 
@@ -332,7 +340,7 @@ class ChainCorrector:
           does to all segments calibrated against it; relative orientations change only
           as the joints move (a conjugation).
 
-        The segments' axes turn with them; their lever arms do not."""
+        The segments' axes turn with them, and their lever arms (``turn_levers``)."""
         if sd.shape != (self.J,) or not np.isfinite(sd).all():
             raise ChainError(f'offset_sd: expected ({self.J},) finite, got {sd.shape}')
         js = np.flatnonzero((sd > 0) & self.uses['2d'])
@@ -406,6 +414,7 @@ class ChainCorrector:
         self.x[:, 0] = self.delta0
         self.beta = np.zeros(self.S)
         self.eps = np.zeros(self.E)
+        self.bound_hits = np.zeros(self.E, dtype=int)   # windows the bound acted in (_bound)
         self.P = self._p0_full() if self.beta_on else self._p0()
         self.windows_done = 0
         self._axes()
@@ -430,9 +439,11 @@ class ChainCorrector:
                      np.empty((W, S, 3)), np.zeros((W, S), dtype=bool), np.zeros((W, J)))
 
     def _axes(self) -> None:
-        """The axes in the IMU frames, turned by the mounting headings beta."""
+        """The axes (and lever arms, :meth:`_levers`) in the IMU frames, turned by the
+        mounting headings beta and the offsets."""
         if not self.beta_on:
             self.ax_p, self.ax_c = self._ax_p0, self._ax_c0
+            self.r_p, self.r_c = self._r_p0, self._r_c0
             self._plain = self.delta0
             return
         # plain 6D's relative heading at the initial-pose orientation (see the class)
@@ -462,9 +473,22 @@ class ChainCorrector:
             self._own_imu = r[2 * J:2 * J + E0]
             self._tilt_imu = [r[2 * J + E0 + k * S:2 * J + E0 + (k + 1) * S]
                               for k in range(nt)]
+        else:
+            self.ax_p = qrotate(turn[self.par], self._ax_p0)
+            self.ax_c = qrotate(turn[self.chi], self._ax_c0)
+        self._levers(turn)
+
+    def _levers(self, turn: np.ndarray) -> None:
+        """The lever arms in the IMU frames, turned with their segments' frames
+        (``turn`` (S, 4), as the axes; ``turn_levers``): a lever arm is a vector of the
+        segment, so the mounting found for the segment carries it as it does the axes.
+        Only the joint-centre accelerations use them (the wrist and the thumb's CMC in
+        the hand)."""
+        if not self.p.turn_levers or not self.uses['acc'].any():
+            self.r_p, self.r_c = self._r_p0, self._r_c0
             return
-        self.ax_p = qrotate(turn[self.par], self._ax_p0)
-        self.ax_c = qrotate(turn[self.chi], self._ax_c0)
+        self.r_p = qrotate(turn[self.par], self._r_p0)
+        self.r_c = qrotate(turn[self.chi], self._r_c0)
 
     def _gated_index(self, L: int) -> np.ndarray:
         """(J,) the full filter's index of each joint's state L (2: beta_child, 4: its own
@@ -1055,6 +1079,8 @@ class ChainCorrector:
             dx[J:2 * J] = 0.0
             Pn[J:2 * J, :] = 0.0
             Pn[:, J:2 * J] = 0.0
+        if E and p.offset_bound > 0:
+            dx = self._bound(dx, Pn)
         self.P = Pn
         self.x[:, 0] += dx[:J]
         self.x[:, 1] += dx[J:2 * J]
@@ -1062,6 +1088,32 @@ class ChainCorrector:
         if E:
             self.eps = self.eps + dx[2 * J + S:]
         self._axes()
+
+    def _bound(self, dx: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """The step dx of the full state with every offset state kept within
+        ``offset_bound`` times its prior std (b_e) of zero: the updated estimate projected
+        onto the bounds of the states that would leave them, in the metric of the updated
+        covariance P (the estimate that maximises the posterior subject to eps_A = +-b_A:
+        ``x -= P[:, A] P[A, A]^-1 (eps_A - b_A)``, the others following through their
+        correlations), the active set grown until no state is outside; P itself is kept
+        (the bound is a constraint on the estimate, not a measurement). Counted per state
+        in :attr:`bound_hits`. The same numbers in batch and streaming (per window)."""
+        i0 = 2 * self.J + self.S
+        b = self.p.offset_bound * self.st_sd
+        act = np.zeros(self.E, dtype=bool)
+        tgt = np.zeros(self.E)
+        for _ in range(self.E):
+            eps = self.eps + dx[i0:]
+            out = ~act & (np.abs(eps) > b)
+            if not out.any():
+                break
+            tgt[out] = np.sign(eps[out]) * b[out]
+            act |= out
+            A = i0 + np.flatnonzero(act)
+            dx = dx - P[:, A] @ np.linalg.solve(P[np.ix_(A, A)], eps[act] - tgt[act])
+        if act.any():
+            self.bound_hits[act] += 1
+        return dx
 
     def _predict_full(self, T: np.ndarray, rest_t: np.ndarray) -> None:
         """:meth:`_predict` on (delta, rho, beta) (the betas are constant)."""

@@ -160,9 +160,15 @@ class M3Params:
     # online, from the initial pose on: the MCP (F2-F5) flexion held at the initial pose,
     # a state per finger (the corrector's first-axis offset of the 2d joint, seen by the
     # no-axial-rotation constraint whenever the MCP's abduction moves), prior std
-    # pose_sd * sqrt(p_pose) (the calibration's probability of a deviating pose), turning
-    # the finger's three segments about the MCP's flexion axis (see HeadingCorrector)
+    # pose_sd, turning the finger's three segments about the MCP's flexion axis (see
+    # HeadingCorrector)
     online_mcp_flexion: bool = True
+    # each online offset (and common tilt) kept within this many of its prior std of zero
+    # (ChainParams.offset_bound, a constrained update; 0: unbounded)
+    offset_bound: float = 3.0
+    # the corrector's lever arms turn with the segment frames it finds (the mounting
+    # headings, the offsets; ChainParams.turn_levers)
+    turn_levers: bool = True
     sigma_offset: float = 0.0      # rad, its constraint's model error (0: sigma_2dof)
     mcp_flexion_from_flexed: bool = True   # ChainParams.offset_from_2d
     # rad, prior std of a common tilt of all segment frames (the hand's calibrated tilt
@@ -797,6 +803,7 @@ class HeadingCorrector:
             max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
             disable_min=p.disable_min, mount_heading_prior=p.mount_heading_prior,
             min_excursion=p.min_excursion, sigma_offset=p.sigma_offset,
+            offset_bound=p.offset_bound, turn_levers=p.turn_levers,
             offset_from_2d=p.mcp_flexion_from_flexed,
             hinge_tilt=_FINGER_HINGES if p.hinge_tilt else (), sigma_tilt=p.sigma_tilt)
         return self._chain_params

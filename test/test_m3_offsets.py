@@ -10,7 +10,7 @@ import handtrack_ros.sim.virtual_hand as vh
 from handtrack_ros.core.m3 import M3Params, rotvec
 from handtrack_ros.core.model import DOF_NAMES, JOINTS, SEG_INDEX, subject_from_dict
 from handtrack_ros.core.pipeline import FusionStage
-from handtrack_ros.core.quaternion import cross, qconj, qfrom_axis_angle, qmul, qrotate
+from handtrack_ros.core.quaternion import cross, qconj, qmul, qrotate
 
 NAMES = [j.name for j in JOINTS]
 F2_MCP = NAMES.index('F2_mcp')
@@ -85,8 +85,8 @@ def test_abduction_axis_agrees_with_the_frame_the_offset_corrects(session, monke
     qa_p = qmul(seg[F2P], qconj(cc.mount[F2P]))
     ax = qrotate(qconj(seg[HAND]), qrotate(qa_p, cc.ax_c[F2_MCP]))
     true_ax = qrotate(rel_true, np.array([1.0, 0.0, 0.0]))
-    about = float(np.degrees(cross(ax, true_ax) @ qrotate(qconj(seg[HAND]),
-                                                        qrotate(seg[F2P], a))))
+    a_hand = qrotate(qconj(seg[HAND]), qrotate(seg[F2P], a))
+    about = float(np.degrees(cross(ax, true_ax) @ a_hand))
     if calibrated:
         assert abs(about) < 0.05, about
     else:

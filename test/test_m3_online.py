@@ -86,8 +86,9 @@ def test_exact_pose_stays_put_and_rest_does_not_move_it(monkeypatch):
 
 
 def test_study_options_batch_equals_streaming(monkeypatch):
-    """The options kept for studies (off by default): the common tilt, the hinges' whole
-    axis residual and the initial relative-heading priors of the MCPs and the wrist.
+    """The options kept for studies (off by default): the common tilt (applied to the
+    output too), the hinges' whole axis residual and the initial relative-heading priors
+    of the MCPs and the wrist.
     With all of them on, batch and streaming leave the corrector with the same bits
     (states, covariance, counters of every constraint), the M3 orientations agree, and
     each option did something (the tilt and 'tilt' constraint informed, the priors
@@ -95,7 +96,7 @@ def test_study_options_batch_equals_streaming(monkeypatch):
     s = _session(monkeypatch, 6.0)
     model = subject_from_dict(s.subject)
     p = M3Params(online_tilt_sd=0.05, hinge_tilt=True, online_mcp_abduction=1.0,
-                 online_wrist_deviation=1.0)
+                 online_wrist_deviation=1.0, apply_tilt=True)
     imu = s.imu
     fb = FusionStage(model, imu.rate, ipa_window=s.initial_pose, m3_params=p)
     out = fb.batch(imu)
@@ -111,5 +112,7 @@ def test_study_options_batch_equals_streaming(monkeypatch):
         for key in a.counts[c]:
             assert np.array_equal(a.counts[c][key], b.counts[c][key]), (c, key)
     assert a.E == 6 and a.n_tilt == 2 and np.abs(a.common_tilt).max() > 1e-5
+    # apply_tilt: the output's mountings carry the tilt of the last window
+    assert np.array_equal(fb.m3.tilt, a.common_tilt) and np.array_equal(fs.m3.tilt, b.common_tilt)
     assert a.counts['tilt']['used'][[j.name for j in JOINTS].index('F2_pip')] > 5
     assert a.heading_sd[F2_MCP] > 10 * a.heading_sd[[j.name for j in JOINTS].index('F2_pip')]

@@ -175,6 +175,10 @@ class M3Params:
     # that every finger's calibration inherits), times sqrt(p_pose), estimated with the
     # MCP offsets through the same constraint and not applied to the output (0: none)
     online_tilt_sd: float = 0.05
+    # the common tilt applied to the output too: every segment mounting turned by it
+    # (about the initial pose's horizontal axes seen in each segment's calibrated frame
+    # there), as the corrector turns its frames (False: a nuisance of the constraint only)
+    apply_tilt: bool = False
     # the PIP and DIP hinges of F2-F5 take their whole axis residual (its horizontal part
     # too: an MCP held abducted tilts them as they flex; ChainParams.hinge_tilt), with
     # that residual's model error (0: sigma_hinge)
@@ -654,6 +658,8 @@ class HeadingCorrector:
         self.eps = np.zeros(NJ)           # first-axis (flexion) offset per joint, online
         self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
         self.off_joint = np.full(NSEG_ALL, -1)
+        self.tilt = np.zeros(2)           # the corrector's common tilt (apply_tilt)
+        self.tilt_axis = np.zeros((2, NSEG_ALL, 3))
         self.p_pose = 1.0
         self.p_wrist = 1.0
         self._out = self.mount
@@ -720,6 +726,10 @@ class HeadingCorrector:
         (``seg``, the segment frames ``qa ⊗ c0`` of the initial pose)."""
         self.off_joint = np.full(NSEG_ALL, -1)
         self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
+        self.tilt = np.zeros(2)
+        # the common tilt's axes (the world's x and y at the initial pose) per segment frame
+        ax = np.stack([qrotate(qconj(seg), e) for e in (EX, np.array([0.0, 1.0, 0.0]))])
+        self.tilt_axis = np.where(np.isfinite(ax), ax, 0.0)
         if not self._mcp_offsets().any():
             return
         hand = SEG_INDEX['hand']
@@ -817,9 +827,12 @@ class HeadingCorrector:
         self._windows = cc.windows_done
         self.delta = cc.delta
         eps = cc.offsets
-        if (cc.beta != self.beta).any() or (eps != self.eps).any():
+        tilt = cc.common_tilt if self.p.apply_tilt else self.tilt
+        if (cc.beta != self.beta).any() or (eps != self.eps).any() or \
+                (tilt != self.tilt).any():
             self.beta = cc.beta.copy()
             self.eps = eps
+            self.tilt = tilt
             self._renew_mount()
 
     # ---------------------------------------------------------------- streaming
@@ -878,13 +891,18 @@ class HeadingCorrector:
 
     def _renew_mount(self) -> None:
         """``c = c0 ⊗ rot(n, -beta) ⊗ rot(a, eps)`` per segment (eps: the online flexion
-        offset of the finger's MCP about its axis a, see :meth:`_offset_axes`; a new
-        array: what was handed out for earlier samples stays as it was)."""
+        offset of the finger's MCP about its axis a, see :meth:`_offset_axes`), with
+        ``apply_tilt`` then ``⊗ rot(t_k, tau_k)`` for the common tilt tau about the
+        initial pose's world x and y (t_k, in each segment frame); a new array: what was
+        handed out for earlier samples stays as it was."""
         self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -self.beta))
         on = self.off_joint >= 0
         if on.any():            # the online MCP flexion turns the finger's segments
             ang = self.eps[self.off_joint[on]]
             self.mount[on] = qmul(self.mount[on], qfrom_axis_angle(self.off_axis[on], ang))
+        for k in np.flatnonzero(self.tilt != 0.0):     # apply_tilt: every segment
+            self.mount = qmul(self.mount, qfrom_axis_angle(self.tilt_axis[k],
+                                                           np.full(NSEG_ALL, self.tilt[k])))
         self._out = self._with_wrist(self.mount)
 
     def _wrist_prior(self, wcs: np.ndarray) -> np.ndarray | None:

@@ -43,7 +43,11 @@ contact pair the distance error of Eq. (32), M2 against M3.
 Usage: ``python -m handtrack_ros.tools.m3_study [--seeds 0,1,2,3] [--minutes 20]
 [--window 300] [--cache DIR] [--pose-sd DEG] [--acc-bias M_S2] [--lever-error M]
 [--rest-tilt LO,HI] [--misalign LO,HI] [--methods B,M1,M2,M3,M3-nc] [--m3 NAME=VALUE]
-[--short]``
+[--offsets] [--short]``
+
+``--offsets`` (long sessions with ``--pose-sd``) adds per seed M3's online MCP flexion
+offsets at each window's end against their truth from the simulator (the flexion left in
+the calibrated frames at the initial pose) and the flexion held there.
 """
 from __future__ import annotations
 
@@ -277,6 +281,59 @@ def _pair(text: str | None) -> tuple[float, float] | None:
     return (v[0], v[0]) if len(v) == 1 else (v[0], v[1])
 
 
+def offsets_vs_truth(session: Session, window: float, m3: dict,
+                     nwin: int) -> dict | None:
+    """M3's online MCP flexion offsets (F2-F5, deg) at the end of each window against
+    their truth: the flexion left in the calibrated frames at the initial pose (the
+    rotation of the proximal phalanx relative to the hand, calibrated against true, about
+    the offset's axis) and the flexion held there (``meta['initial_pose_deviation_deg']``).
+    None without the offsets."""
+    from ..core.model import JOINTS, SEG_INDEX
+    from ..core.m3 import rotvec
+    from ..core.pipeline import FusionStage
+    from ..core.quaternion import qconj, qmul
+    fs = FusionStage(subject_from_dict(session.subject), session.imu.rate,
+                     ipa_window=session.initial_pose, m3_params=M3Params(**m3))
+    hc = fs.m3
+    if hc is None:
+        return None
+    seen: dict = {'eps': []}
+    start, window_end = hc.on_initial_pose, hc._chain_window
+
+    def on_pose(qa, wcs, mount=None, p_pose=1.0):
+        seen['seg'] = qmul(qa, mount) if mount is not None else qa
+        start(qa, wcs, mount, p_pose)
+
+    def on_window():
+        window_end()
+        if hc.chain is not None:
+            seen['eps'].append((hc.chain.windows_done, hc.chain.offsets.copy()))
+
+    hc.on_initial_pose, hc._chain_window = on_pose, on_window
+    out = fs.batch(session.imu)
+    if 'seg' not in seen or not hc.chain.off_j.size:
+        return None
+    k = out.events[0].index
+    names = [j.name for j in JOINTS]
+    mcp = [names.index(f'F{f}_mcp') for f in (2, 3, 4, 5)]
+    seg, pose = seen['seg'], session.truth.seg_quat[k]
+    h = SEG_INDEX['hand']
+    truth = []
+    for f in (2, 3, 4, 5):
+        p = SEG_INDEX[f'F{f}p']
+        err = rotvec(qmul(qconj(qmul(qconj(seg[h]), seg[p])), qmul(qconj(pose[h]), pose[p])))
+        truth.append(float(np.degrees(err @ hc.off_axis[p])))
+    dev = session.meta.get('initial_pose_deviation_deg', {})
+    held = [float(dev.get(f'f{f}_mcp_flexion', 0.0)) for f in (2, 3, 4, 5)]
+    span = hc.chain.span / session.imu.rate
+    ends = []
+    for i in range(1, nwin + 1):
+        got = [e for n, e in seen['eps'] if n * span <= i * window]
+        if got:
+            ends.append(np.degrees(got[-1][mcp]))
+    return {'windows': ends, 'truth': truth, 'held': held}
+
+
 def _m3_kw(items: list[str]) -> dict:
     import dataclasses
     fields = {f.name: f for f in dataclasses.fields(M3Params)}
@@ -345,6 +402,9 @@ def main(argv: list[str] | None = None) -> int:
                     help='rows to run, of B,M1,M2,M3,M3-nc (default all)')
     ap.add_argument('--m3', action='append', default=[], metavar='NAME=VALUE',
                     help='set an M3Params field (repeatable)')
+    ap.add_argument('--offsets', action='store_true',
+                    help="long sessions: M3's online MCP flexion offsets per window against "
+                    'their truth (one more M3 run per seed)')
     ap.add_argument('--short', action='store_true',
                     help='the lab and clinic short trials instead of the long session')
     args = ap.parse_args(argv)
@@ -382,6 +442,14 @@ def main(argv: list[str] | None = None) -> int:
             cells = '  '.join('/'.join(f'{100 * v:.1f}' for v in w) for w in r['windows'][m])
             print(f'  {m:7s} {cells}')
             worst.setdefault(m, []).append(np.array(r['windows'][m]))
+        if args.offsets:
+            o = offsets_vs_truth(s, args.window, m3, nwin)
+            if o is not None:
+                print('  M3 MCP flexion offsets F2/F3/F4/F5, deg, at each window end: '
+                      + '  '.join('/'.join(f'{v:+.1f}' for v in w) for w in o['windows']))
+                print('    truth (left in the calibrated frames) '
+                      + '/'.join(f'{v:+.1f}' for v in o['truth'])
+                      + '; held ' + '/'.join(f'{v:+.1f}' for v in o['held']))
         for kind, per in r['rests'].items():
             dur = next(iter(per.values()))[1]
             print(f'  drift during {kind} ({dur:.0f} s), cm: '

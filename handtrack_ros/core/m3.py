@@ -160,15 +160,25 @@ class M3Params:
     # online, from the initial pose on: the MCP (F2-F5) flexion held at the initial pose,
     # a state per finger (the corrector's first-axis offset of the 2d joint, seen by the
     # no-axial-rotation constraint whenever the MCP's abduction moves), prior std
-    # pose_sd * sqrt(p_pose) (the calibration's probability of a deviating pose), turning
-    # the finger's three segments about the MCP's flexion axis (see HeadingCorrector)
+    # pose_sd, turning the finger's three segments about the MCP's flexion axis (see
+    # HeadingCorrector)
     online_mcp_flexion: bool = True
+    # each online offset (and common tilt) kept within this many of its prior std of zero
+    # (ChainParams.offset_bound, a constrained update; 0: unbounded)
+    offset_bound: float = 3.0
+    # the corrector's lever arms turn with the segment frames it finds (the mounting
+    # headings, the offsets; ChainParams.turn_levers)
+    turn_levers: bool = True
     sigma_offset: float = 0.0      # rad, its constraint's model error (0: sigma_2dof)
     mcp_flexion_from_flexed: bool = True   # ChainParams.offset_from_2d
     # rad, prior std of a common tilt of all segment frames (the hand's calibrated tilt
     # that every finger's calibration inherits), times sqrt(p_pose), estimated with the
     # MCP offsets through the same constraint and not applied to the output (0: none)
     online_tilt_sd: float = 0.05
+    # the common tilt applied to the output too: every segment mounting turned by it
+    # (about the initial pose's horizontal axes seen in each segment's calibrated frame
+    # there), as the corrector turns its frames (False: a nuisance of the constraint only)
+    apply_tilt: bool = False
     # the PIP and DIP hinges of F2-F5 take their whole axis residual (its horizontal part
     # too: an MCP held abducted tilts them as they flex; ChainParams.hinge_tilt), with
     # that residual's model error (0: sigma_hinge)
@@ -181,6 +191,13 @@ class M3Params:
     # ... and the wrist's deviation: its relative heading there with the prior std this
     # times pose_sd * pose_sd_wrist (0: off)
     online_wrist_deviation: float = 0.0
+    # with the mounting calibration, a 2-DoF joint's child axis (its abduction axis) is the
+    # model's (the child's x) in the calibrated child frame, not the parent's x seen through
+    # the calibrated relative orientation at the initial pose: that one takes the joint's
+    # flexion there as zero and so undoes the calibration's share of a held flexion (the
+    # online MCP offsets then converge to the whole held flexion, not to what is left of it
+    # in the frames; see HeadingCorrector.on_initial_pose). False: the old axes (studies)
+    calibrated_child_axes: bool = True
 
 
 def _tilt_correction(acc: np.ndarray, up_seg: np.ndarray, tolerance: float) -> np.ndarray:
@@ -641,6 +658,8 @@ class HeadingCorrector:
         self.eps = np.zeros(NJ)           # first-axis (flexion) offset per joint, online
         self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
         self.off_joint = np.full(NSEG_ALL, -1)
+        self.tilt = np.zeros(2)           # the corrector's common tilt (apply_tilt)
+        self.tilt_axis = np.zeros((2, NSEG_ALL, 3))
         self.p_pose = 1.0
         self.p_wrist = 1.0
         self._out = self.mount
@@ -662,7 +681,10 @@ class HeadingCorrector:
 
         Joint axes in the segment frames: the model's (hinge and flexion axes = segment
         z, abduction = segment x); the child axes are the parent's seen through the
-        relative orientation at the initial pose (joint angles zero there). ``p_pose``:
+        relative orientation at the initial pose (joint angles zero there), but with the
+        mounting calibration a 2-DoF joint's child axis is the model's x in the calibrated
+        child frame (``calibrated_child_axes``: the calibration's share of a held flexion
+        stays in the frames and is not undone by the axis). ``p_pose``:
         the probability that the pose deviated from the nominal one (``info['p_pose']`` of
         :func:`mounting_calibration`), which weighs the wrist prior (see _wrist_prior)."""
         self.mount0 = (np.tile([1.0, 0.0, 0.0, 0.0], (NSEG_ALL, 1)) if mount is None
@@ -686,6 +708,10 @@ class HeadingCorrector:
         # child axis: hinge axis (hinge), abduction axis = parent's dorsal axis (2-DoF)
         axis_c = qrotate(qconj(rel), np.where(HINGE[:, None], z, xp))
         self.axis_c = np.where(np.isfinite(axis_c), axis_c, np.where(HINGE[:, None], EZ, EX))
+        if self._pose_calibrated and self.p.calibrated_child_axes:
+            # the calibrated frames are the model's: the abduction axis is the child's x
+            # (Eqs. (20)-(22), z then x), whatever flexion the calibration found held
+            self.axis_c[TWO_DOF] = EX
         self.delta = np.zeros(NJ)
         self.beta = np.zeros(NSEG_ALL)
         self.eps = np.zeros(NJ)
@@ -700,6 +726,10 @@ class HeadingCorrector:
         (``seg``, the segment frames ``qa ⊗ c0`` of the initial pose)."""
         self.off_joint = np.full(NSEG_ALL, -1)
         self.off_axis = np.tile(EZ, (NSEG_ALL, 1))
+        self.tilt = np.zeros(2)
+        # the common tilt's axes (the world's x and y at the initial pose) per segment frame
+        ax = np.stack([qrotate(qconj(seg), e) for e in (EX, np.array([0.0, 1.0, 0.0]))])
+        self.tilt_axis = np.where(np.isfinite(ax), ax, 0.0)
         if not self._mcp_offsets().any():
             return
         hand = SEG_INDEX['hand']
@@ -783,6 +813,7 @@ class HeadingCorrector:
             max_step=p.max_step, rate_state=p.rate_state, gates=p.gates,
             disable_min=p.disable_min, mount_heading_prior=p.mount_heading_prior,
             min_excursion=p.min_excursion, sigma_offset=p.sigma_offset,
+            offset_bound=p.offset_bound, turn_levers=p.turn_levers,
             offset_from_2d=p.mcp_flexion_from_flexed,
             hinge_tilt=_FINGER_HINGES if p.hinge_tilt else (), sigma_tilt=p.sigma_tilt)
         return self._chain_params
@@ -796,9 +827,12 @@ class HeadingCorrector:
         self._windows = cc.windows_done
         self.delta = cc.delta
         eps = cc.offsets
-        if (cc.beta != self.beta).any() or (eps != self.eps).any():
+        tilt = cc.common_tilt if self.p.apply_tilt else self.tilt
+        if (cc.beta != self.beta).any() or (eps != self.eps).any() or \
+                (tilt != self.tilt).any():
             self.beta = cc.beta.copy()
             self.eps = eps
+            self.tilt = tilt
             self._renew_mount()
 
     # ---------------------------------------------------------------- streaming
@@ -857,13 +891,18 @@ class HeadingCorrector:
 
     def _renew_mount(self) -> None:
         """``c = c0 ⊗ rot(n, -beta) ⊗ rot(a, eps)`` per segment (eps: the online flexion
-        offset of the finger's MCP about its axis a, see :meth:`_offset_axes`; a new
-        array: what was handed out for earlier samples stays as it was)."""
+        offset of the finger's MCP about its axis a, see :meth:`_offset_axes`), with
+        ``apply_tilt`` then ``⊗ rot(t_k, tau_k)`` for the common tilt tau about the
+        initial pose's world x and y (t_k, in each segment frame); a new array: what was
+        handed out for earlier samples stays as it was."""
         self.mount = qmul(self.mount0, qfrom_axis_angle(self.n_seg, -self.beta))
         on = self.off_joint >= 0
         if on.any():            # the online MCP flexion turns the finger's segments
             ang = self.eps[self.off_joint[on]]
             self.mount[on] = qmul(self.mount[on], qfrom_axis_angle(self.off_axis[on], ang))
+        for k in np.flatnonzero(self.tilt != 0.0):     # apply_tilt: every segment
+            self.mount = qmul(self.mount, qfrom_axis_angle(self.tilt_axis[k],
+                                                           np.full(NSEG_ALL, self.tilt[k])))
         self._out = self._with_wrist(self.mount)
 
     def _wrist_prior(self, wcs: np.ndarray) -> np.ndarray | None:

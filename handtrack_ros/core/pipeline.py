@@ -100,10 +100,15 @@ def method_spec(name: str) -> MethodSpec:
 @dataclass
 class FusionBatch:
     """Output of :meth:`FusionStage.batch`: fused orientations, completed initial poses,
-    and (when M3 ran) the M3-corrected 6D orientations (N, 17, 4)."""
+    and (when M3 ran) the M3-corrected 6D orientations (N, 17, 4). ``m3_from``: the sample
+    M3 started at (rows before it NaN); ``m3_late``: (event, M3's orientations (17, 4) of
+    its initial pose) when M3 started after that initial pose (for the solver's
+    alignment, :meth:`SolverStage.on_m3_start`), else None."""
     out: FusionOutput
     events: list[IpaEvent]
     quat_m3: np.ndarray | None = None
+    m3_from: int = 0
+    m3_late: tuple[IpaEvent, np.ndarray] | None = None
 
 
 @dataclass
@@ -190,6 +195,18 @@ class FusionStage:
     M3Params) turned by the heading part of the misalignment M3 finds, renewed after each
     informative window (``m3=False`` switches M3 off).
 
+    ``m3_from``: the sample (index from the first one) from which M3 runs (0: from the
+    start; None: not yet, :meth:`start_m3` starts it at the next sample, :meth:`stop_m3`
+    stops it). M3 started before an initial pose starts at it, as from the start (it
+    remembers the rates from ``m3_from`` on); started after one, it starts at that sample
+    from what the last initial pose kept (its event, 6D orientations and specific forces:
+    the mounting calibration and the corrector's start are computed then), with no heading
+    correction yet (the 6D filters' drift since that initial pose is not known to it). The
+    solver then needs the M3 orientations of that initial pose for its alignment:
+    ``m3_late`` (event, (17, 4)) on the sample of such a start, else None. Until M3 runs,
+    ``update`` gives no M3 orientations (None) and :meth:`batch` NaN rows; the batch path
+    with the same ``m3_from`` gives the numbers of streaming (``test/test_m3_standby.py``).
+
 ``ipa_window``: (t_start, t_end) of a known initial pose in session time, which then
     replaces detection (the event fires at the last sample with t <= t_end).
 
@@ -223,7 +240,7 @@ class FusionStage:
                  required: np.ndarray | None = None, neutral_check: bool = True,
                  ipa_window: tuple[float, float] | None = None, m3: bool = True,
                  m3_params: M3Params | None = None,
-                 gate_limits: GateLimits | None = None) -> None:
+                 gate_limits: GateLimits | None = None, m3_from: int | None = 0) -> None:
         self.model = model
         self.rate = float(rate)
         self.params = params or AlignmentParams()
@@ -240,6 +257,11 @@ class FusionStage:
         self._win_start = -1
         self._win_done = False
         self.m3 = HeadingCorrector(model, rate, m3_params) if m3 else None
+        if m3_from is not None and m3_from < 0:
+            raise ValueError(f'm3_from: expected a sample index >= 0, got {m3_from}')
+        self._m3_from = m3_from if m3 else None     # M3 runs from this sample (None: not)
+        self._pose: tuple[IpaEvent, np.ndarray, np.ndarray] | None = None  # last initial pose
+        self.m3_late: tuple[IpaEvent, np.ndarray] | None = None
         self.alignment: Alignment | None = None
         self.mount = np.tile(IDENTITY, (NSEG, 1))     # M3's mounting calibration c
         self._mount_right = _right_matrices(self.mount)
@@ -252,6 +274,31 @@ class FusionStage:
     def _m3_chain(self) -> bool:
         """M3 runs (its chain corrector takes VQF's rest flags)."""
         return self.m3 is not None
+
+    @property
+    def m3_running(self) -> bool:
+        """M3 is started (it may still wait for an initial pose: ``m3.active``)."""
+        return self._m3_from is not None and self._k >= self._m3_from
+
+    @property
+    def m3_from(self) -> int | None:
+        """The sample M3 runs from (None: not started)."""
+        return self._m3_from
+
+    def start_m3(self) -> None:
+        """Start M3 at the next sample (see the class); no change if it is started."""
+        if self.m3 is None:
+            raise ValueError('start_m3: this fusion stage was built with m3=False')
+        if self._m3_from is None:
+            self._m3_from = self._k
+
+    def stop_m3(self) -> None:
+        """Stop M3 (no M3 orientations from the next sample on; a new start begins
+        afresh)."""
+        if self._m3_from is not None:
+            self._m3_from = None
+            self.m3.reset()
+        self.m3_late = None
 
     def request_alignment(self) -> None:
         """Re-arm the initial-pose detection (e.g. from a Trigger service)."""
@@ -331,6 +378,14 @@ class FusionStage:
     def _apply(self, ev: IpaEvent) -> None:
         for s in np.flatnonzero(ev.segments):
             self.fusion.set_bias(s, ev.bias[s], self.params.bias_sigma)
+
+    def _m3_late_start(self) -> None:
+        """M3 started after the last initial pose: calibrate from what it kept; the solver
+        aligns M3 with its orientations there (no heading correction: ``qa ⊗ c``, what M3
+        gives at an initial pose)."""
+        ev, q6, acc = self._pose
+        self._m3_start(ev, q6, acc)
+        self.m3_late = (ev, self._heading_mounted(np.zeros(_CHAIN_H.shape[0]), q6))
 
     def _m3_start(self, ev: IpaEvent, q6: np.ndarray, acc: np.ndarray) -> None:
         self.alignment = al = initial_alignment(q6, self.expected, ev.segments)
@@ -453,12 +508,20 @@ class FusionStage:
             q6 = np.where(p[:, None], np.nan, q6)
             q9 = np.where(p[:, None], np.nan, q9)
             valid = valid & ~p
+        m3_on = self._m3_from is not None and k >= self._m3_from
         if ev is not None:
             ev.t = t
             self._apply(ev)
-            self._m3_start(ev, q6, acc)
+            self._pose = (ev, q6.copy(), np.array(acc, dtype=float))
+            if m3_on:
+                self._m3_start(ev, q6, acc)
         q3 = None
-        if self.m3 is not None:
+        if self.m3_late is not None:
+            self.m3_late = None
+        if m3_on:
+            if (k == self._m3_from and ev is None and self._pose is not None
+                    and not self.m3.active):
+                self._m3_late_start()       # started after an initial pose: from it
             if self.m3.active:
                 al = self.alignment
                 rest = (self.fusion.rest_detected() & valid if self.m3.chain is not None
@@ -564,24 +627,38 @@ class FusionStage:
             self.detector.armed = armed
         self._k = n
         q3 = None
-        if self.m3 is not None:
+        s0 = self._m3_from
+        late = None
+        if events:
+            ev_ = events[-1]
+            self._pose = (ev_, out.quat6d[ev_.index].copy(), np.array(a[ev_.index]))
+        if self.m3 is not None and s0 is not None and s0 < n:
             q3 = out.quat6d.copy()
+            q3[:s0] = np.nan                    # M3 not started yet
             ends = [ev.index for ev in events[1:]] + [n]
             for ev, end in zip(events, ends):
+                if end <= s0:           # this initial pose's span ends before M3 starts
+                    continue
                 k = ev.index
                 self._m3_start(ev, out.quat6d[k], a[k])
+                k1 = max(k, s0)         # M3's first sample in this span
+                if k1 > k:              # started after this initial pose (see the class)
+                    late = (ev, self._heading_mounted(np.zeros(_CHAIN_H.shape[0]),
+                                                      out.quat6d[k]))
                 al = self.alignment
-                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d[:end])
+                # the rates M3 remembers are those from its start on: the rows from s0
+                qa = rotate_heading(al.cos_col, al.sin_col, out.quat6d[s0:end])
                 mounts: list = []
-                rest = out.rest[:end] & out.valid[:end] if out.rest is not None else None
-                corr = self.m3.batch(qa, g[:end], a[:end], out.valid[:end], start=k,
-                                     mounts=mounts, rest=rest)
-                q3[k:end] = rotate_heading_by(chain_headings(corr), out.quat6d[k:end])
-                r_ends = [r for r, _ in mounts[1:]] + [end - k]
+                rest = (out.rest[s0:end] & out.valid[s0:end] if out.rest is not None
+                        else None)
+                corr = self.m3.batch(qa, g[s0:end], a[s0:end], out.valid[s0:end],
+                                     start=k1 - s0, mounts=mounts, rest=rest)
+                q3[k1:end] = rotate_heading_by(chain_headings(corr), out.quat6d[k1:end])
+                r_ends = [r for r, _ in mounts[1:]] + [end - k1]
                 for (r0, mount), r1 in zip(mounts, r_ends):
                     self.mount = mount
                     self._mount_right = _right_matrices(mount)
-                    q3[k + r0:k + r1] = self._mounted(q3[k + r0:k + r1])
+                    q3[k1 + r0:k1 + r1] = self._mounted(q3[k1 + r0:k1 + r1])
         drop = plan.gyr_bad[:, FOREARM] | plan.acc_bad[:, FOREARM]
         if plan.absent is not None:     # a tracked forearm's missing sample (bridged)
             drop |= plan.absent[:, FOREARM]
@@ -599,7 +676,7 @@ class FusionStage:
             for ev in events:
                 drop9[ev.index] = False
             out.quat9d[drop9, HAND] = np.nan
-        return FusionBatch(out, events, q3)
+        return FusionBatch(out, events, q3, s0 or 0, late)
 
     def _window_batch(self, t: np.ndarray, g: np.ndarray, valid: np.ndarray
                       ) -> IpaEvent | None:
@@ -710,14 +787,24 @@ class SolverStage:
     # ---------------------------------------------------------------- alignment
     def on_initial_pose(self, ev: IpaEvent, q6: np.ndarray, q9: np.ndarray,
                         q3: np.ndarray | None = None) -> None:
-        """Heading offsets and the WCS from the orientations (17, 4) at ``ev.index``.
-        (At that sample M3's orientations equal the 6D ones.)"""
-        for kind, q in (('6d', q6), ('9d', q9), ('m3', q6 if q3 is None else q3)):
-            self.align[kind] = initial_alignment(q, self.expected, ev.segments)
+        """Heading offsets and the WCS from the orientations (17, 4) at ``ev.index``
+        (q3: M3's; None when M3 does not run: M3 then has no alignment until
+        :meth:`on_m3_start`)."""
+        for kind, q in (('6d', q6), ('9d', q9), ('m3', q3)):
+            if q is None:
+                self.align.pop(kind, None)
+            else:
+                self.align[kind] = initial_alignment(q, self.expected, ev.segments)
+
+    def on_m3_start(self, ev: IpaEvent, q3: np.ndarray) -> None:
+        """M3 started after the initial pose ``ev`` (``FusionStage.m3_late``): its
+        alignment from M3's orientations (17, 4) of that initial pose."""
+        self.align['m3'] = initial_alignment(q3, self.expected, ev.segments)
 
     @property
     def aligned(self) -> bool:
-        return bool(self.align) or not self.spec.align
+        """The current method has its alignment (the initial pose, and for M3 M3 started)."""
+        return not self.spec.align or self.spec.fusion in self.align
 
     # ---------------------------------------------------------------- core (vectorised)
     def _solve(self, q: np.ndarray, al: Alignment | None, spec: MethodSpec, out=None):
@@ -818,6 +905,8 @@ class SolverStage:
                q3: np.ndarray | None = None) -> TrackResult:
         """One sample: 6D, 9D and (for M3) M3-corrected orientations (17, 4)."""
         spec = method_spec(method) if method else self.spec
+        if q3 is None and spec.fusion == 'm3':      # M3 not running (yet): no output
+            return _invalid_result(spec.name)
         q, al = self._inputs(spec, q6, q9, q3)
         if q is None:
             return _invalid_result(spec.name)
@@ -834,6 +923,8 @@ class SolverStage:
         if spec.align and not fb.events:
             return _invalid_result(spec.name, n)
         k = fb.events[0].index if spec.align else 0
+        s0 = fb.m3_from if spec.fusion == 'm3' else 0    # M3 started at this sample
+        k = max(k, s0)
         # rows from k on are all written by _solve; only those before it are filled here
         # (first-touch writes: no extra pass over the 65 MB of poses of a 10-min record)
         tips = np.empty((n, 5, 3))
@@ -848,9 +939,15 @@ class SolverStage:
                    zip(fb.events, [ev.index for ev in fb.events[1:]] + [n])]
                   if spec.align else [(None, 0, n)])
         for ev, k0, k1 in pieces:
+            if k1 <= s0:
+                continue
             if ev is not None:
-                q3 = None if fb.quat_m3 is None else fb.quat_m3[ev.index]
+                late = k0 < s0          # M3 started after this initial pose
+                q3 = None if fb.quat_m3 is None or late else fb.quat_m3[ev.index]
                 self.on_initial_pose(ev, out.quat6d[ev.index], out.quat9d[ev.index], q3)
+                if late:
+                    self.on_m3_start(*fb.m3_late)
+                    k0 = s0
             q, al = self._inputs(spec, out.quat6d, out.quat9d, fb.quat_m3)
             if self._batch_kernel is not None and q.flags.c_contiguous:
                 self._solve_compiled(q[k0:k1], al, spec,
@@ -1111,6 +1208,8 @@ class HandTracker:
         q6, q9, q3, valid, ev = self.fusion.update(t, gyr, acc, mag, present)
         if ev is not None:
             self.solver.on_initial_pose(ev, q6, q9, q3)
+        if self.fusion.m3_late is not None:
+            self.solver.on_m3_start(*self.fusion.m3_late)
         if methods is None:
             return self.solver.update(q6, q9, q3=q3)
         return {m: self.solver.update(q6, q9, m, q3) for m in methods}

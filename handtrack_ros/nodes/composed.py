@@ -90,6 +90,11 @@ class HandComposedNode(Node):
                                     'embedded default subject)', read_only=True)
         self.method = declare(self, 'method', 'M2', 'Tracking method; can be changed while '
                               'running', choices=tuple(METHODS)).upper()
+        self.m3_standby = declare(self, 'm3_standby', False, "Run M3's heading corrector "
+                                  'whatever the method, so that a switch to M3 continues '
+                                  'it from the initial pose (false: only while the method '
+                                  'is M3; a switch to M3 starts it at that frame)',
+                                  read_only=True)
         self.ip_params, self.neutral_check = declare_initial_pose(self)
         self.marker_rate = declare(self, 'marker_rate', 30.0, 'Skeleton marker rate, Hz '
                                    '(0: off)', read_only=True, lo=0.0, hi=1000.0)
@@ -201,6 +206,12 @@ class HandComposedNode(Node):
             with self._lock:
                 self.method = method
                 self.solver.set_method(method)
+                fu = self.fusion or self._prebuilt
+                if fu is not None and not self.m3_standby:  # M3 runs only while chosen
+                    if method == 'M3':
+                        fu.start_m3()
+                    else:
+                        fu.stop_m3()
         return SetParametersResult(successful=True)
 
     def _on_start_alignment(self, request, response):
@@ -243,8 +254,10 @@ class HandComposedNode(Node):
                                f'{mag_rate:.2f} Hz); hold the hand still in the neutral pose')
 
     def _fusion_stage(self, rate: float, mag_rate: float) -> FusionStage:
+        m3_now = self.m3_standby or self.method == 'M3'
         return FusionStage(self.model, rate, mag_rate, self.ip_params,
-                           neutral_check=self.neutral_check, gate_limits=self.gate_limits)
+                           neutral_check=self.neutral_check, gate_limits=self.gate_limits,
+                           m3_from=0 if m3_now else None)
 
     def _prepare(self) -> None:
         """Start-up work that would otherwise fall on the reader thread's first frames
@@ -292,6 +305,8 @@ class HandComposedNode(Node):
             h.stamp = stamp
             h.frame_id = f'{self.frame_prefix}enu'
             self.pub_event.publish(h)
+        if self.fusion.m3_late is not None:     # M3 started now, after the initial pose
+            self.solver.on_m3_start(*self.fusion.m3_late)
         r = self.solver.update(q6, q9, q3=q3)
         self.pub_tips.publish(self.out.fingertips_raw(s.stamp_ns, r))
         if self.publish_joints:
@@ -331,6 +346,8 @@ class HandComposedNode(Node):
                      'aligning' if self.fusion.aligning else 'tracking')
             lat = self.latency.window()
             fu = self.fusion
+            m3_state = _m3_state(fu, self.method, self.m3_standby)
+            m3_ready = self.method != 'M3' or self.solver.aligned
             gate_values, gate_msg = self._gate_diag(
                 *((fu.gate_counts.copy(), fu.resets.copy(), fu.pending.copy(),
                    fu.missed.copy()) if fu else
@@ -341,6 +358,7 @@ class HandComposedNode(Node):
                   'crc_errors': st.crc_errors, 'incomplete_frames_total': self.incomplete,
                   'missing_strips_now': ' '.join(missing) or 'none', 'state': state,
                   'method': self.method, 'aligned': self.solver.aligned,
+                  'm3_standby': self.m3_standby, 'm3_state': m3_state,
                   'scheduling': self.scheduling,
                   'fingers_valid_now': ' '.join(f for f, v in zip(FINGERS, self.last_valid)
                                                 if v) or 'none',
@@ -358,6 +376,8 @@ class HandComposedNode(Node):
             level, text = DIAG_WARN, f'device clock fault ({self._clock_text(values)})'
         elif state != 'tracking':
             level, text = DIAG_WARN, state
+        elif not m3_ready:      # no fingertip is valid until M3 has its initial pose
+            level, text = DIAG_WARN, f'M3: {m3_state}'
         else:
             level, text = DIAG_OK, f'{self.method}: {rate:.0f} Hz'
         if lat and lat['latency_ms_max'] > self.contract.max_latency * 1e3 > 0:
@@ -390,6 +410,18 @@ class HandComposedNode(Node):
             except OSError as exc:
                 self.get_logger().error(f'timing_log {self.timing_file}: {exc}')
         super().destroy_node()
+
+
+def _m3_state(fu: FusionStage | None, method: str, standby: bool) -> str:
+    """M3's corrector for /diagnostics: off (not running), standby (running for a switch
+    to M3), running, or waiting for the initial pose (started, nothing to start from)."""
+    if fu is None:
+        return 'waiting for the device'
+    if not fu.m3_running:
+        return 'off'
+    if not fu.m3.active:
+        return 'waiting for the initial pose'
+    return 'running' if method == 'M3' else 'standby'
 
 
 def _link_values(stream: DriverStream) -> dict:

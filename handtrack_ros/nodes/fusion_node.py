@@ -41,8 +41,8 @@ from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
 from .runtime import (check_input_file, check_output_file, check_parameter_keys,
                       declare_frame_prefix,
                       DIAG_OK, DIAG_WARN,
-                      StartupError, declare, diag_array, diag_hardware_id, diag_name,
-                      diag_status, latched_qos,
+                      StartupError, declare, diag_array_cdr, diag_hardware_id, diag_name,
+                      latched_qos,
                       output_qos, run_node, sensor_qos)
 from .supervisor import Supervisor
 from .timing_log import COLUMNS, TimingLog
@@ -90,6 +90,9 @@ def pose_array_values(q: np.ndarray) -> np.ndarray:
     vals[:, :3] = np.where(ok, 0.0, np.nan)
     vals[:, 3:] = np.where(ok, q[:, _XYZW], 0.0)
     return vals
+
+
+_NO_POSES = pose_array_values(np.full((NSEG, 4), np.nan))     # every segment missing
 
 
 def _set_pose_block(msg: PoseArray, values: np.ndarray) -> None:
@@ -147,6 +150,10 @@ class SegmentFusionNode(Node):
                                 lo=0.0, hi=5000.0)
         self.subject_file = declare(self, 'subject_file', '', 'Subject YAML (empty: the '
                                     'embedded default subject)', read_only=True)
+        self.m3_standby = declare(self, 'm3_standby', True, "Run M3's heading corrector "
+                                  '(segment_orientations_m3; false: not run, published '
+                                  "invalid, so hand_solver's M3 gives invalid fingertips: "
+                                  'this node does not know the method)', read_only=True)
         self.ip_params, self.neutral_check = declare_initial_pose(self)
         self.publish_imu_data = declare(self, 'publish_imu_data', False, 'Also publish '
                                         '<seg>/imu/data (Imu with 9D orientation, imu_tools '
@@ -342,7 +349,8 @@ class SegmentFusionNode(Node):
             ms = np.unique(np.array(self._mag_stamps, dtype=np.int64))
             mag_rate = 1e9 / float(np.median(np.diff(ms))) if len(ms) >= 2 else rate
         self.stage = FusionStage(self.model, rate, mag_rate, self.ip_params,
-                                 neutral_check=self.neutral_check)
+                                 neutral_check=self.neutral_check,
+                                 m3_from=0 if self.m3_standby else None)
         if self._align_requested:
             self.stage.request_alignment()
         self.get_logger().info(f'segment_fusion: tracking at {rate:.2f} Hz '
@@ -379,7 +387,8 @@ class SegmentFusionNode(Node):
         raw = self._raw_poses
         self.pub9.publish(raw.encode(f.stamp, pose_array_values(q9)))
         self.pub6.publish(raw.encode(f.stamp, pose_array_values(q6)))
-        self.pub3.publish(raw.encode(f.stamp, pose_array_values(q3)))
+        self.pub3.publish(raw.encode(f.stamp, _NO_POSES if q3 is None
+                                     else pose_array_values(q3)))
         if self._timing.enabled:
             self._timing.add(f.stamp, self._t_first.pop(f.stamp, 0), t_complete, t_fused,
                              time.perf_counter_ns())
@@ -448,21 +457,25 @@ class SegmentFusionNode(Node):
                   'last_initial_pose_stamp': ('none' if self.last_event_stamp is None
                                               else f'{self.last_event_stamp * 1e-9:.6f}'),
                   'rate_hz': (st.rate if st else self.rate_hint),
-                  'publish_imu_data': self.publish_imu_data}
+                  'publish_imu_data': self.publish_imu_data,
+                  'm3_standby': self.m3_standby,
+                  'm3_state': ('waiting' if st is None else 'off' if not st.m3_running
+                               else 'running' if st.m3.active
+                               else 'waiting for the initial pose')}
         hw = diag_hardware_id(self)               # no device of its own: the node's name
         gate_values, gate_msg = self._gate_diag(
             *((st.gate_counts, st.resets, st.pending, st.missed) if st else
               (np.zeros((NSEG, 9), dtype=np.int64), np.zeros(NSEG), np.zeros(NSEG, bool),
                np.zeros(NSEG))))
-        self.pub_diag.publish(diag_array(self, [
-            diag_status(diag_name(self, 'gates'), hw, DIAG_WARN if gate_msg else DIAG_OK,
-                        gate_msg or 'no rejected samples', gate_values),
-            diag_status(diag_name(self, 'frames'), hw, level, msg, values),
-            diag_status(diag_name(self, 'strips'), hw,
-                        DIAG_WARN if missing_strips else DIAG_OK,
-                        'missing: ' + ', '.join(missing_strips) if missing_strips
-                        else 'all strips present', strips),
-            diag_status(diag_name(self, 'state'), hw, DIAG_OK, state, fusion),
+        # serialised directly: no message objects to build and convert (diag_array_cdr)
+        self.pub_diag.publish(diag_array_cdr(self.get_clock().now().nanoseconds, [
+            (diag_name(self, 'gates'), hw, DIAG_WARN if gate_msg else DIAG_OK,
+             gate_msg or 'no rejected samples', gate_values),
+            (diag_name(self, 'frames'), hw, level, msg, values),
+            (diag_name(self, 'strips'), hw, DIAG_WARN if missing_strips else DIAG_OK,
+             'missing: ' + ', '.join(missing_strips) if missing_strips
+             else 'all strips present', strips),
+            (diag_name(self, 'state'), hw, DIAG_OK, state, fusion),
         ]))
         self._win_frames = 0
         self._win_incomplete = 0

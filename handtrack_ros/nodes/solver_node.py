@@ -37,8 +37,8 @@ from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
 from .contract import declare_output_contract, LatencyMonitor
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
-                      declare_frame_prefix, diag_array, diag_hardware_id, diag_name, DIAG_OK,
-                      diag_status, DIAG_WARN, latched_qos, method_change, output_qos,
+                      declare_frame_prefix, diag_array_cdr, diag_hardware_id, diag_name,
+                      DIAG_OK, DIAG_WARN, latched_qos, method_change, output_qos,
                       run_node, StartupError)
 from .supervisor import Supervisor
 from .timing_log import COLUMNS, TimingLog
@@ -293,6 +293,7 @@ class HandSolverNode(Node):
         self._win_frames = 0
         self._win_valid = np.zeros(5)
         self._last_valid = np.zeros(5, dtype=bool)
+        self._no_m3 = False                 # the last frame's M3 orientations all invalid
 
         out = output_qos()
         ctl = self.contract.qos()
@@ -350,7 +351,7 @@ class HandSolverNode(Node):
         segs = np.isfinite(q6[:, 0]) & np.isfinite(q9[:, 0])
         ev = IpaEvent(index=0, start=0, bias=np.full((NSEG, 3), np.nan), segments=segs,
                       t=st * 1e-9)
-        self.solver.on_initial_pose(ev, q6, q9, q3)
+        self.solver.on_initial_pose(ev, q6, q9, q3 if np.isfinite(q3[:, 0]).any() else None)
         self.aligned_stamp = st
         self._event_pending = None
         return True
@@ -386,7 +387,8 @@ class HandSolverNode(Node):
         self._solve(st, q6, q9, q3)
 
     def _solve(self, st: int, q6: np.ndarray, q9: np.ndarray, q3: np.ndarray) -> None:
-        r = self.solver.update(q6, q9, q3=q3)
+        self._no_m3 = not np.isfinite(q3[:, 0]).any()   # segment_fusion runs without M3
+        r = self.solver.update(q6, q9, q3=None if self._no_m3 else q3)
         t_solved = time.perf_counter_ns() if self._timing.enabled else 0
         self.pub_tips.publish(self.out.fingertips_raw(st, r))
         self.pub_joints.publish(self.out.joint_states_raw(st, r))
@@ -427,6 +429,9 @@ class HandSolverNode(Node):
         invalid = [f for f, v in zip(FINGERS, self._last_valid) if not v]
         if self._win_frames == 0:
             level, text = DIAG_WARN, 'no orientation frames'
+        elif self.method == 'M3' and self._no_m3:
+            level, text = DIAG_WARN, ('M3: no M3 orientations (segment_fusion runs '
+                                      'without M3: m3_standby false)')
         elif not aligned:
             level, text = DIAG_WARN, f'{self.method}: waiting for the initial pose'
         elif invalid:
@@ -437,9 +442,9 @@ class HandSolverNode(Node):
             level = max(level, DIAG_WARN)
             text += (f'; latency up to {lat["latency_ms_max"]:.1f} ms (limit '
                      f'{self.contract.max_latency * 1e3:.1f} ms)')
-        self.pub_diag.publish(diag_array(self, [
-            diag_status(diag_name(self, 'tracking'), diag_hardware_id(self), level, text,
-                        values)]))
+        # serialised directly: no message objects to build and convert (diag_array_cdr)
+        self.pub_diag.publish(diag_array_cdr(self.get_clock().now().nanoseconds, [
+            (diag_name(self, 'tracking'), diag_hardware_id(self), level, text, values)]))
         self._win_frames = 0
         self._win_valid[:] = 0
         self._win_start = now

@@ -196,7 +196,8 @@ def _reference(node, samples, switch, standby):
     5e-6 m at and after the initial pose, on main as well, so the node is compared with
     streaming.)"""
     imu = _imu_of(samples)
-    tr = HandTracker(MODEL, node.fusion.rate, mag_rate=node.fusion.fusion.mag_rate, params=node.ip_params, neutral_check=node.neutral_check,
+    tr = HandTracker(MODEL, node.fusion.rate, mag_rate=node.fusion.fusion.mag_rate,
+                     params=node.ip_params, neutral_check=node.neutral_check,
                      gate_limits=node.gate_limits, m3_from=0 if standby else None)
     out = []
     for k in range(len(imu)):
@@ -217,7 +218,8 @@ def _imu_of(samples):
 @pytest.mark.parametrize('standby', [False, True])
 def test_composed_live_switch_to_m3(ctx, standby):
     """Switched to M3 at frame 500 (the initial pose at 3 s): without standby M3 starts at
-    that frame and equals the core's M3 started there; with standby M3 from the start. No fingertip valid before M3 has its initial pose, no frame lost."""
+    that frame and equals the core's M3 started there; with standby M3 from the start. No
+    fingertip valid before M3 has its initial pose, no frame lost."""
     session = synthetic_session(7.0, 100.0, rest=4.0, seed=3)
     switch = 500
     node, samples, results, diag = _composed(ctx, session, switch, m3_standby=standby)

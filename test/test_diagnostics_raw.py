@@ -56,3 +56,50 @@ def test_decodes_to_the_values():
     assert got['frame_rate_hz'] == '999.877' and got['aligned'] == 'true'
     assert got['frames_total'] == '123456' and got['ünïcode'] == 'grad °'
     assert list(got) == list(VALUES)
+
+
+def _node_diagnostics(monkeypatch, module, cls, **params):
+    """One diagnostics call of a node built in this process (no DDS traffic): the bytes it
+    published and the statuses it serialised."""
+    import os
+    import rclpy
+    from rclpy.parameter import Parameter
+    seen, sent = [], []
+    real = module.diag_array_cdr
+
+    def record(stamp, statuses, *a):
+        seen.append((stamp, statuses))
+        return real(stamp, statuses, *a)
+
+    monkeypatch.setattr(module, 'diag_array_cdr', record)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=180 + os.getpid() % 10)
+    try:
+        node = cls(context=ctx, parameter_overrides=[Parameter(k, value=v)
+                                                     for k, v in params.items()])
+        node.pub_diag.publish = sent.append
+        node._on_diag()
+        node.destroy_node()
+    finally:
+        rclpy.shutdown(context=ctx)
+    assert len(sent) == 1 and isinstance(sent[0], bytes) and len(seen) == 1
+    return sent[0], seen[0]
+
+
+def test_fusion_and_solver_nodes_publish_the_object_route_message(monkeypatch):
+    """segment_fusion's and hand_solver's diagnostics: serialised directly, decoded they are
+    the message diag_status / diag_array build of the same statuses."""
+    from handtrack_ros.nodes import fusion_node, solver_node
+    for module, cls, params, names in (
+            (fusion_node, fusion_node.SegmentFusionNode, {'m3_standby': False},
+             ('gates', 'frames', 'strips', 'state')),
+            (solver_node, solver_node.HandSolverNode, {'method': 'M3'}, ('tracking',))):
+        raw, (stamp, statuses) = _node_diagnostics(monkeypatch, module, cls, **params)
+        msg = deserialize_message(raw, DiagnosticArray)
+        assert msg == _objects(stamp, statuses)
+        assert [s.name.rsplit(': ', 1)[1] for s in msg.status] == list(names)
+        vals = {kv.key: kv.value for s in msg.status for kv in s.values}
+        if module is fusion_node:
+            assert vals['m3_standby'] == 'false' and vals['m3_state'] == 'waiting'
+        else:
+            assert vals['method'] == 'M3' and msg.status[0].level == bytes([_level(DIAG_WARN)])

@@ -418,7 +418,50 @@ def main(argv: list[str] | None = None) -> int:
           f'{load()}):')
     for line in m3_blocks(model, imu, n):
         print(line)
+    if 'M2' in methods:
+        print(f'\nM2 per frame as the nodes run it, M3 in standby or not (m3_standby; '
+              f'{load()}):')
+        for line in standby_frames(model, imu, n):
+            print(line)
     return 0
+
+
+def standby_frames(model, imu: ImuStreams, n: int) -> list[str]:
+    """Lines: the per-frame time of M2 (HandTracker.update) with M3's corrector running
+    in standby (``m3_standby`` true) and not (false: ``FusionStage(m3_from=None)``),
+    alternated frame by frame on the same frames: median, p99, max, and the frames that
+    end one of M3's windows (its Kalman step)."""
+    on = _tracker(model, imu, 'M2', True)
+    off = HandTracker(model, imu.rate, method='M2', mag_rate=imu.mag_rate,
+                      m3_params=M3_OPTIONS, m3_from=None)
+    for k in range(WARM):
+        off.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
+    hc = on.fusion.m3.chain
+    t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
+    clock = time.perf_counter_ns
+    us = {'on': [], 'off': []}
+    ends = []
+    gc.collect()
+    for k in range(WARM, WARM + n):
+        for key, tr in (('on', on), ('off', off)) if k % 2 else (('off', off), ('on', on)):
+            w0 = hc.windows_done
+            t0 = clock()
+            tr.update(t[k], g[k], a[k], m[k], p[k])
+            us[key].append((clock() - t0) / 1e3)
+            if key == 'on':
+                ends.append(hc.windows_done > w0)
+    end = np.array(ends)
+    lines = []
+    for key, label in (('off', 'M3 not running (m3_standby false)'),
+                       ('on', 'M3 in standby (m3_standby true)')):
+        v = np.array(us[key])
+        lines.append(f'  M2, {label:34s} median {np.median(v):6.0f} us, p99 '
+                     f'{np.percentile(v, 99):6.0f} us, max {v.max():6.0f} us')
+        if end.any():
+            what = f'the {int(end.sum())} frames ending an M3 window'
+            lines.append(f'  {"":4s}{what:34s} median {np.median(v[end]):6.0f} us, '
+                         f'max {v[end].max():6.0f} us')
+    return lines
 
 
 def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:

@@ -262,3 +262,46 @@ def test_composed_m3_before_the_initial_pose_is_invalid_until_it(ctx):
     st, v = _values(diag[1])            # switched, before the pose: WARN with the reason
     assert v['m3_state'] == 'waiting for the initial pose' and st.level == b'\x01'
     assert v['aligned'] == 'false' and v['fingers_valid_now'] == 'none'
+
+
+def test_solver_node_without_m3_orientations_is_invalid_with_a_reason(ctx):
+    """hand_solver with M3 behind a segment_fusion that runs without M3 (m3_standby false:
+    segment_orientations_m3 all invalid): no fingertip valid, WARN naming the cause; M2
+    from the same frames is valid."""
+    from handtrack_ros.nodes.solver_node import HandSolverNode
+    imu = synthetic_imu()
+    tr = HandTracker(MODEL, imu.rate, mag_rate=imu.mag_rate, m3_from=None)
+    frames = []
+    for k in range(K_IPA + 5):
+        q6, q9, q3, valid, ev = tr.fusion.update(imu.t[k], imu.gyr[k], imu.acc[k],
+                                                 imu.mag[k], imu.present[k])
+        frames.append((q6, q9))
+    none = np.full((17, 4), np.nan)
+    node = HandSolverNode(context=ctx, parameter_overrides=[Parameter('method', value='M3')])
+    diag = []
+    node.pub_diag.publish = diag.append
+    try:
+        for m in ('M3', 'M2'):
+            node.set_parameters([Parameter('method', value=m)])
+            for k in range(K_IPA, K_IPA + 5):
+                node._ring[k] = (frames[k][0], frames[k][1], none)
+                if k == K_IPA:
+                    assert node._align(k)
+                node._solve(k, frames[k][0], frames[k][1], none)
+                assert node._last_valid.all() == (m == 'M2'), (m, k)
+            node._on_diag()
+    finally:
+        node.destroy_node()
+    st, v = _values_of(diag[0], 'tracking')
+    assert st.level == b'\x01' and 'no M3 orientations' in st.message
+    assert v['fingers_valid_now'] == 'none'
+    st, v = _values_of(diag[1], 'tracking')
+    assert 'M2' in st.message and v['fingers_valid_now'] == 'F1 F2 F3 F4 F5'
+
+
+def _values_of(raw, what):
+    from diagnostic_msgs.msg import DiagnosticArray
+    from rclpy.serialization import deserialize_message
+    msg = deserialize_message(raw, DiagnosticArray)
+    st = [s for s in msg.status if s.name.endswith(what)][0]
+    return st, {kv.key: kv.value for kv in st.values}

@@ -133,3 +133,22 @@ def test_gc_in_run_counts_passes_after_the_start():
     assert gc_in_run(diag, 150) == {'hand_composed': (4, 4.0)}
     assert gc_in_run(diag, 50) == {'hand_composed': (11, 4.0)}
     assert gc_in_run([], 0) == {}
+
+
+def test_slow_frames_of_the_timing_log():
+    """The composed node's frames processed in over 2 ms, in time order, from its
+    timing_log rows (stamp, read, start, end; ns)."""
+    import numpy as np
+    from handtrack_ros.tools.bench_live import slow_frames
+    n = 50
+    tm = np.zeros((n, 4), dtype=np.int64)
+    tm[:, 0] = 5_000_000_000 + np.arange(n) * 1_000_000
+    tm[:, 2] = np.arange(n) * 1_000_000
+    tm[:, 3] = tm[:, 2] + 300_000                       # 0.3 ms each
+    tm[30, 3] = tm[30, 2] + 8_000_000                   # the aligning frame
+    tm[10, 3] = tm[10, 2] + 2_500_000
+    tm[20, 3] = tm[20, 2] + 2_000_000                   # not over 2 ms
+    got = slow_frames(tm[::-1].copy())
+    assert [round(t, 3) for t, _ in got] == [0.010, 0.030]
+    assert [round(m, 1) for _, m in got] == [2.5, 8.0]
+    assert slow_frames(tm[:0]) == []

@@ -435,6 +435,7 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
         tm = np.load(timing)
         row['parts'] = _latency_parts(tm, st, recv, log['send_mono_ns'][idx])
         proc = _processing_ms(tm, st)
+        row['slow'] = slow_frames(tm)
     row['gc'] = gc_in_run(rec.data.diagnostics, int(log['send_mono_ns'][0]))
     limit = TARGETS.get((mode, float(rate)), (10.0, None))[0]
     sent_ns = log['send_mono_ns'][idx]
@@ -477,6 +478,18 @@ def gc_in_run(diagnostics: list, t0_ns: int) -> dict[str, tuple[int, float]]:
         base = before[-1][1] if before else 0
         out[node] = (rows[-1][1] - base, rows[-1][2])
     return out
+
+
+def slow_frames(tm: np.ndarray, over_ms: float = 2.0) -> list[tuple[float, float]]:
+    """The composed node's frames whose processing took more than ``over_ms`` (its
+    timing_log): (s from the first frame's stamp, ms) in time order; e.g. the aligning
+    frame and, with M3 running, the frames that end one of its windows (once a second)."""
+    if len(tm) == 0:
+        return []
+    ms = (tm[:, 3] - tm[:, 2]) * 1e-6
+    t = (tm[:, 0] - tm[:, 0].min()) * 1e-9
+    idx = np.flatnonzero(ms > over_ms)
+    return [(float(t[i]), float(ms[i])) for i in idx[np.argsort(t[idx], kind='stable')]]
 
 
 def _processing_ms(tm: np.ndarray, stamps: np.ndarray) -> np.ndarray:
@@ -549,6 +562,11 @@ def _sched_line(r: dict) -> str:
             f"{r.get('reader_run_delay_ms', float('nan')):.1f} ms" +
             ('' if not r.get('gc') else '; gc passes in the run (longest since start): ' +
              ', '.join(f'{k} {n} ({m:.1f} ms)' for k, (n, m) in sorted(r['gc'].items()))) +
+            ('' if 'slow' not in r else '\n' + ' ' * 13 +
+             f"frames processed in over 2 ms: {len(r['slow'])}" +
+             ''.join(f'{", " if i else ": "}{t:.2f} s {m:.1f} ms'
+                     for i, (t, m) in enumerate(r['slow'][:12])) +
+             (', ...' if len(r['slow']) > 12 else '')) +
             ('' if not r.get('stalls') else '\n' + ' ' * 13 + 'worst late clusters: ' +
              '; '.join(f"t {c['t']:.2f} s peak {c['peak']:.1f} ms, {c['late']} late" +
                        (f", proc max {c['proc']:.1f} ms" if 'proc' in c else '') +

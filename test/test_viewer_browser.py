@@ -1,7 +1,8 @@
 """hand_viewer in a real headless browser (Debian's chromium driven by playwright).
 
-The test process stands in for the chain in the namespace /vtest: it publishes fingertips,
-joint_states and /diagnostics, serves start_alignment and is a 'hand_solver' with a
+The test process stands in for the chain in the namespace /vtest: it publishes the viewer's
+copy of fingertips and joint_states (view/fingertips, view/joint_states, what hand_viewer
+reads by default) and /diagnostics, serves start_alignment and is a 'hand_solver' with a
 'method' parameter. hand_viewer runs as its own process; the page is opened in chromium and
 checked on its screenshots (the 3D view without the panel) and its text:
 
@@ -60,8 +61,8 @@ class FakeChain:
         self.align_calls = 0
         self.node.create_service(Trigger, 'start_alignment', self._on_align)
         q = output_qos()
-        self.pub_tips = self.node.create_publisher(PoseArray, 'fingertips', q)
-        self.pub_js = self.node.create_publisher(JointState, 'joint_states', q)
+        self.pub_tips = self.node.create_publisher(PoseArray, 'view/fingertips', q)
+        self.pub_js = self.node.create_publisher(JointState, 'view/joint_states', q)
         self.pub_diag = self.node.create_publisher(DiagnosticArray, '/diagnostics', 10)
         self.angles = OPEN.copy()
         self.valid = np.ones(len(FINGERS), bool)

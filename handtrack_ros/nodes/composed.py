@@ -54,6 +54,7 @@ from .runtime import (check_input_file, check_output_file, check_parameter_keys,
 from .solver_node import TrackOutputs
 from .supervisor import Supervisor
 from .tf_out import TfOutput
+from .view_out import ViewOutput
 
 __all__ = ['HandComposedNode', 'main']
 
@@ -122,6 +123,7 @@ class HandComposedNode(Node):
         # is touched
         self.frame_prefix = declare_frame_prefix(self)
         self.tf = TfOutput(self, self.frame_prefix)
+        self.view = ViewOutput(self)         # view/fingertips, view/joint_states
         check_parameter_keys(self)
         if self.method not in METHODS:
             raise StartupError(f'hand_composed: unknown method {self.method!r} '
@@ -293,9 +295,14 @@ class HandComposedNode(Node):
             h.frame_id = f'{self.frame_prefix}enu'
             self.pub_event.publish(h)
         r = self.solver.update(q6, q9, q3=q3)
-        self.pub_tips.publish(self.out.fingertips_raw(s.stamp_ns, r))
-        if self.publish_joints:
-            self.pub_joints.publish(self.out.joint_states_raw(s.stamp_ns, r))
+        tips = self.out.fingertips_raw(s.stamp_ns, r)
+        self.pub_tips.publish(tips)
+        joints = self.out.joint_states_raw(s.stamp_ns, r) if self.publish_joints else None
+        if joints is not None:
+            self.pub_joints.publish(joints)
+        if self.view.rate:
+            self.view.offer(s.stamp_ns, tips, joints or
+                            (lambda: self.out.joint_states_raw(s.stamp_ns, r)))
         self.latency.add(self.get_clock().now().nanoseconds, s.stamp_ns,
                          self.contract.max_latency)
         if self.marker_rate > 0 and bool(r.aligned) and \

@@ -43,6 +43,7 @@ from .runtime import (check_input_file, check_output_file, check_parameter_keys,
 from .supervisor import Supervisor
 from .timing_log import COLUMNS, TimingLog
 from .tf_out import TfOutput
+from .view_out import ViewOutput
 
 __all__ = ['HandSolverNode', 'main', 'poses_to_quats', 'TrackOutputs']
 
@@ -268,6 +269,7 @@ class HandSolverNode(Node):
         self.supervisor = sup = Supervisor(self, diag_period, what='orientation messages')
         self.frame_prefix = declare_frame_prefix(self)
         self.tf = TfOutput(self, self.frame_prefix)
+        self.view = ViewOutput(self)         # view/fingertips, view/joint_states
         check_parameter_keys(self)
         check_input_file(self, 'subject_file', self.subject_file, 'a subject YAML file')
         check_output_file(self, 'timing_log', timing, 'a .npy file to write')
@@ -388,8 +390,12 @@ class HandSolverNode(Node):
     def _solve(self, st: int, q6: np.ndarray, q9: np.ndarray, q3: np.ndarray) -> None:
         r = self.solver.update(q6, q9, q3=q3)
         t_solved = time.perf_counter_ns() if self._timing.enabled else 0
-        self.pub_tips.publish(self.out.fingertips_raw(st, r))
-        self.pub_joints.publish(self.out.joint_states_raw(st, r))
+        tips = self.out.fingertips_raw(st, r)
+        joints = self.out.joint_states_raw(st, r)
+        self.pub_tips.publish(tips)
+        self.pub_joints.publish(joints)
+        if self.view.rate:
+            self.view.offer(st, tips, joints)
         if t_solved:
             self._timing.add(st, self._t_first.pop(st, 0), self._t_all, t_solved,
                              time.perf_counter_ns())

@@ -1,11 +1,16 @@
 """hand_viewer: the clinician's live view of one hand, a local web page (viser).
 
-Run in the hand's namespace (``-r __ns:=/hand``). Reads ``fingertips`` and ``joint_states``
-(serialised, best effort, keep-last 1) without callbacks: their subscriptions belong to a
+Run in the hand's namespace (``-r __ns:=/hand``). Reads ``view/fingertips`` and
+``view/joint_states``, the chain's copy of what the controller gets at the chain's
+``view_rate`` (30 Hz, chosen by sample stamp: :mod:`.view_out`), or with ``input:=full``
+the full-rate ``fingertips`` and ``joint_states`` (a chain or bag without the view topics),
+serialised, best effort, keep-last 1, without callbacks: their subscriptions belong to a
 second node of this process that is never spun, and a timer at ``frame_rate`` takes the
 newest message of each from its reader, decodes it and refreshes the page: no Python
-work per message (DDS still delivers each one to the reader), and no back-pressure on the
-chain (a best effort reader is not waited for). Also subscribes ``/diagnostics`` and
+work per message, and no back-pressure on the chain (a best effort reader is not waited
+for). From the view topics DDS delivers the viewer 2 x 30 messages a second instead of
+2 x the chain's rate (2000 at 1 kHz), each of which costs the chain's process work per
+matched reader and wakes the viewer's receive threads. Also subscribes ``/diagnostics`` and
 ``initial_pose_event``. The page's method switch sets the
 ``method`` parameter of the solver (``hand_solver`` or ``hand_composed``, whichever is up;
 ``solver_node`` names another) through its ``set_parameters`` service; its alignment button
@@ -50,6 +55,9 @@ __all__ = ['HandViewerNode', 'main', 'joint_angles', 'lower_autogroup', 'lower_p
            'tip_validity']
 
 SOLVERS = ('hand_solver', 'hand_composed')
+# input parameter -> (fingertips topic, joint_states topic)
+INPUTS = {'view': ('view/fingertips', 'view/joint_states'),
+          'full': ('fingertips', 'joint_states')}
 
 
 def latest_qos() -> QoSProfile:
@@ -179,6 +187,11 @@ class HandViewerNode(Node):
                                    'is up)', read_only=True)
         diag_period = declare(self, 'diagnostics_period', 1.0, 'Diagnostics interval, s',
                               read_only=True, lo=0.05, hi=60.0)
+        self.input = declare(
+            self, 'input', 'view', "What the view is drawn from: 'view' (view/fingertips, "
+            "view/joint_states: the chain's copy at its view_rate) or 'full' (fingertips, "
+            'joint_states at the full rate: chains or bags without the view topics)',
+            read_only=True, choices=tuple(INPUTS)).lower()
         increment = declare(
             self, 'nice', 10, 'Added to the nice value of every thread of the viewer (0: '
             "leave the priority alone) and of its autogroup if it has one of its own: the "
@@ -209,10 +222,12 @@ class HandViewerNode(Node):
         # not spun: the timer takes the newest message itself (no callback per message)
         self.reader = rclpy.create_node('hand_viewer_reader', namespace=self.get_namespace(),
                                         context=self.context)
-        self.sub_tips = self.reader.create_subscription(PoseArray, 'fingertips', _unused, q,
+        tips_topic, joints_topic = INPUTS[self.input]
+        self.sub_tips = self.reader.create_subscription(PoseArray, tips_topic, _unused, q,
                                                         raw=True)
-        self.sub_joints = self.reader.create_subscription(JointState, 'joint_states',
+        self.sub_joints = self.reader.create_subscription(JointState, joints_topic,
                                                           _unused, q, raw=True)
+        self._input_note = ''
         self.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 20)
         self.create_subscription(Header, 'initial_pose_event', self._on_event, latched_qos())
         self.align_client = self.create_client(Trigger, 'start_alignment')
@@ -355,6 +370,7 @@ class HandViewerNode(Node):
         frame.alignment = st.alignment_text()
         frame.strips = dict(st.strips)
         frame.rate_hz = st.rate_hz
+        frame.note += self._input_note
         if st.received and time.monotonic() - st.received > 5.0:
             frame.note += (f'**No diagnostics for {time.monotonic() - st.received:.0f} s** '
                            '(strips, rate and alignment may be out of date)')
@@ -366,7 +382,22 @@ class HandViewerNode(Node):
         self.page.show(self._frame())
         self.frames_drawn += 1
 
+    def _check_input(self) -> None:
+        """A page note when nothing publishes the view topics but the full-rate ones are
+        (a chain with view_rate 0 or older, ``ros2 bag play`` of a bag without them): the
+        graph is asked, nothing is subscribed."""
+        self._input_note = ''
+        if self.input != 'view' or self.sub_tips.get_publisher_count() > 0:
+            return
+        full = self.reader.get_publishers_info_by_topic(
+            self.reader.resolve_topic_name(INPUTS['full'][0]))
+        if full:
+            self._input_note = ('**Nothing publishes view/fingertips** but fingertips is '
+                                "published: the chain's view_rate is 0 or the source has no "
+                                'view topics; start the viewer with -p input:=full')
+
     def _on_own_diag(self) -> None:
+        self._check_input()
         t0, n0 = self._win
         now = time.monotonic()
         rate = (self.frames_drawn - n0) / max(now - t0, 1e-9)
@@ -377,7 +408,7 @@ class HandViewerNode(Node):
             DIAG_WARN if low else DIAG_OK,
             f'{rate:.1f} Hz' + (' (below the frame rate)' if low else ''),
             {'view_rate_hz': rate, 'frames_drawn': self.frames_drawn,
-             'messages_total': self.messages,
+             'messages_total': self.messages, 'input': self.input,
              'frame_rate': self.frame_rate, 'nice': self.nice,
              'autogroup_nice': '-' if self.autogroup_nice is None else self.autogroup_nice,
              'render_budget': self.render_budget, 'render_scale': self.render_scale})]))

@@ -3,8 +3,11 @@
 For each mode and rate (default: the separate chain at 100 Hz and hand_composed at 1 kHz)
 the live chain of :mod:`handtrack_ros.tools.bench_live` runs ``--repeat`` times in each of
 three variants, interleaved: ``none`` (no viewer), ``viewer`` (``hand_viewer`` in its own
-process in the chain's namespace at its default ``frame_rate``, no page open) and ``page`` (the
-same with its page open in Debian's chromium, headless, driven by playwright). Reported
+process in the chain's namespace at its default ``frame_rate``, reading the chain's
+``view/*`` copy, no page open) and ``page`` (the same with its page open in Debian's
+chromium, headless, driven by playwright); ``--variants`` adds ``full``: the viewer on the
+full-rate ``fingertips`` / ``joint_states`` (``input:=full``, no page), as every viewer
+was before the view topics. Reported
 per run: the chain's fingertip latency p50 / p99 (serial frame written -> fingertips
 received, bench_live's measurement), and with the viewer its view update rate (frames
 drawn per second) and the CPU of the viewer process and of chromium in % of one core, over
@@ -280,9 +283,13 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-VARIANTS = {'none': (False, False), 'viewer': (True, False), 'page': (True, True)}
+# variant -> (viewer, page, viewer parameters)
+VARIANTS = {'none': (False, False, ()), 'viewer': (True, False, ()),
+            'page': (True, True, ()), 'full': (True, False, ('input:=full',))}
 VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
-                'page': 'viewer + page in chromium'}
+                'page': 'viewer + page in chromium',
+                'full': 'viewer on the full-rate topics, no page open'}
+DEFAULT_VARIANTS = ['none', 'viewer', 'page']
 
 
 def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
@@ -434,9 +441,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--duration', type=float, default=10.0, help='s of session per run')
     ap.add_argument('--frame-rate', type=float, default=FRAME_RATE,
                     help="the viewer's frame rate (default: hand_viewer's, %(default)g Hz)")
-    ap.add_argument('--variants', nargs='+', default=list(VARIANTS), choices=list(VARIANTS),
+    ap.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS),
                     help='none: no viewer; viewer: hand_viewer, no page open; page: hand_viewer '
-                    'and its page open in chromium (default: all three)')
+                    'and its page open in chromium; full: hand_viewer on the full-rate topics '
+                    '(input:=full), no page (default: none viewer page)')
     ap.add_argument('--viewer-nice', type=int, default=None,
                     help="the viewer's nice parameter (default: the node's default, 10)")
     ap.add_argument('--browser-nice', type=int, default=10,
@@ -514,11 +522,11 @@ def main(argv: list[str] | None = None) -> int:
                                                  'load')}
         for _ in range(opt.repeat):
             for variant in opt.variants:      # interleaved: drifting load hits all alike
-                viewer, browser = VARIANTS[variant]
+                viewer, browser, extra = VARIANTS[variant]
                 r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
                         opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus,
                         (f'render_budget:={opt.render_budget}',
-                         f'render_scale:={opt.render_scale}'), opt.realtime)
+                         f'render_scale:={opt.render_scale}') + extra, opt.realtime)
                 print(_fmt(r, variant), flush=True)
                 if 'error' in r:
                     continue

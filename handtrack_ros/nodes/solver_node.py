@@ -391,8 +391,8 @@ class HandSolverNode(Node):
         r = self.solver.update(q6, q9, q3=q3)
         t_solved = time.perf_counter_ns() if self._timing.enabled else 0
         tips = self.out.fingertips_raw(st, r)
-        joints = self.out.joint_states_raw(st, r)
         self.pub_tips.publish(tips)
+        joints = self.out.joint_states_raw(st, r)
         self.pub_joints.publish(joints)
         if self.view.rate:
             self.view.offer(st, tips, joints)

@@ -225,6 +225,10 @@ FRAME_COUNTER_JS = """(() => {
 })();"""
 
 
+class BrowserError(RuntimeError):
+    """The page could not be opened in chromium (e.g. starved on a loaded machine)."""
+
+
 class Browser:
     """A headless Debian chromium with the page open (playwright), at a 1000 x 700 window
     and device pixel ratio 1 (a common clinic screen's, and no adaptive resolution)."""
@@ -239,11 +243,15 @@ class Browser:
         self.page = self.browser.new_page(viewport={'width': window[0],
                                                     'height': window[1]})
         self.page.add_init_script(FRAME_COUNTER_JS)
-        # dpr None: as a clinician opens it (the page sets its own resolution)
-        self.page.goto(url + ('/' if dpr is None else f'/?fixedDpr={dpr:g}'))
-        if capped:      # the cap runs (after the page's one reload for its resolution)
-            self.page.wait_for_function('window.__handtrackFrameCap !== undefined',
-                                        timeout=60000)
+        try:
+            # dpr None: as a clinician opens it (the page sets its own resolution)
+            self.page.goto(url + ('/' if dpr is None else f'/?fixedDpr={dpr:g}'))
+            if capped:      # the cap runs (after the page's one reload for its resolution)
+                self.page.wait_for_function('window.__handtrackFrameCap !== undefined',
+                                            timeout=60000)
+        except Exception as exc:    # playwright's errors: a starved browser, no page
+            self.close()
+            raise BrowserError(f'the page did not load: {type(exc).__name__}') from None
 
     def frames(self) -> int | None:
         """Frames the page has rendered so far (None: not known)."""
@@ -304,7 +312,10 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
-                page = Browser(probe.url, launcher)
+                try:
+                    page = Browser(probe.url, launcher)
+                except BrowserError as exc:     # one run lost, not the invocation
+                    return {'mode': mode, 'rate': rate, 'error': str(exc)}
         f0, t0 = (page.frames(), time.monotonic()) if page is not None else (None, 0.0)
         row = run_one(mode, rate, duration, domain, work, realtime=realtime)
         row['load'] = os.getloadavg()[0]

@@ -33,6 +33,17 @@ def pytest_unconfigure(config) -> None:
     _own_log_dir.clear()
 
 
+@pytest.fixture
+def ctx(request):
+    """An rclpy context of its own on the test module's ``DOMAIN`` (its ROS domain id),
+    for nodes built inside the test process; shut down after the test."""
+    import rclpy
+    c = rclpy.Context()
+    rclpy.init(context=c, domain_id=request.module.DOMAIN)
+    yield c
+    rclpy.shutdown(context=c)
+
+
 @pytest.fixture(scope='session')
 def broad_dir() -> Path:
     """The BROAD subset (CC BY 4.0, see its README) kept with the tests, so that a clone

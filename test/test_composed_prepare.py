@@ -4,7 +4,6 @@ import tty
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 
 from handtrack_ros.driver.stream import DriverStream
@@ -12,14 +11,6 @@ from handtrack_ros.driver.virtual_device import VirtualDevice
 from handtrack_ros.tools.synthetic import synthetic_session
 
 DOMAIN = 130 + os.getpid() % 10
-
-
-@pytest.fixture
-def ctx():
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=DOMAIN)
-    yield c
-    rclpy.shutdown(context=c)
 
 
 def _node(ctx, **params):

@@ -10,7 +10,6 @@ import tty
 
 import numpy as np
 import pytest
-import rclpy
 from rclpy.parameter import Parameter
 
 from handtrack_ros.core.model import load_subject
@@ -124,14 +123,6 @@ def test_start_m3_without_m3_is_an_error():
 
 
 # ---------------------------------------------------------------- hand_composed
-@pytest.fixture
-def ctx():
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=DOMAIN)
-    yield c
-    rclpy.shutdown(context=c)
-
-
 def _composed(ctx, session, switch_at=None, diag_at=(), **params):
     """A hand_composed node in this process fed the session's frames (no DDS traffic);
     ``method`` set to M3 before frame ``switch_at``. Returns (node, samples, results,

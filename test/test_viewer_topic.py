@@ -74,14 +74,6 @@ class Recorder:
         return self.subscribers
 
 
-@pytest.fixture
-def ctx():
-    c = rclpy.Context()
-    rclpy.init(context=c, domain_id=DOMAIN)
-    yield c
-    rclpy.shutdown(context=c)
-
-
 def _stamps(msgs: list[bytes]) -> np.ndarray:
     return np.array([parse_pose_array(b)[0] for b in msgs], dtype=np.int64)
 

@@ -1,5 +1,6 @@
 """hand_composed's start-up work (no DDS traffic: a node in this process on an idle pty)."""
 import os
+import time
 import tty
 
 import numpy as np
@@ -60,3 +61,24 @@ def test_rates_measured_the_fusion_stage_is_built_at_the_first_frames(ctx):
         assert np.isclose(node.fusion.rate, 100.0, rtol=0.02)
     finally:
         _close(node, fds)
+
+
+def test_timing_log_written_at_shutdown_one_row_per_frame(ctx, tmp_path):
+    """``timing_log``: at shutdown a .npy table, one row per processed frame (stamp, read,
+    processing start, end), times rising within each row."""
+    path = tmp_path / 'composed_timing.npy'
+    node, fds = _node(ctx, rate=100.0, mag_rate=100.0, timing_log=str(path))
+    dev = VirtualDevice(synthetic_session(0.2, 100.0, rest=1.0, seed=1).imu)
+    ds = DriverStream()
+    stamps = []
+    try:
+        for k in range(len(dev)):
+            for s in ds.feed(dev.frame(k), 1_000_000_000 + k * 10_000_000):
+                node._on_samples([s], time.perf_counter_ns())
+                stamps.append(s.stamp_ns)
+    finally:
+        _close(node, fds)
+    table = np.load(path)
+    assert table.shape == (len(stamps), 4), table.shape
+    assert np.array_equal(table[:, 0], stamps)
+    assert np.all(np.diff(table[:, 1:], axis=1) >= 0)

@@ -54,6 +54,7 @@ from .runtime import (check_input_file, check_output_file, check_parameter_keys,
 from .solver_node import TrackOutputs
 from .supervisor import Supervisor
 from .tf_out import TfOutput
+from .timing_log import COLUMNS, TimingLog
 from .view_out import ViewOutput
 
 __all__ = ['HandComposedNode', 'main']
@@ -170,8 +171,7 @@ class HandComposedNode(Node):
         self.proc_ns = np.zeros(PROC_WINDOW, dtype=np.int64)
         self._n_proc = 0
         self.scheduling = 'other'
-        self._timing = np.zeros((1_000_000 if self.timing_file else 0, 4), dtype=np.int64)
-        self._n_timing = 0
+        self._timing = TimingLog(self.timing_file, 1 + len(COLUMNS['hand_composed']))
         self._t_read = 0
         self._last_marker = 0
         self._win = (time.monotonic(), 0)
@@ -332,11 +332,9 @@ class HandComposedNode(Node):
             self.incomplete += 1
         self.proc_ns[self._n_proc % PROC_WINDOW] = time.perf_counter_ns() - t0
         self._n_proc += 1
-        k = self._n_timing
-        if k < len(self._timing):
+        if self._timing.enabled:
             # perf_counter is CLOCK_MONOTONIC on Linux, like the virtual device's send log
-            self._timing[k] = (s.stamp_ns, self._t_read, t0, time.perf_counter_ns())
-            self._n_timing = k + 1
+            self._timing.add(s.stamp_ns, self._t_read, t0, time.perf_counter_ns())
 
     # ---------------------------------------------------------------- diagnostics
     def _on_diag(self) -> None:
@@ -411,11 +409,8 @@ class HandComposedNode(Node):
                 self.transport.finish()         # the port and the capture file
             else:
                 self.transport.close()
-        if getattr(self, 'timing_file', ''):
-            try:
-                np.save(self.timing_file, self._timing[:self._n_timing])
-            except OSError as exc:
-                self.get_logger().error(f'timing_log {self.timing_file}: {exc}')
+        if getattr(self, '_timing', None) is not None:
+            self._timing.save_logged(self.get_logger())
         super().destroy_node()
 
 

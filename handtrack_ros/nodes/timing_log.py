@@ -20,6 +20,7 @@ COLUMNS = {
     'imu_driver': ('read', 'decoded', 'imu_published', 'mag_published'),
     'segment_fusion': ('first_received', 'complete', 'fused', 'published'),
     'hand_solver': ('first_received', 'all_received', 'solved', 'published'),
+    'hand_composed': ('read', 'start', 'end'),
 }
 
 

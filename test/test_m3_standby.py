@@ -296,3 +296,23 @@ def _values_of(raw, what):
     msg = deserialize_message(raw, DiagnosticArray)
     st = [s for s in msg.status if s.name.endswith(what)][0]
     return st, {kv.key: kv.value for kv in st.values}
+
+
+def test_started_late_into_faults_equals_batch_and_flags_what_m2_flags():
+    """M3 started at 550, just before a segment's long run of NaN (600-700, re-initialised),
+    a rejected acceleration and magnetometer sample, an unplugged strip (900-1000) and a
+    NaN sample (1200): streaming = batch, and M3 never flags a fingertip valid that the
+    same faults make M2 flag invalid."""
+    from test_batch_stream import synthetic_imu as faulty
+    imu = faulty()
+    imu.gyr[600:700, 9] = np.nan
+    imu.acc[700, 2, 1] = 1e3
+    imu.mag[800, 12] = np.inf
+    batch = run_batch(imu, MODEL, METHODS, m3_from=550)
+    _, stream = _stream(imu, start=550)
+    _assert_equal(stream, batch, range(len(imu)))
+    m2, m3 = batch['M2'].valid, batch['M3'].valid
+    assert not (m3 & ~m2).any()
+    assert not m3[:550].any() and m3[550:600].all()
+    assert not m3[600:, 2].any()                  # F3: waits for an initial pose
+    assert m3[1001:, [0, 1, 3, 4]].any()          # the others recover after the unplug

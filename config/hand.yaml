@@ -16,10 +16,23 @@
     method: M2
     # process.* (every node, docs/nodes.md): realtime_priority 1-99 runs every thread of the
     # node under SCHED_FIFO (needs CAP_SYS_NICE or an rtprio limit for the clinic account;
-    # refused: a warning and normal scheduling); gc freeze | idle | default
+    # refused: a warning and normal scheduling); gc freeze | idle | default, gc_period s
+    # between the passes of gc idle; cpu_affinity '' (all) or e.g. '1', '0-1'; spin batch |
+    # event (the executor's loop)
     process:
       realtime_priority: 0
       gc: freeze
+      gc_period: 1.0
+      cpu_affinity: ''
+      spin: batch
+    # supervisor.* (every node; docs/fault-tolerance.md): no input for no_data_warn /
+    # no_data_error s is WARN / ERROR; a stage failing on every call for fail_exit_after s
+    # stops the node (exit 2); port_timeout s (imu_driver, hand_composed; 0: retry for ever)
+    supervisor:
+      no_data_warn: 1.0
+      no_data_error: 5.0
+      fail_exit_after: 5.0
+      port_timeout: 0.0
 /**/imu_driver:
   ros__parameters:
     port: '/dev/ttyUSB0'

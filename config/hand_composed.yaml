@@ -14,12 +14,18 @@
     warmup_frames: 20
     subject_file: ''
     method: M2
+    # run M3's heading corrector while another method is on, so that a switch to M3
+    # keeps the M3 history (true) or starts M3 at the switch (false; docs/nodes.md) (read-only)
+    m3_standby: false
     initial_pose.duration: 3.0
     initial_pose.gyr_threshold: 0.25
     initial_pose.acc_threshold: 1.5
     initial_pose.neutral_threshold: 0.6
     initial_pose.neutral_check: true
     marker_rate: 30.0
+    # the viewer's copy view/fingertips, view/joint_states, Hz by sample stamp; 0 = off
+    # (read-only; docs/viewer.md)
+    view_rate: 30.0
     publish_tf: false
     tf_rate: 30.0
     publish_joint_states: true

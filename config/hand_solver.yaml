@@ -8,6 +8,9 @@
     subject_file: ''
     # skeleton marker rate, Hz; 0 = off (read-only)
     marker_rate: 30.0
+    # the viewer's copy view/fingertips, view/joint_states, Hz by sample stamp; 0 = off
+    # (read-only; docs/viewer.md)
+    view_rate: 30.0
     # segment poses on /tf (needs tf2_msgs; or robot_state_publisher + URDF), at tf_rate Hz
     # (0 = every frame) (read-only; docs/robot_model.md)
     publish_tf: false

@@ -18,6 +18,9 @@
     initial_pose.acc_threshold: 1.5
     initial_pose.neutral_threshold: 0.6
     initial_pose.neutral_check: true
+    # run M3's heading corrector (segment_orientations_m3); false: that topic is published
+    # with every segment invalid (hand_solver's M3 then invalid; docs/nodes.md) (read-only)
+    m3_standby: true
     # also publish <seg>/imu/data (Imu with 9D orientation); switchable while running
     publish_imu_data: false
     # reliability of the raw IMU subscriptions: reliable | best_effort (read-only)

@@ -152,3 +152,37 @@ def test_slow_frames_of_the_timing_log():
     assert [round(t, 3) for t, _ in got] == [0.010, 0.030]
     assert [round(m, 1) for _, m in got] == [2.5, 8.0]
     assert slow_frames(tm[:0]) == []
+
+
+def test_variant_items_for_the_harness_and_named_threads():
+    import argparse
+    import pytest
+    from handtrack_ros.tools.bench_live import parse_variant
+    name, v = parse_variant('h=rt=50,dev=49,rec=0,thr:dds.ev=51,composed.deadline_periods:=0')
+    assert name == 'h'
+    assert (v['realtime'], v['device_rt'], v['recorder_rt']) == (50, 49, 0)
+    assert v['thread_rt'] == {'dds.ev': 51}
+    assert v['params'] == {'composed': {'deadline_periods': '0'}}
+    _, plain = parse_variant('base=')
+    assert plain['device_rt'] is None and plain['recorder_rt'] is None   # = the chain's
+    for bad in ('x=dev=100', 'x=rec=high', 'x=thr:dds.ev=0', 'x=thr:=5', 'x=bogus'):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_variant(bad)
+
+
+def test_set_named_fifo_of_a_gone_process_sets_nothing():
+    from handtrack_ros.tools.bench_live import set_named_fifo
+    assert set_named_fifo(2 ** 22 + 12345, {'dds.': 51}) == 0
+    assert set_named_fifo(os.getpid(), {}) == 0
+
+
+def test_burst_is_a_big_cluster_or_a_slow_frame_other_than_the_aligning_one():
+    from handtrack_ros.tools.bench_live import has_burst
+    quiet = {'stalls': [{'late': 8}], 'slow': [(3.01, 3.5)], 'big_clusters': 0}
+    assert not has_burst(quiet)                  # the aligning frame alone
+    assert has_burst({**quiet, 'big_clusters': 1})
+    assert has_burst({**quiet, 'stalls': [{'late': 25}]})
+    assert has_burst({**quiet, 'slow': [(1.80, 4.2), (3.01, 3.5)]})
+    # two slow frames near the alignment: only the slower one is the aligning frame
+    assert has_burst({**quiet, 'slow': [(2.95, 2.4), (3.01, 3.5)]})
+    assert not has_burst({'stalls': [], 'slow': []})

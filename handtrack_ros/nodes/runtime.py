@@ -34,7 +34,9 @@ __all__ = ['run_node', 'make_executor', 'declare', 'sensor_qos', 'output_qos', '
            'DIAG_OK', 'DIAG_WARN', 'DIAG_ERROR',
            'EXIT_FAULT', 'check_parameter_keys', 'check_override', 'check_input_file',
            'check_output_file', 'declare_frame_prefix', 'ProcessTuning',
-           'declare_process_tuning', 'set_process_realtime', 'GcMonitor', 'diag_array_cdr']
+           'declare_process_tuning', 'set_process_realtime', 'GcMonitor', 'diag_array_cdr',
+           'thread_names', 'dds_threads', 'dds_priority_in_force', 'check_dds_priority',
+           'DdsPriorityError']
 
 DIAG_OK = DiagnosticStatus.OK
 DIAG_WARN = DiagnosticStatus.WARN
@@ -107,6 +109,9 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             # keep it out of the collector's full passes, which otherwise stall a frame
             gc.freeze()
         idle_gc = tuning.idle_collector() if tuning is not None else None
+        dds_refresh = tuning.dds_refresher() if tuning is not None else None
+        if dds_refresh is not None:
+            idle_gc = _both(idle_gc, dds_refresh)
         spin = _spinner(ex, executor, poll, tuning.spin if tuning is not None else 'event')
         while rclpy.ok():
             try:
@@ -140,6 +145,17 @@ def run_node(factory: Callable[[], Node], args: Sequence[str] | None = None,
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def _both(a: Callable[[], None] | None, b: Callable[[], None]) -> Callable[[], None]:
+    """One call for the executor loop that makes ``a`` (if any) and ``b``."""
+    if a is None:
+        return b
+
+    def both() -> None:
+        a()
+        b()
+    return both
 
 
 def _spinner(ex, kind: str, poll: float, mode: str) -> Callable[[], None]:
@@ -390,6 +406,83 @@ def set_process_realtime(priority: int, log=None) -> str:
     return f'fifo:{int(priority)}'
 
 
+DDS_THREAD_PREFIX = 'dds.'     # Fast DDS names its threads dds.ev.N, dds.rx.PORT, dds.shm...
+
+
+def thread_names(task_dir: str = '/proc/self/task') -> dict[int, str]:
+    """Thread id -> name (``comm``) of the threads under ``task_dir`` (threads that end
+    while they are read are left out; empty when the folder cannot be read)."""
+    out: dict[int, str] = {}
+    try:
+        tids = os.listdir(task_dir)
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f'{task_dir}/{tid}/comm', encoding='utf-8', errors='replace') as fh:
+                out[int(tid)] = fh.read().strip()
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+def dds_threads(names: dict[int, str], prefix: str = DDS_THREAD_PREFIX) -> list[int]:
+    """The thread ids among ``names`` (:func:`thread_names`) that are the middleware's own
+    (name starting with ``prefix``), in id order."""
+    return sorted(t for t, n in names.items() if n.startswith(prefix))
+
+
+def dds_priority_in_force(realtime_priority: int, dds_priority: int) -> int:
+    """The SCHED_FIFO priority of the DDS threads for the ``process.*`` values (checked
+    by :func:`check_dds_priority`): 0 when the process runs under normal scheduling,
+    ``realtime_priority`` + 1 (at most 99) for ``dds_priority`` -1 (auto), the process's
+    own for 0, else ``dds_priority``."""
+    if realtime_priority <= 0:
+        return 0
+    if dds_priority < 0:
+        return min(realtime_priority + 1, 99)
+    return dds_priority or realtime_priority
+
+
+class DdsPriorityError(ValueError):
+    """process.dds_priority does not fit process.realtime_priority."""
+
+
+def check_dds_priority(realtime_priority: int, dds_priority: int) -> None:
+    """An explicit ``dds_priority`` (1-99) needs the process under SCHED_FIFO and may not
+    be below its priority (the DDS threads would then wait behind the threads whose
+    publishes wait for them); -1 (auto) and 0 (same) always fit."""
+    if dds_priority <= 0:
+        return
+    if realtime_priority <= 0:
+        raise DdsPriorityError(f'process.dds_priority {dds_priority} needs '
+                               'process.realtime_priority 1-99 (it is 0: normal scheduling)')
+    if dds_priority < realtime_priority:
+        raise DdsPriorityError(f'process.dds_priority {dds_priority} is below '
+                               f'process.realtime_priority {realtime_priority}: the DDS '
+                               'threads must not run below the threads that wait for them '
+                               '(0: the same, -1: one above)')
+
+
+def set_threads_fifo(tids: Sequence[int], priority: int) -> list[int]:
+    """The threads ``tids`` under SCHED_FIFO at ``priority``; returns those set (threads
+    that ended meanwhile are skipped). A refusal (PermissionError, OSError) propagates."""
+    done = []
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(int(priority)))
+        except ProcessLookupError:
+            continue
+        done.append(tid)
+    return done
+
+
+# seconds after start-up at which the DDS threads are looked for again (discovery and the
+# first matches may start threads after the node is built), then every DDS_REFRESH_MAX_S
+DDS_REFRESH_FIRST_S = 0.5
+DDS_REFRESH_MAX_S = 30.0
+
+
 def set_process_affinity(cpus: str, log=None) -> str:
     """Every thread of this process on the CPUs of ``cpus`` ('1', '0,1', '0-1'; '' leaves
     them alone). Returns the CPU list in force ('all' when untouched or refused)."""
@@ -449,6 +542,14 @@ class ProcessTuning:
       Python's own behaviour;
     * ``process.realtime_priority``: SCHED_FIFO for every thread of the process (0: off;
       :func:`set_process_realtime`, falls back to normal scheduling when refused);
+    * ``process.dds_priority``: SCHED_FIFO priority of the process's Fast DDS threads
+      (named ``dds.*``: the timed events of deadlines, heartbeats and announcements,
+      receive and flow-controller threads) under ``process.realtime_priority``: -1
+      (default) one above the process's, 0 the same, 1-99 that one (not below the
+      process's); set at start-up and again, for threads that appeared since, from the
+      executor loop (:meth:`dds_refresher`). A thread of the chain that publishes waits
+      for these threads' locks; at the same priority a DDS thread that holds one can wait
+      for a CPU behind equal-priority threads that never block (docs/performance.md);
     * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`);
     * ``process.spin``: ``batch`` (default) - the executor handles every event of one poll
       interval in the EventsExecutor's own loop; ``event`` - it returns to Python after
@@ -456,8 +557,13 @@ class ProcessTuning:
     """
 
     def __init__(self, gc_mode: str, gc_period: float, realtime_priority: int,
-                 cpu_affinity: str, spin: str = 'batch') -> None:
+                 cpu_affinity: str, spin: str = 'batch', dds_priority: int = 0) -> None:
+        check_dds_priority(realtime_priority, dds_priority)
         self.spin = spin
+        self.dds_priority = dds_priority
+        self.dds_scheduling = 'other'
+        self.dds_threads: set[int] = set()      # DDS threads set to their priority
+        self._log = None
         self.gc_mode = gc_mode
         self.gc_period = gc_period
         self.realtime_priority = realtime_priority
@@ -473,10 +579,63 @@ class ProcessTuning:
             gc.disable()
         gc.callbacks.append(self.gc_stats)
         self.scheduling = set_process_realtime(self.realtime_priority, log)
+        self._log = log
+        if self.scheduling != 'other':
+            self.refresh_dds()
         self.cpus = set_process_affinity(self.cpu_affinity, log)
         if log is not None:
             log.info(f'process: gc {self.gc_mode}, spin {self.spin}, scheduling '
-                     f'{self.scheduling}, cpus {self.cpus}')
+                     f'{self.scheduling}, dds threads {self.dds_scheduling} '
+                     f'({len(self.dds_threads)}), cpus {self.cpus}')
+
+    def dds_target(self) -> int:
+        """The DDS threads' priority in force (0: none, the process is not under FIFO)."""
+        if self.scheduling == 'other':
+            return 0
+        return dds_priority_in_force(self.realtime_priority, self.dds_priority)
+
+    def refresh_dds(self, names: dict[int, str] | None = None) -> int:
+        """Put the DDS threads not yet seen (``names``: :func:`thread_names` of this
+        process by default) at :meth:`dds_target` when it differs from the process's
+        priority; returns how many were set. A refusal is logged once and the DDS threads
+        stay at the process's priority."""
+        target = self.dds_target()
+        if target <= 0 or target == self.realtime_priority:
+            self.dds_scheduling = self.scheduling
+            return 0
+        names = thread_names() if names is None else names
+        new = [t for t in dds_threads(names) if t not in self.dds_threads]
+        if not new:
+            return 0
+        try:
+            done = set_threads_fifo(new, target)
+        except (PermissionError, OSError) as exc:
+            if self._log is not None and self.dds_scheduling != 'refused':
+                self._log.warning(f'process.dds_priority {target}: not allowed ({exc}); '
+                                  f'DDS threads at {self.scheduling}')
+            self.dds_scheduling = 'refused'
+            return 0
+        self.dds_threads.update(done)
+        self.dds_scheduling = f'fifo:{target}'
+        return len(done)
+
+    def dds_refresher(self) -> Callable[[], None] | None:
+        """For a process whose DDS threads get their own priority: a call for the executor
+        loop that looks for new DDS threads :data:`DDS_REFRESH_FIRST_S` s after start-up,
+        then at doubling intervals up to every :data:`DDS_REFRESH_MAX_S` s (else None)."""
+        target = self.dds_target()
+        if target <= 0 or target == self.realtime_priority:
+            return None
+        clock = time.monotonic
+        state = [clock() + DDS_REFRESH_FIRST_S, DDS_REFRESH_FIRST_S]
+
+        def refresh() -> None:
+            now = clock()
+            if now >= state[0]:
+                state[1] = min(state[1] * 2.0, DDS_REFRESH_MAX_S)
+                state[0] = now + state[1]
+                self.refresh_dds()
+        return refresh
 
     def idle_collector(self) -> Callable[[], None] | None:
         """For ``idle``: a call for the executor loop that runs a full pass when
@@ -498,6 +657,8 @@ class ProcessTuning:
         g = self.gc_stats
         return {'process.gc': self.gc_mode, 'process.spin': self.spin,
                 'process.scheduling': self.scheduling,
+                'process.dds_scheduling': self.dds_scheduling,
+                'process.dds_threads': len(self.dds_threads),
                 'process.cpus': self.cpus, 'gc_collections_total': g.collections,
                 'gc_pause_ms_max': round(g.pause_max_ms, 3),
                 'gc_pause_ms_total': round(g.pause_total_ms, 1)}
@@ -521,7 +682,14 @@ def declare_process_tuning(node: Node) -> ProcessTuning:
                    "poll interval in the EventsExecutor's own loop; nodes with another "
                    'executor: event) or event (back to Python after each event)',
                    read_only=True, choices=('batch', 'event')).lower()
-    return ProcessTuning(mode, float(period), int(prio), cpus, spin)
+    dds = declare(node, 'process.dds_priority', 0, 'SCHED_FIFO priority of the Fast DDS '
+                  'threads (dds.*) under process.realtime_priority: -1 one above it, 0 the '
+                  'same, 1-99 that one (not below process.realtime_priority)',
+                  read_only=True, lo=-1, hi=99)
+    try:
+        return ProcessTuning(mode, float(period), int(prio), cpus, spin, int(dds))
+    except DdsPriorityError as exc:
+        raise StartupError(f'{node.get_name()}: {exc}') from None
 
 
 class StartupError(RuntimeError):

@@ -81,6 +81,33 @@ def _set_fifo(pid: int, priority: int) -> None:
             pass
 
 
+def set_named_fifo(pid: int, by_prefix: dict[str, int]) -> int:
+    """The threads of process ``pid`` whose name starts with one of the keys of
+    ``by_prefix`` under SCHED_FIFO at its value; returns how many were set."""
+    if not by_prefix:
+        return 0
+    n = 0
+    try:
+        tids = os.listdir(f'/proc/{pid}/task')
+    except OSError:
+        return 0
+    for tid in tids:
+        try:
+            with open(f'/proc/{pid}/task/{tid}/comm', encoding='utf-8') as fh:
+                name = fh.read().strip()
+        except OSError:
+            continue
+        for prefix, prio in by_prefix.items():
+            if name.startswith(prefix):
+                try:
+                    os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(prio))
+                    n += 1
+                except ProcessLookupError:
+                    pass
+                break
+    return n
+
+
 def pty_floor(rate: float = 1000.0, seconds: float = 2.0, frame_bytes: int = 400,
               priority: int = 0) -> dict[str, float]:
     """Latency of a bare pseudo-terminal at the moment: a thread writes ``frame_bytes``
@@ -296,7 +323,8 @@ def _set_fifo_thread(priority: int) -> None:
 def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
             profile: str | None = None, rest: float = 4.0, realtime: int = 0,
             params: dict[str, dict] | None = None, env: dict[str, str] | None = None,
-            tag: str = '') -> dict:
+            tag: str = '', device_rt: int | None = None,
+            recorder_rt: int | None = None, thread_rt: dict[str, int] | None = None) -> dict:
     """One measurement; returns the row of the table (and the profile path, if any).
 
     ``rest``: seconds of still initial pose at the start of the session; with the default
@@ -306,13 +334,21 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
     threads; 0: normal scheduling). ``params``: extra node parameters per node key
     (driver, fusion, solver, composed, or nodes for every node); ``env``: extra
     environment of the chain's processes and of the recorder (e.g. Fast DDS transports).
+    ``device_rt`` / ``recorder_rt``: SCHED_FIFO priority of the virtual device / of this
+    process's threads (the recorder standing in for the controller) instead of
+    ``realtime`` (None: ``realtime``; 0: normal scheduling). ``thread_rt``: thread name
+    prefix -> SCHED_FIFO priority for the threads of the chain's first node so named
+    (``dds.ev``), set from outside once its graph is up and again as the device starts
+    (a diagnosis: the node's own setting is ``process.dds_priority``).
     """
     params = params or {}
     saved_env = {k: os.environ.get(k) for k in (env or {})}
     os.environ.update(env or {})
     try:
         return _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime,
-                        params, env or {}, tag)
+                        params, env or {}, tag,
+                        realtime if device_rt is None else device_rt,
+                        realtime if recorder_rt is None else recorder_rt, thread_rt or {})
     finally:
         for k, v in saved_env.items():
             if v is None:
@@ -322,7 +358,7 @@ def run_one(mode: str, rate: float, duration: float, domain: int, workdir: Path,
 
 
 def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, params, env,
-             tag) -> dict:
+             tag, device_rt, recorder_rt, thread_rt) -> dict:
     mag_every = max(1, int(round(rate / 100.0)))
     session = synthetic_session(duration, rate, rest=rest, seed=1, mag_every=mag_every,
                                 noise=True)
@@ -339,8 +375,8 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
         chain.env.update(env)
         try:
             rec = ChainRecorder(domain, fes_only=True)
-            if realtime:
-                _set_fifo(os.getpid(), realtime)
+            if recorder_rt:
+                _set_fifo(os.getpid(), recorder_rt)
             if mode == 'separate':
                 nodes = [('driver', {'port': str(link), 'reconnect_interval': 0.05,
                                      'expected_rate': rate}),
@@ -367,13 +403,16 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
             if not rec.wait_graph(topics, 30.0):
                 row['error'] = 'graph did not come up'
                 return row
+            first_pid = chain.procs[NODE_NAMES[nodes[0][0]]].pid
+            set_named_fifo(first_pid, thread_rt)
             # a 0.5 s second lap, so that the port closing at the end of playback cannot
             # take the last session frames with it
             dev = chain.start_device(npz, link, send_log,
                                      ['--loop', '--run-time', str(duration + 0.5)])
-            if realtime:
-                _set_fifo(dev.pid, realtime)
+            if device_rt:
+                _set_fifo(dev.pid, device_rt)
             rec.spin_for(1.5)
+            row['thread_rt'] = set_named_fifo(first_pid, thread_rt)
             chain.cpu_mark()
             main_node = NODE_NAMES[nodes[0][0] if mode == 'composed' else 'fusion']
             main_pid = chain.procs[main_node].pid
@@ -406,7 +445,7 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
         finally:
             if steal is not None:
                 steal.stop()
-            if realtime:
+            if recorder_rt:
                 _set_fifo(os.getpid(), 0)
             if rec is not None:
                 rec.close()
@@ -439,6 +478,8 @@ def _run_one(mode, rate, duration, domain, workdir, profile, rest, realtime, par
     row['gc'] = gc_in_run(rec.data.diagnostics, int(log['send_mono_ns'][0]))
     limit = TARGETS.get((mode, float(rate)), (10.0, None))[0]
     sent_ns = log['send_mono_ns'][idx]
+    row['big_clusters'] = sum(c['late'] >= BURST_LATE for c in
+                              stall_clusters(lat, idx, rate, limit, top=len(lat)))
     row['stalls'] = stall_clusters(lat, idx, rate, limit, proc,
                                    None if steal is None else
                                    lambda i: steal.around(int(sent_ns[i])))
@@ -535,6 +576,25 @@ def stall_clusters(lat_ms: np.ndarray, frame: np.ndarray, rate: float, limit_ms:
     return out[:top]
 
 
+ALIGN_WINDOW_S = (2.7, 3.3)    # where the aligning frame falls (s from the first frame)
+BURST_LATE = 20                # a cluster of this many late frames is a burst
+DISTURBED_STEAL_PCT = 1.0      # a run with more steal than this: disturbed minutes
+
+
+def has_burst(r: dict, over_ms: float = 2.0) -> bool:
+    """Whether a run had a burst: a cluster of at least :data:`BURST_LATE` late frames, or
+    a frame processed in over ``over_ms`` other than the aligning frame (the slowest one
+    in :data:`ALIGN_WINDOW_S`; the composed node's timing_log)."""
+    if r.get('big_clusters', 0) or any(c['late'] >= BURST_LATE for c in r.get('stalls', [])):
+        return True
+    slow = [(t, m) for t, m in r.get('slow', []) if m > over_ms]
+    lo, hi = ALIGN_WINDOW_S
+    align = [s for s in slow if lo <= s[0] <= hi]
+    if align:
+        slow.remove(max(align, key=lambda s: s[1]))
+    return bool(slow)
+
+
 def _fmt_row(r: dict) -> str:
     head = f"{r.get('variant', ''):10s} {r['mode']:9s} {r['rate']:7.0f}"
     if 'error' in r:
@@ -613,6 +673,8 @@ def summarise(rows: list[dict]) -> list[str]:
         loads = [r['load'] for r in ok if 'load' in r]
         floors = [r['floor_p99'] for r in rs if 'floor_p99' in r]
         steals = [r['steal_pct'] for r in ok if 'steal_pct' in r]
+        bursts = sum(has_burst(r) for r in ok) if any('slow' in r for r in ok) else None
+        disturbed = sum(s > DISTURBED_STEAL_PCT for s in steals)
         nvcsw = [r['reader_nvcsw'] for r in ok if 'reader_nvcsw' in r]
         out.append(f'{variant:10s} {mode:9s} {rate:7.0f} {len(rs):4d}  '
                    f"{mmm([r['p50'] for r in ok], '{:.2f}'):>20s}  "
@@ -620,18 +682,39 @@ def summarise(rows: list[dict]) -> list[str]:
                    f"{mmm([r['sent'] - r['delivered'] for r in ok], '{:.0f}'):>18s}  "
                    f"{mmm(loads, '{:.1f}'):>12s}  {mmm(floors, '{:.1f}'):>16s}  "
                    f"{mmm(steals, '{:.1f}'):>14s}  {mmm(nvcsw, '{:.0f}'):>14s}  {target}"
+                   + ('' if bursts is None else f', bursts in {bursts} of {len(ok)}')
+                   + ('' if not disturbed else f' ({disturbed} disturbed: steal > 1 %)')
                    + (f'  ({len(rs) - len(ok)} failed)' if len(ok) < len(rs) else ''))
     return out
 
 
 def parse_variant(text: str) -> tuple[str, dict]:
-    """``NAME=ITEM,ITEM...`` with ITEM ``rt=PRIO``, ``env:KEY=VALUE`` or
-    ``NODE.param:=value`` (NODE: driver, fusion, solver, composed or nodes)."""
+    """``NAME=ITEM,ITEM...`` with ITEM ``rt=PRIO`` (the whole chain), ``dev=PRIO`` (the
+    virtual device alone), ``rec=PRIO`` (the recorder alone; 0: normal scheduling),
+    ``thr:NAMEPREFIX=PRIO`` (the chain's first node's threads so named, e.g.
+    ``thr:dds.ev=51``), ``env:KEY=VALUE`` or ``NODE.param:=value`` (NODE: driver, fusion,
+    solver, composed or nodes)."""
     name, _, spec = text.partition('=')
-    v = {'name': name, 'realtime': 0, 'env': {}, 'params': {}}
+    v = {'name': name, 'realtime': 0, 'env': {}, 'params': {}, 'device_rt': None,
+         'recorder_rt': None, 'thread_rt': {}}
     for item in filter(None, (i.strip() for i in spec.split(','))):
-        if item.startswith('rt='):
-            v['realtime'] = int(item[3:])
+        key = item.partition('=')[0]
+        if item.startswith('thr:') and '=' in item:
+            prefix, _, prio = item[4:].partition('=')
+            if not prefix or not prio.isdigit() or not 0 < int(prio) <= 99:
+                raise argparse.ArgumentTypeError(f'variant item {item!r}: expected '
+                                                 'thr:NAMEPREFIX=PRIO, PRIO 1-99')
+            v['thread_rt'][prefix] = int(prio)
+            continue
+        if key in ('rt', 'dev', 'rec') and ':' not in item:
+            try:
+                prio = int(item.partition('=')[2])
+            except ValueError:
+                prio = -1
+            if not 0 <= prio <= 99:
+                raise argparse.ArgumentTypeError(f'variant item {item!r}: expected '
+                                                 f'{key}=PRIO, PRIO 0-99')
+            v[{'rt': 'realtime', 'dev': 'device_rt', 'rec': 'recorder_rt'}[key]] = prio
         elif item.startswith('env:') and '=' in item:
             k, _, val = item[4:].partition('=')
             v['env'][k] = val
@@ -641,7 +724,8 @@ def parse_variant(text: str) -> tuple[str, dict]:
             v['params'].setdefault(node, {})[param] = val
         else:
             raise argparse.ArgumentTypeError(f'variant item {item!r}: expected rt=PRIO, '
-                                             'env:KEY=VALUE or NODE.param:=value')
+                                             'dev=PRIO, rec=PRIO, env:KEY=VALUE or '
+                                             'NODE.param:=value')
     return name, v
 
 
@@ -686,6 +770,8 @@ def main(argv: list[str] | None = None) -> int:
                     help='extra environment of the chain and the recorder; repeatable')
     ap.add_argument('--variant', action='append', default=[], metavar='NAME=SPEC',
                     help='compare variants run by run: SPEC is a comma list of rt=PRIO, '
+                    'dev=PRIO (the virtual device), rec=PRIO (the recorder), '
+                    'thr:NAMEPREFIX=PRIO (threads of the first node so named), '
                     'env:KEY=VALUE, NODE.param:=value (empty: as given by the other '
                     'options); repeatable')
     ap.add_argument('--floor', type=float, default=2.0, metavar='S',
@@ -704,7 +790,9 @@ def main(argv: list[str] | None = None) -> int:
     for text in opt.variant or ['=']:
         name, v = parse_variant(text)
         merged = {'name': name, 'realtime': v['realtime'] or base['realtime'],
-                  'env': {**base['env'], **v['env']}, 'params': {}}
+                  'env': {**base['env'], **v['env']}, 'params': {},
+                  'device_rt': v['device_rt'], 'recorder_rt': v['recorder_rt'],
+                  'thread_rt': v['thread_rt']}
         for node in set(base['params']) | set(v['params']):
             merged['params'][node] = {**base['params'].get(node, {}),
                                       **v['params'].get(node, {})}
@@ -729,7 +817,8 @@ def main(argv: list[str] | None = None) -> int:
                          if opt.floor > 0 else {})
                 r = run_one(mode, rate, opt.duration, opt.domain, work, prof, rest=opt.rest,
                             realtime=v['realtime'], params=v['params'], env=v['env'],
-                            tag=f'_{v["name"] or "run"}{run}')
+                            tag=f'_{v["name"] or "run"}{run}', device_rt=v['device_rt'],
+                            recorder_rt=v['recorder_rt'], thread_rt=v['thread_rt'])
                 r.update(floor)
                 r['variant'] = v['name']
                 r['run'] = run

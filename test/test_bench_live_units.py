@@ -183,6 +183,7 @@ def test_burst_is_a_big_cluster_or_a_slow_frame_other_than_the_aligning_one():
     assert has_burst({**quiet, 'big_clusters': 1})
     assert has_burst({**quiet, 'stalls': [{'late': 25}]})
     assert has_burst({**quiet, 'slow': [(1.80, 4.2), (3.01, 3.5)]})
-    # two slow frames near the alignment: only the slower one is the aligning frame
-    assert has_burst({**quiet, 'slow': [(2.95, 2.4), (3.01, 3.5)]})
+    # two slow frames near the alignment: only the one nearest 3.0 s is the aligning frame
+    assert has_burst({**quiet, 'slow': [(2.75, 19.7), (3.01, 2.1)]})
+    assert has_burst({**quiet, 'slow': [(3.01, 2.1), (3.25, 4.0)]})
     assert not has_burst({'stalls': [], 'slow': []})

@@ -583,15 +583,17 @@ DISTURBED_STEAL_PCT = 1.0      # a run with more steal than this: disturbed minu
 
 def has_burst(r: dict, over_ms: float = 2.0) -> bool:
     """Whether a run had a burst: a cluster of at least :data:`BURST_LATE` late frames, or
-    a frame processed in over ``over_ms`` other than the aligning frame (the slowest one
-    in :data:`ALIGN_WINDOW_S`; the composed node's timing_log)."""
+    a frame processed in over ``over_ms`` other than the aligning frame (the one nearest
+    the middle of :data:`ALIGN_WINDOW_S`: with the default ``--rest`` the chain aligns at
+    3.00 s; the composed node's timing_log)."""
     if r.get('big_clusters', 0) or any(c['late'] >= BURST_LATE for c in r.get('stalls', [])):
         return True
     slow = [(t, m) for t, m in r.get('slow', []) if m > over_ms]
     lo, hi = ALIGN_WINDOW_S
     align = [s for s in slow if lo <= s[0] <= hi]
     if align:
-        slow.remove(max(align, key=lambda s: s[1]))
+        mid = 0.5 * (lo + hi)
+        slow.remove(min(align, key=lambda s: abs(s[0] - mid)))
     return bool(slow)
 
 

@@ -544,12 +544,12 @@ class ProcessTuning:
       :func:`set_process_realtime`, falls back to normal scheduling when refused);
     * ``process.dds_priority``: SCHED_FIFO priority of the process's Fast DDS threads
       (named ``dds.*``: the timed events of deadlines, heartbeats and announcements,
-      receive and flow-controller threads) under ``process.realtime_priority``: -1
-      (default) one above the process's, 0 the same, 1-99 that one (not below the
-      process's); set at start-up and again, for threads that appeared since, from the
-      executor loop (:meth:`dds_refresher`). A thread of the chain that publishes waits
-      for these threads' locks; at the same priority a DDS thread that holds one can wait
-      for a CPU behind equal-priority threads that never block (docs/performance.md);
+      receive and flow-controller threads) under ``process.realtime_priority``: 0
+      (default) the process's, -1 one above it, 1-99 that one (not below the process's);
+      set at start-up and again, for threads that appeared since, from the executor loop
+      (:meth:`dds_refresher`). Raised, ``dds.ev`` (woken by every write: the deadline
+      timer) preempts the publishing thread on its CPU; measured in docs/performance.md
+      ("Fast DDS threads and the 1 kHz burst"): no gain there, more CPU;
     * ``process.cpu_affinity``: the CPUs of the process (:func:`set_process_affinity`);
     * ``process.spin``: ``batch`` (default) - the executor handles every event of one poll
       interval in the EventsExecutor's own loop; ``event`` - it returns to Python after

@@ -19,6 +19,8 @@
     # refused: a warning and normal scheduling); gc freeze | idle | default
     process:
       realtime_priority: 0
+      # Fast DDS's threads (dds.*): 0 = realtime_priority, -1 = one above (performance.md)
+      dds_priority: 0
       gc: freeze
 /**/imu_driver:
   ros__parameters:

@@ -21,6 +21,8 @@
     # event (the executor's loop)
     process:
       realtime_priority: 0
+      # Fast DDS's threads (dds.*): 0 = realtime_priority, -1 = one above (performance.md)
+      dds_priority: 0
       gc: freeze
       gc_period: 1.0
       cpu_affinity: ''

@@ -43,7 +43,7 @@ import time
 import numpy as np
 
 from ..view.scene import FRAME_RATE, RENDER_BUDGET, RENDER_SCALE
-from .bench_live import run_one
+from .bench_live import _sched_line, run_one
 from .live_chain import proc_cpu_seconds
 
 __all__ = ['main']
@@ -52,18 +52,21 @@ NS = '/hand'
 
 
 class ViewProbe:
-    """hand_viewer as its own process plus a /diagnostics listener that records, at each of
-    the viewer's reports, (time, frames drawn, messages received, viewer CPU seconds,
-    chromium CPU seconds)."""
+    """hand_viewer as its own process, and the record, at each of the viewer's reports on
+    /diagnostics, of (time, frames drawn, messages received, viewer CPU seconds, chromium
+    CPU seconds). ``inproc`` False (the default): the listener is a process of its own
+    (:func:`probe_child`, nice 10, normal scheduling), so that nothing of the viewer's
+    measurement runs in this process, which is the FES controller's stand-in whose receive
+    times are the chain's latency; ``inproc`` True: the listener is a thread of this
+    process, as this benchmark measured before (its rclpy executor and its /proc scans
+    then compete for this process's GIL with the fingertips' receive callback, under the
+    chain's SCHED_FIFO: ``oldprobe``)."""
 
     def __init__(self, domain: int, port: int, log: Path, frame_rate: float,
                  nice: int | None = None, cpus: str = '',
-                 params: tuple[str, ...] = ()) -> None:
-        import rclpy
-        from diagnostic_msgs.msg import DiagnosticArray
+                 params: tuple[str, ...] = (), inproc: bool = False) -> None:
         env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
-        root = str(Path(__file__).resolve().parents[2])
-        env['PYTHONPATH'] = root + os.pathsep + env.get('PYTHONPATH', '')
+        env['PYTHONPATH'] = _ROOT + os.pathsep + env.get('PYTHONPATH', '')
         self.fh = open(log, 'wb')
         pin = ['taskset', '-c', cpus] if cpus else []
         self.proc = subprocess.Popen(
@@ -75,6 +78,19 @@ class ViewProbe:
             env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
         self.url = f'http://127.0.0.1:{port}'
         self.samples: list[tuple[float, int, int, float, float]] = []
+        self.child: Child | None = None
+        self.ctx = None
+        if inproc:
+            self._start_inproc(domain)
+        else:
+            self.out = log.with_suffix('.probe')
+            self.child = Child('probe', domain, log.with_suffix('.probe.log'), cpus,
+                               ('--viewer-pid', str(self.proc.pid), '--root-pid',
+                                str(os.getpid()), '--out', str(self.out)))
+
+    def _start_inproc(self, domain: int) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.node = rclpy.create_node('bench_view_probe', context=self.ctx)
@@ -93,20 +109,15 @@ class ViewProbe:
                     raise
 
     def _on_diag(self, msg) -> None:
-        for st in msg.status:
-            if st.name.endswith('/hand_viewer: view'):
-                v = {kv.key: kv.value for kv in st.values}
-                try:
-                    cpu = proc_cpu_seconds(self.proc.pid)
-                except OSError:
-                    return
-                self.samples.append((time.monotonic(), int(v['frames_drawn']),
-                                     int(v['messages_total']), cpu,
-                                     browser_cpu_seconds({self.proc.pid})))
+        s = view_sample(msg, self.proc.pid, os.getpid())
+        if s is not None:
+            self.samples.append(s)
 
     def wait_up(self, timeout: float = 60.0) -> bool:
         import urllib.request
         end = time.monotonic() + timeout
+        if self.child is not None and not self.child.wait_ready(timeout):
+            return False
         while time.monotonic() < end and self.proc.poll() is None:
             try:
                 with urllib.request.urlopen(self.url, timeout=1.0) as r:
@@ -118,6 +129,8 @@ class ViewProbe:
 
     def active(self) -> dict | None:
         """Rate and CPU over the reports between which fingertips kept arriving."""
+        if self.child is not None:
+            self.samples = read_samples(self.out)
         s = np.array(self.samples, dtype=float)
         if len(s) < 3:
             return None
@@ -140,8 +153,181 @@ class ViewProbe:
             except subprocess.TimeoutExpired:
                 os.killpg(self.proc.pid, 9)
         self.fh.close()
-        self.ctx.try_shutdown()
-        self.thread.join(5.0)
+        if self.child is not None:
+            self.child.close()
+        if self.ctx is not None:
+            self.ctx.try_shutdown()
+            self.thread.join(5.0)
+
+
+def view_sample(msg, viewer_pid: int, root_pid: int
+                ) -> tuple[float, int, int, float, float] | None:
+    """(time, frames drawn, messages, viewer CPU s, chromium CPU s) at a /diagnostics
+    message that carries the viewer's ``hand_viewer: view`` status (None: it does not)."""
+    for st in msg.status:
+        if st.name.endswith('/hand_viewer: view'):
+            v = {kv.key: kv.value for kv in st.values}
+            try:
+                cpu = proc_cpu_seconds(viewer_pid)
+            except OSError:
+                return None
+            return (time.monotonic(), int(v['frames_drawn']), int(v['messages_total']), cpu,
+                    browser_cpu_seconds({viewer_pid}, root_pid))
+    return None
+
+
+def read_samples(path: Path) -> list[tuple[float, int, int, float, float]]:
+    """The samples :func:`probe_child` wrote (one line each; a torn last line is left
+    out)."""
+    out = []
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return out
+    for line in lines:
+        f = line.split()
+        if len(f) == 5:
+            out.append((float(f[0]), int(f[1]), int(f[2]), float(f[3]), float(f[4])))
+    return out
+
+
+_ROOT = str(Path(__file__).resolve().parents[2])
+# a diagnostic variant's stand-in process (--child KIND) -> what it is
+CHILDREN = {
+    'sleeper': 'a plain Python process that sleeps (no rclpy, no viser)',
+    'participant': 'an rclpy node with no endpoints of its own, spinning',
+    'diag': 'an rclpy node subscribed to /diagnostics only',
+    'viewtopics': "an rclpy node subscribed to the view topics (the viewer's QoS, "
+                  'raw), no viser',
+    'viser': 'the viewer\'s viser server with the scene, refreshed at --frame-rate, no rclpy',
+}
+
+
+class Child:
+    """A stand-in process (``python -m handtrack_ros.tools.bench_view --child KIND``) at
+    nice 10, its autogroup too, like hand_viewer; it prints ``ready`` once set up."""
+
+    def __init__(self, kind: str, domain: int, log: Path, cpus: str = '',
+                 extra: tuple[str, ...] = (), frame_rate: float = FRAME_RATE) -> None:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain), PYTHONUNBUFFERED='1')
+        env['PYTHONPATH'] = _ROOT + os.pathsep + env.get('PYTHONPATH', '')
+        self.log = log
+        self.fh = open(log, 'wb')
+        pin = ['taskset', '-c', cpus] if cpus else []
+        self.proc = subprocess.Popen(
+            pin + [sys.executable, '-m', 'handtrack_ros.tools.bench_view', '--child', kind,
+                   '--domain', str(domain), '--frame-rate', str(frame_rate)] + list(extra),
+            env=env, stdout=self.fh, stderr=subprocess.STDOUT, start_new_session=True)
+
+    def wait_ready(self, timeout: float = 60.0) -> bool:
+        end = time.monotonic() + timeout
+        while time.monotonic() < end and self.proc.poll() is None:
+            if b'ready' in self.log.read_bytes():
+                return True
+            time.sleep(0.1)
+        return False
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            os.killpg(self.proc.pid, 2)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(self.proc.pid, 9)
+        self.fh.close()
+
+
+def _lower_self(increment: int = 10) -> None:
+    """nice + ``increment`` for every thread of this process and for its autogroup (it
+    leads a session of its own), as hand_viewer lowers itself."""
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            os.setpriority(os.PRIO_PROCESS, int(tid), increment)
+        except OSError:
+            continue
+    try:
+        with open('/proc/self/autogroup', 'w', encoding='ascii') as fh:
+            fh.write(str(increment))
+    except OSError:
+        pass
+
+
+def child_main(kind: str, opt) -> int:
+    """One stand-in of a diagnostic variant, until SIGINT (see :data:`CHILDREN`), or the
+    out-of-process viewer probe (``probe``)."""
+    import signal
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    _lower_self(10)
+    if kind == 'sleeper':
+        print('ready', flush=True)
+        stop.wait()
+        return 0
+    if kind == 'viser':
+        from ..core.model import DOF_NAMES, load_subject
+        from ..core.pipeline import METHODS
+        from ..view.scene import ViewerPage, ViewFrame
+        page = ViewerPage(load_subject(None), tuple(METHODS), port=_free_port(),
+                          max_fps=opt.frame_rate, render_budget=RENDER_BUDGET,
+                          render_scale=RENDER_SCALE)
+        print('ready', flush=True)
+        t0 = time.monotonic()
+        while not stop.wait(1.0 / opt.frame_rate):
+            page.show(ViewFrame(angles=np.zeros(len(DOF_NAMES)), valid=np.ones(5, bool),
+                                stamp=time.monotonic() - t0, age=0.005, method='M2'))
+        page.stop()
+        return 0
+    return _ros_child(kind, opt, stop)
+
+
+def _ros_child(kind: str, opt, stop: threading.Event) -> int:
+    import rclpy
+    from diagnostic_msgs.msg import DiagnosticArray
+    from geometry_msgs.msg import PoseArray
+    from sensor_msgs.msg import JointState
+    from ..nodes.viewer import INPUTS, latest_qos
+    rclpy.init(domain_id=opt.domain)
+    node = rclpy.create_node(f'bench_view_{kind}', namespace=NS)
+    fh = None
+    if kind == 'diag':
+        node.create_subscription(DiagnosticArray, '/diagnostics', lambda m: None, 20)
+    elif kind == 'viewtopics':
+        tips, joints = INPUTS['view']
+        node.create_subscription(PoseArray, tips, lambda m: None, latest_qos(), raw=True)
+        node.create_subscription(JointState, joints, lambda m: None, latest_qos(), raw=True)
+    elif kind == 'probe':
+        fh = open(opt.out, 'w', encoding='ascii')
+
+        def on_diag(msg) -> None:
+            s = view_sample(msg, opt.viewer_pid, opt.root_pid)
+            if s is not None:
+                fh.write(' '.join(str(x) for x in s) + '\n')
+                fh.flush()
+        node.create_subscription(DiagnosticArray, '/diagnostics', on_diag, 20)
+    print('ready', flush=True)
+    try:
+        while not stop.is_set() and rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
+    finally:
+        if fh is not None:
+            fh.close()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+LATE_MS = 2.0
+
+
+def late_frames(path: Path, limit_ms: float = LATE_MS) -> int | None:
+    """Frames of a run (bench_live's latency file) whose latency exceeds ``limit_ms``: a
+    count that moves with the tail of the distribution, less noisy than its p99."""
+    try:
+        with np.load(path) as z:
+            return int((z['latency_ms'] > limit_ms).sum())
+    except (OSError, KeyError, ValueError):
+        return None
 
 
 def _descendants(root: int) -> list[int]:
@@ -164,11 +350,11 @@ def _descendants(root: int) -> list[int]:
     return out
 
 
-def browser_cpu_seconds(exclude: set[int]) -> float:
-    """CPU seconds of this process's chromium descendants (the page's renderer, GPU
-    process in software, ...)."""
+def browser_cpu_seconds(exclude: set[int], root: int | None = None) -> float:
+    """CPU seconds of the chromium descendants of process ``root`` (default: this one):
+    the page's renderer, GPU process in software, ..."""
     total = 0.0
-    for pid in _descendants(os.getpid()):
+    for pid in _descendants(os.getpid() if root is None else root):
         if pid in exclude:
             continue
         try:
@@ -291,24 +477,33 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-# variant -> (viewer, page, viewer parameters)
-VARIANTS = {'none': (False, False, ()), 'viewer': (True, False, ()),
-            'page': (True, True, ()), 'full': (True, False, ('input:=full',))}
+# variant -> (what runs beside the chain: 'viewer', a CHILDREN kind or None, page open,
+# viewer parameters, the viewer's probe inside this process)
+VARIANTS = {'none': (None, False, (), False), 'viewer': ('viewer', False, (), False),
+            'page': ('viewer', True, (), False),
+            'full': ('viewer', False, ('input:=full',), False),
+            'oldprobe': ('viewer', False, (), True),
+            **{k: (k, False, (), False) for k in CHILDREN}}
 VARIANT_TEXT = {'none': 'no viewer', 'viewer': 'viewer, no page open',
                 'page': 'viewer + page in chromium',
-                'full': 'viewer on the full-rate topics, no page open'}
+                'full': 'viewer on the full-rate topics, no page open',
+                'oldprobe': "viewer, no page, its probe in this process (the FES "
+                            "controller stand-in's), as measured before",
+                **CHILDREN}
 DEFAULT_VARIANTS = ['none', 'viewer', 'page']
 
 
-def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer: bool,
+def one(mode: str, rate: float, duration: float, domain: int, work: Path, what: str | None,
         browser: bool, frame_rate: float, viewer_nice: int | None = None,
         launcher: Path | str = CHROMIUM, view_cpus: str = '',
-        params: tuple[str, ...] = (), realtime: int = 0) -> dict:
-    probe = page = None
+        params: tuple[str, ...] = (), realtime: int = 0, inproc: bool = False,
+        chain_params: dict[str, dict] | None = None, tag: str = '') -> dict:
+    probe = page = child = None
+    started = time.monotonic_ns()       # the stand-in's start: phase of its DDS traffic
     try:
-        if viewer:
+        if what == 'viewer':
             probe = ViewProbe(domain, _free_port(), work / f'viewer_{mode}_{int(rate)}.log',
-                              frame_rate, viewer_nice, view_cpus, params)
+                              frame_rate, viewer_nice, view_cpus, params, inproc)
             if not probe.wait_up():
                 return {'mode': mode, 'rate': rate, 'error': 'the viewer did not come up'}
             if browser:
@@ -316,9 +511,18 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
                     page = Browser(probe.url, launcher)
                 except BrowserError as exc:     # one run lost, not the invocation
                     return {'mode': mode, 'rate': rate, 'error': str(exc)}
+        elif what is not None:
+            child = Child(what, domain, work / f'{what}_{mode}_{int(rate)}.log', view_cpus,
+                          frame_rate=frame_rate)
+            if not child.wait_ready():
+                return {'mode': mode, 'rate': rate, 'error': f'{what} did not come up'}
         f0, t0 = (page.frames(), time.monotonic()) if page is not None else (None, 0.0)
-        row = run_one(mode, rate, duration, domain, work, realtime=realtime)
+        row = run_one(mode, rate, duration, domain, work, realtime=realtime,
+                      params=chain_params, tag=tag)
         row['load'] = os.getloadavg()[0]
+        row['late'] = late_frames(work / f'latency_{mode}_{int(rate)}{tag}.npz')
+        if what is not None:
+            (work / f'started_{mode}_{int(rate)}{tag}.txt').write_text(f'{started}\n')
         if probe is not None:
             row['view'] = probe.active()
         if page is not None and row.get('view') and f0 is not None:
@@ -331,6 +535,8 @@ def one(mode: str, rate: float, duration: float, domain: int, work: Path, viewer
             page.close()
         if probe is not None:
             probe.close()
+        if child is not None:
+            child.close()
 
 
 def page_study(opt, launcher: Path) -> int:
@@ -391,18 +597,28 @@ def page_study(opt, launcher: Path) -> int:
     return 0
 
 
-def _fmt(r: dict, variant: str) -> str:
+def _fmt(r: dict, variant: str, details: bool = False) -> str:
     head = f"{r['mode']:9s} {r['rate']:6.0f} {variant:7s}"
     if 'error' in r:
         return f'{head} {r["error"]}'
     out = (f"{head} {r['delivered']:6d}/{r['sent']:<6d} {r['p50']:7.2f} {r['p99']:7.2f}")
     v = r.get('view')
-    if variant != 'none':
+    if VARIANTS[variant][0] == 'viewer':
         out += ('   (no view figures)' if v is None else
                 f"   {v['view_hz']:5.1f} Hz  {v['cpu']:5.1f} %  {v['browser_cpu']:6.1f} %"
                 f"  ({v['msg_hz']:.0f} msg/s in, {v['window']:.0f} s)"
                 + (f"  page {v['page_fps']:.1f} fps" if 'page_fps' in v else ''))
-    return out + f"   load {r['load']:.2f}"
+    return (out + f"   late {r.get('late')}  load {r['load']:.2f} "
+            f"steal {r.get('steal_pct', float('nan')):.1f} %"
+            + (_detail_lines(r) if details else ''))
+
+
+def _detail_lines(r: dict) -> str:
+    """bench_live's detail lines of a run: where the latency goes (hand_composed's
+    timing_log), steal, slow frames, late clusters."""
+    parts = ('' if 'parts' not in r else '\n' + ' ' * 13 + 'p50 / p99 ms: ' +
+             ', '.join(f'{k} {a:.2f} / {b:.2f}' for k, (a, b) in r['parts'].items()))
+    return parts + _sched_line(r)
 
 
 def _mmm(xs: list[float], fmt: str = '.1f') -> str:
@@ -425,7 +641,8 @@ def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
     the same case's no-viewer runs and how many of its runs' p99 exceed their median."""
     out = [f"{'case':14s} {'variant':7s} {'n':>2s} {'p50 ms':>17s} {'p99 ms':>19s} "
            f"{'p99 vs none (noise), runs above its median':>44s} {'view Hz':>17s} "
-           f"{'viewer CPU %':>17s} {'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s}"]
+           f"{'viewer CPU %':>17s} {'chromium CPU %':>17s} {'page fps':>17s} {'load':>14s} "
+           f"{'steal %':>14s} {'frames > 2 ms':>17s}"]
     for (mode, rate_f, variant), s in summary.items():
         base = summary.get((mode, rate_f, 'none'), {}).get('p99', [])
         vs = ''
@@ -440,7 +657,8 @@ def summary_lines(summary: dict[tuple, dict[str, list[float]]]) -> list[str]:
                    f"{len(s['p99']):2d} {_mmm(s['p50']):>17s} {_mmm(s['p99']):>19s} "
                    f"{vs:>44s} {_mmm(s['hz']):>17s} {_mmm(s['cpu']):>17s} "
                    f"{_mmm(s['bcpu'], '.0f'):>17s} {_mmm(s.get('fps', [])):>17s} "
-                   f"{_mmm(s['load'], '.2f'):>14s}")
+                   f"{_mmm(s['load'], '.2f'):>14s} {_mmm(s.get('steal', [])):>14s} "
+                   f"{_mmm(s.get('late', []), '.0f'):>17s}")
     return out
 
 
@@ -455,7 +673,20 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--variants', nargs='+', default=DEFAULT_VARIANTS, choices=list(VARIANTS),
                     help='none: no viewer; viewer: hand_viewer, no page open; page: hand_viewer '
                     'and its page open in chromium; full: hand_viewer on the full-rate topics '
-                    '(input:=full), no page (default: none viewer page)')
+                    "(input:=full), no page; oldprobe: viewer with this benchmark's probe in "
+                    'its own process, as before; diagnostic stand-ins of the viewer: '
+                    + '; '.join(f'{k}: {v}' for k, v in CHILDREN.items())
+                    + ' (default: none viewer page)')
+    ap.add_argument('--node-param', action='append', default=[], metavar='NAME:=VALUE',
+                    help="a parameter of the chain's nodes (every node; repeatable), e.g. "
+                    'a priority setting under test')
+    ap.add_argument('--details', action='store_true',
+                    help="per run, bench_live's detail lines too (steal, slow frames, "
+                    'late clusters)')
+    ap.add_argument('--child', choices=list(CHILDREN) + ['probe'], help=argparse.SUPPRESS)
+    ap.add_argument('--viewer-pid', type=int, help=argparse.SUPPRESS)
+    ap.add_argument('--root-pid', type=int, help=argparse.SUPPRESS)
+    ap.add_argument('--out', help=argparse.SUPPRESS)
     ap.add_argument('--viewer-nice', type=int, default=None,
                     help="the viewer's nice parameter (default: the node's default, 10)")
     ap.add_argument('--browser-nice', type=int, default=10,
@@ -501,6 +732,9 @@ def main(argv: list[str] | None = None) -> int:
                                                                      '37')))
     ap.add_argument('--workdir', default=None)
     opt = ap.parse_args(argv)
+    if opt.child:
+        return child_main(opt.child, opt)
+    chain_params = {'nodes': dict(_node_param(a) for a in opt.node_param)}
     if opt.chain_nice:
         os.setpriority(os.PRIO_PROCESS, 0, opt.chain_nice)   # inherited by all started here
     if opt.chain_cpus:
@@ -530,21 +764,26 @@ def main(argv: list[str] | None = None) -> int:
         for variant in opt.variants:
             summary[(mode, rate_f, variant)] = {k: [] for k in
                                                 ('p50', 'p99', 'hz', 'cpu', 'bcpu', 'fps',
-                                                 'load')}
-        for _ in range(opt.repeat):
+                                                 'load', 'steal', 'late')}
+        for i in range(opt.repeat):
             for variant in opt.variants:      # interleaved: drifting load hits all alike
-                viewer, browser, extra = VARIANTS[variant]
-                r = one(mode, rate_f, opt.duration, opt.domain, work, viewer, browser,
+                what, browser, extra, inproc = VARIANTS[variant]
+                r = one(mode, rate_f, opt.duration, opt.domain, work, what, browser,
                         opt.frame_rate, opt.viewer_nice, launcher, opt.view_cpus,
                         (f'render_budget:={opt.render_budget}',
-                         f'render_scale:={opt.render_scale}') + extra, opt.realtime)
-                print(_fmt(r, variant), flush=True)
+                         f'render_scale:={opt.render_scale}') + extra, opt.realtime, inproc,
+                        chain_params, f'_{variant}_{i}')
+                print(_fmt(r, variant, opt.details), flush=True)
                 if 'error' in r:
                     continue
                 s = summary[(mode, rate_f, variant)]
                 s['p50'].append(r['p50'])
                 s['p99'].append(r['p99'])
                 s['load'].append(r['load'])
+                if 'steal_pct' in r:
+                    s['steal'].append(r['steal_pct'])
+                if r.get('late') is not None:
+                    s['late'].append(r['late'])
                 if r.get('view'):
                     s['hz'].append(r['view']['view_hz'])
                     s['cpu'].append(r['view']['cpu'])
@@ -557,6 +796,14 @@ def main(argv: list[str] | None = None) -> int:
     for line in summary_lines(summary):
         print(line)
     return 0
+
+
+def _node_param(text: str) -> tuple[str, str]:
+    """'name:=value' -> (name, value), passed on as ``-p name:=value``."""
+    name, sep, value = text.partition(':=')
+    if not sep or not name:
+        raise SystemExit(f'--node-param {text!r}: expected NAME:=VALUE')
+    return name, value
 
 
 def _load() -> str:

@@ -164,7 +164,16 @@ class HandViewerNode(Node):
     with it, and the threads the host starts later inherit it."""
 
     def __init__(self, own_process: bool = False, **kwargs) -> None:
+        # no parameter services unless asked (parameter_services): 12 endpoints fewer for
+        # every participant of the graph to discover and match (the chain's among them,
+        # in its DDS threads) when the viewer joins; its parameters are read-only anyway
+        kwargs.setdefault('start_parameter_services', False)
         super().__init__('hand_viewer', **kwargs)
+        if declare(self, 'parameter_services', False, "Serve the viewer's parameter "
+                   'services (ros2 param list/get on it); off: 12 DDS endpoints fewer for '
+                   'the graph to match when the viewer joins', read_only=True):
+            from rclpy.parameter_service import ParameterService
+            self._parameter_service = ParameterService(self)
         port = declare(self, 'port', 8080, 'Port of the web page (taken: the next free '
                        'one; 0: any free port)', read_only=True, lo=0, hi=65535)
         host = declare(self, 'host', '127.0.0.1', 'Address the page is served on '
@@ -219,9 +228,14 @@ class HandViewerNode(Node):
         self._method_until = 0.0
         self._method_set: str | None = None
         q = latest_qos()
-        # not spun: the timer takes the newest message itself (no callback per message)
-        self.reader = rclpy.create_node('hand_viewer_reader', namespace=self.get_namespace(),
-                                        context=self.context)
+        # not spun: the timer takes the newest message itself (no callback per message);
+        # without services (never spun, it could not answer them) nor /rosout (it logs
+        # nothing): its two subscriptions are its only endpoints but parameter events
+        self.reader = rclpy.create_node(
+            'hand_viewer_reader', namespace=self.get_namespace(), context=self.context,
+            start_parameter_services=False, enable_rosout=False,
+            parameter_overrides=[rclpy.Parameter('start_type_description_service',
+                                                 value=False)])
         tips_topic, joints_topic = INPUTS[self.input]
         self.sub_tips = self.reader.create_subscription(PoseArray, tips_topic, _unused, q,
                                                         raw=True)

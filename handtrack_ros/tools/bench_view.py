@@ -7,13 +7,24 @@ process in the chain's namespace at its default ``frame_rate``, reading the chai
 ``view/*`` copy, no page open) and ``page`` (the same with its page open in Debian's
 chromium, headless, driven by playwright); ``--variants`` adds ``full``: the viewer on the
 full-rate ``fingertips`` / ``joint_states`` (``input:=full``, no page), as every viewer
-was before the view topics. Reported
+was before the view topics. To find what a viewer costs the chain, it also has stand-ins
+that each bring one part of it (:data:`CHILDREN`, processes of their own at nice 10 like
+the viewer): ``sleeper`` (a process that does nothing), ``participant`` (an rclpy node,
+no endpoints of its own), ``diag`` (subscribed to /diagnostics), ``viewtopics``
+(subscribed to the view topics), ``viser`` (the page's server and scene, no ROS); and
+``oldprobe``: the viewer measured as this tool did before, its /diagnostics listener a
+thread of this process. The viewer's figures come from a probe process of its own
+(:func:`child_main` ``probe``): this process is the FES controller's stand-in, whose receive
+times are the chain's latency, and a listener here competed with its fingertips callback
+for the GIL. Reported
 per run: the chain's fingertip latency p50 / p99 (serial frame written -> fingertips
 received, bench_live's measurement), and with the viewer its view update rate (frames
 drawn per second) and the CPU of the viewer process and of chromium in % of one core, over
 the part of the run where fingertips arrive (the viewer's own ``hand_viewer: view``
-diagnostics and /proc/<pid>/stat), with the load average beside each run. A summary gives
-min / median / max over the repeats and, per variant, the difference of its median p99
+diagnostics and /proc/<pid>/stat), the frames later than 2 ms, with the load average and
+the machine's steal time beside each run (``--details``: bench_live's detail lines too).
+A summary gives min / median / max over the repeats and, per variant, the difference of its
+median p99
 from the no-viewer median of the same invocation, against the noise: the spread (max - min)
 of the no-viewer p99 over its repeats. "Within noise" means the difference of the medians
 is no larger than that spread.

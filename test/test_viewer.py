@@ -253,6 +253,27 @@ def test_bench_view_summary_judges_p99_against_the_no_viewer_spread():
     assert 'within, 3/4 above' in summary_lines(summary)[2]
 
 
+def test_bench_view_probe_file_late_frames_and_node_params(tmp_path):
+    """The probe process's samples are read back (a torn last line left out); late frames
+    are counted from bench_live's latency file; --node-param takes NAME:=VALUE only; every
+    stand-in is a variant."""
+    from handtrack_ros.tools.bench_view import (_node_param, CHILDREN, late_frames,
+                                                read_samples, VARIANTS)
+    f = tmp_path / 'viewer.probe'
+    f.write_text('12.5 10 20 0.25 1.5\n13.0 15 30 0.3 1.75\n13.5 2')
+    assert read_samples(f) == [(12.5, 10, 20, 0.25, 1.5), (13.0, 15, 30, 0.3, 1.75)]
+    assert read_samples(tmp_path / 'absent') == []
+    np.savez(tmp_path / 'lat.npz', latency_ms=np.array([0.5, 2.5, 1.9, 7.0, 2.0]))
+    assert late_frames(tmp_path / 'lat.npz') == 2
+    assert late_frames(tmp_path / 'lat.npz', 1.0) == 4
+    assert late_frames(tmp_path / 'none.npz') is None
+    assert _node_param('process.dds_priority:=60') == ('process.dds_priority', '60')
+    with pytest.raises(SystemExit, match='NAME:=VALUE'):
+        _node_param('process.dds_priority=60')
+    assert set(CHILDREN) <= set(VARIANTS)
+    assert VARIANTS['oldprobe'][3] and not VARIANTS['viewer'][3]
+
+
 def test_bench_view_cpu_lists_and_pinned_browser_launcher(tmp_path):
     """--chain-cpus / --view-cpus take taskset lists; the browser launcher pins chromium
     with them and keeps it without CAP_SYS_NICE."""

@@ -47,6 +47,8 @@ TARGET = {'M2': 2.5, 'M3': 3.0}
 # 16 of 17 segments absent: the stage against one plain VQF (absent segments cost nothing)
 ABSENT_STAGE, ABSENT_FRAME = 'fusion stage, 16 of 17 absent', 'frame M2, 16 of 17 absent'
 TARGET_ABSENT = {ABSENT_STAGE: 1.5}
+# M2 with M3's corrector running beside it: what the nodes run with m3_standby true
+M2_STANDBY = 'M2 + M3 corrector (m3_standby)'
 
 
 def bench_input(minutes: float, rate: float = 100.0, seed: int = 0) -> ImuStreams:
@@ -349,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in methods:
         configs.append((m, m, m == 'M3', imu, False))
         if m == 'M2':
-            configs.append(('M2 + M3 corrector (nodes)', 'M2', True, imu, False))
+            configs.append((M2_STANDBY, 'M2', True, imu, False))
     configs.append((ABSENT_STAGE, 'M2', False, lone, True))
     configs.append((ABSENT_FRAME, 'M2', False, lone, False))
     res: dict[str, list[tuple[float, float]]] = {c[0]: [] for c in configs}
@@ -464,38 +466,46 @@ def standby_frames(model, imu: ImuStreams, n: int) -> list[str]:
     return lines
 
 
+# the steps of a frame that ends one of M3's windows (ChainCorrector), in the order
+# printed: (method, label); a step another tree does not have is left out
+M3_END_STEPS = (('_measure', 'the last sub-block (_measure)'),
+                ('_extras', "offsets' / tilt's sums (_extras)"),
+                ('_window', 'the window step (_window)'),
+                ('_update_full', '  of which the update (_update_full)'),
+                ('_update', '  of which the update (_update)'),
+                ('_axes', '    of which axes, levers (_axes)'),
+                ('_predict_full', '  of which the prediction (_predict_full)'),
+                ('_predict', '  of which the prediction (_predict)'),
+                ('_history', '  of which the histories (_history)'))
+
+
 def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
-    """Lines: per-frame time of M2 with the M3 corrector (as in the nodes), frames that
-    measure a sub-block of M3's window against the others, and the cost of one sub-block
-    measurement by its size (the per-call overhead is what a frame pays at once)."""
+    """Lines: per-frame time of M2 with the M3 corrector (m3_standby), frames that
+    measure a sub-block of M3's window against the others, where the frames that end a
+    window spend their time (per step: the last sub-block, the offsets' sums, the window
+    step and its parts, the rest of the frame), and the cost of one sub-block measurement
+    by its size (the per-call overhead is what a frame pays at once)."""
     tr = _tracker(model, imu, 'M2', True)
     hc = tr.fusion.m3.chain                 # M3's chain corrector: its blocks and windows
-    end_name = '_window'
-    calls = [0, 0]
-    measure, finish = hc._measure, getattr(hc, end_name)
-
-    def counted(*a, **kw):
-        calls[0] += 1
-        return measure(*a, **kw)
-
-    def counted_finish(*a, **kw):
-        calls[1] += 1
-        return finish(*a, **kw)
-    hc._measure = counted
-    setattr(hc, end_name, counted_finish)
+    measure = hc._measure
+    tm = _Timers()
+    steps = [(s, label) for s, label in M3_END_STEPS if tm.wrap(hc, s, s)]
     t, g, a, m, p = imu.t, imu.gyr, imu.acc, imu.mag, imu.present
     clock = time.perf_counter_ns
-    us, block, ends = [], [], []
+    us, block, ends, per = [], [], [], []
     gc.collect()
     for k in range(WARM, WARM + n):
-        c0, f0 = calls
+        before = dict(tm.ns)
+        w0 = hc.windows_done
         t0 = clock()
         tr.update(t[k], g[k], a[k], m[k], p[k])
         us.append((clock() - t0) / 1e3)
-        block.append(calls[0] > c0)
-        ends.append(calls[1] > f0)
-    del hc._measure
-    delattr(hc, end_name)       # the class's methods again
+        d = {key: (v - before[key]) / 1e3 for key, v in tm.ns.items()}
+        block.append(d.get('_measure', 0.0) > 0)
+        ends.append(hc.windows_done > w0)
+        per.append(d)
+    for s, _ in steps:
+        delattr(hc, s)          # the class's methods again
     us_a, bl, en = np.array(us), np.array(block), np.array(ends)
     lines = [f'  {bl.sum()} of {n} frames measure a sub-block of {hc.sub} samples '
              f'(window {hc.W} measured samples, every {hc.d} frame(s)): median '
@@ -506,6 +516,21 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
         lines.append(f'  of these, {mid.sum()} within a window: median '
                      f'{np.median(us_a[mid]):.0f} us; {end.sum()} ending one (its Kalman step, '
                      f'_window): median {np.median(us_a[end]):.0f} us')
+    if en.any():
+        idx = np.flatnonzero(en)
+        lines.append(f'  the {idx.size} frames ending a window, per step (median over them, '
+                     f'us; mean per frame over all {n} frames in brackets):')
+        top = [s for s in ('_measure', '_extras', '_window') if s in tm.ns]
+        for s, label in steps:
+            v = [per[i][s] for i in idx]
+            if not any(v):          # not called here (e.g. _update without the betas)
+                continue
+            lines.append(f'    {label:44s} {np.median(v):7.0f}  '
+                         f'({sum(x[s] for x in per) / n:5.1f})')
+        rest = [us[i] - sum(per[i][s] for s in top) for i in idx]
+        lines.append(f'    {"the rest of the frame":44s} {np.median(rest):7.0f}')
+        lines.append(f'    {"the whole frame":44s} {np.median(us_a[en]):7.0f}  '
+                     f'({us_a[en].sum() / n:5.1f} of the mean {us_a.mean():.1f})')
     cost = []
     for size in (1, 10, hc.sub):
         reps = max(5, 200 // size)

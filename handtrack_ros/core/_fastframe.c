@@ -25,6 +25,9 @@
  *   and joint: information, gradient, residual sum and count; the excursion) as loops
  *   over samples and joints, the numpy forms' operations in their order (sums of rounding
  *   differences: ~1e-16).
+ * chain_sample: chain_corrector.ChainCorrector's per-sample step (the ring of delayed
+ *   rates, the sample's correction, its row of the window's buffer, the moving times),
+ *   element by element (the same bits as numpy's).
  * chain_offsets: chain_corrector.ChainCorrector._offset_sums_numpy's sums (the offset
  *   states' slopes of the 2d constraint and the constraint 'off', once per window), as
  *   loops over samples and joints (within rounding of numpy's).
@@ -1427,6 +1430,115 @@ fast_chain_offsets(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
     Py_RETURN_NONE;
 }
 
+/* ChainCorrector's per-sample step (update_joints without the block measurement and the
+ * window's end): the ring of delayed rates, the joints' rest, the correction of the
+ * sample (_delta_out), its row of the window's buffer, the moving and resting times; the
+ * numpy forms' operations, element by element (the same bits). */
+enum { CS_NB = 19 };
+
+static PyObject *
+fast_chain_sample(PyObject *mod, PyObject *const *args, Py_ssize_t nargs)
+{
+    (void)mod;
+    if (nargs != CS_NB + 2) {
+        PyErr_SetString(PyExc_TypeError,
+                        "chain_sample(q6, gyr, acc, rest, valid, ring, bq, bg, ba, bp, bv, bt, "
+                        "tau, rest_t, x, trusted, plain, pc, out, (S, J, d, W, k, j), dt)");
+        return NULL;
+    }
+    PyObject *shape = args[CS_NB];
+    if (!PyTuple_Check(shape) || PyTuple_GET_SIZE(shape) != 6) {
+        PyErr_SetString(PyExc_TypeError, "chain_sample: shape must be (S, J, d, W, k, j)");
+        return NULL;
+    }
+    long v[6];
+    for (int i = 0; i < 6; i++) {
+        v[i] = PyLong_AsLong(PyTuple_GET_ITEM(shape, i));
+        if (v[i] == -1 && PyErr_Occurred())
+            return NULL;
+    }
+    const long S = v[0], J = v[1], d = v[2], W = v[3], kr = v[4], jb = v[5];
+    const double dt = PyFloat_AsDouble(args[CS_NB + 1]);
+    if (dt == -1.0 && PyErr_Occurred())
+        return NULL;
+    if (S < 1 || S > 64 || J < 1 || J > 64 || d < 1 || d > 1000000 || W < 1 ||
+        W > 100000000 || kr < 0 || kr >= d || jb < -1 || jb >= W) {
+        PyErr_SetString(PyExc_ValueError, "chain_sample: shape out of range");
+        return NULL;
+    }
+    static const char *name[CS_NB] = {"q6", "gyr", "acc", "rest", "valid", "ring", "bq", "bg",
+                                      "ba", "bp", "bv", "bt", "tau", "rest_t", "x", "trusted",
+                                      "plain", "pc", "out"};
+    const Py_ssize_t size[CS_NB] = {S * 4, S * 3, S * 3, S, S, d * S * 3, W * S * 4,
+                                    W * S * 3, W * S * 3, W * S * 3, W * S, W * J, J, J,
+                                    J * 2, J, J, J * 2, J};
+    static const char fmt[CS_NB] = {'d', 'd', 'd', '?', '?', 'd', 'd', 'd', 'd', 'd', '?',
+                                    'd', 'd', 'd', 'd', '?', 'd', 'd', 'd'};
+    static const char wr[CS_NB] = {0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1, 1, 1, 1, 0, 0, 0, 0, 1};
+    Py_buffer b[CS_NB];
+    int got = 0;
+    for (; got < CS_NB; got++)
+        if (get_buf(args[got], &b[got], size[got], fmt[got], wr[got], name[got]) < 0)
+            break;
+    int fail = got < CS_NB;
+    int pi[64], ci[64];
+    if (!fail) {
+        const double *pc = b[17].buf;       /* per joint: parent, child */
+        for (long j = 0; j < J && !fail; j++) {
+            const double a = pc[2 * j], c = pc[2 * j + 1];
+            if (!(a >= 0 && a < S && c >= 0 && c < S) || a != floor(a) || c != floor(c)) {
+                PyErr_SetString(PyExc_ValueError, "chain_sample: pc out of range");
+                fail = 1;
+            }
+            pi[j] = (int)a;
+            ci[j] = (int)c;
+        }
+    }
+    if (!fail) {
+        const double *q6 = b[0].buf, *gyr = b[1].buf, *acc = b[2].buf;
+        const char *rest = b[3].buf, *valid = b[4].buf;
+        double *ring = (double *)b[5].buf + kr * S * 3;
+        double *tau = b[12].buf, *rest_t = b[13].buf, *out = b[18].buf;
+        const double *x = b[14].buf, *plain = b[16].buf;
+        const char *trusted = b[15].buf;
+        /* _delta_out(tau): where(trusted, x0 + x1 tau, plain) */
+        for (long j = 0; j < J; j++) {
+            const double e = x[2 * j] + x[2 * j + 1] * tau[j];
+            out[j] = trusted[j] ? e : plain[j];
+        }
+        if (jb >= 0) {          /* the sample's row of the buffer; prev: the ring's entry */
+            memcpy((double *)b[6].buf + jb * S * 4, q6, (size_t)S * 4 * sizeof(double));
+            memcpy((double *)b[7].buf + jb * S * 3, gyr, (size_t)S * 3 * sizeof(double));
+            memcpy((double *)b[8].buf + jb * S * 3, acc, (size_t)S * 3 * sizeof(double));
+            memcpy((double *)b[9].buf + jb * S * 3, ring, (size_t)S * 3 * sizeof(double));
+            memcpy((char *)b[10].buf + jb * S, valid, (size_t)S);
+            memcpy((double *)b[11].buf + jb * J, tau, (size_t)J * sizeof(double));
+        }
+        /* _push: where(valid, gyr, nan) into the ring */
+        for (long s = 0; s < S; s++)
+            for (int a = 0; a < 3; a++)
+                ring[3 * s + a] = valid[s] ? gyr[3 * s + a] : NAN;
+        int any = 0;
+        for (long s = 0; s < S; s++)
+            any |= rest[s] != 0;
+        if (!any) {
+            for (long j = 0; j < J; j++)
+                tau[j] = tau[j] + dt;
+        } else {                /* a joint rests when both its IMUs do */
+            for (long j = 0; j < J; j++) {
+                const int mv = !(rest[pi[j]] && rest[ci[j]]);
+                tau[j] = tau[j] + dt * (double)mv;
+                rest_t[j] = rest_t[j] + dt * (double)!mv;
+            }
+        }
+    }
+    for (int i = 0; i < got; i++)
+        PyBuffer_Release(&b[i]);
+    if (fail)
+        return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef module_methods[] = {
     {"rotate_heading", (PyCFunction)(void (*)(void))fast_rotate_heading, METH_FASTCALL,
      "rotate_heading(c (n,), s (n,), q (n, 4), out (n, 4), n): qz(h) * q into out."},
@@ -1443,6 +1555,11 @@ static PyMethodDef module_methods[] = {
      "table (m, 4), ax_p, ax_c (J, 3), n_imu (S, 3), cos2 (J,), own_imu (E0, 3), "
      "tilt (nt, S, 3), params (7 floats), Ye (m, K, E), ye (m, E), Yo (m, K, K), yo (m, K), "
      "ro, no (m,), n, (S, J, m, E0, nt)): ChainCorrector._offset_sums_numpy's sums."},
+    {"chain_sample", (PyCFunction)(void (*)(void))fast_chain_sample, METH_FASTCALL,
+     "chain_sample(q6 (S, 4), gyr, acc (S, 3), rest, valid (S,) bool, ring (d, S, 3), "
+     "bq (W, S, 4), bg, ba, bp (W, S, 3), bv (W, S) bool, bt (W, J), tau, rest_t (J,), "
+     "x (J, 2), trusted (J,) bool, plain (J,), pc (J, 2), out (J,), (S, J, d, W, k, j), dt): "
+     "ChainCorrector's per-sample step (see update_joints)."},
     {"feed", (PyCFunction)(void (*)(void))fast_feed, METH_FASTCALL,
      "feed(feeds, get6, get9, q6 (n, 4), q9 (n, 4)): calls update(gyr, acc, mag) of every "
      "(update, gyr, acc, mag) in feeds, then every 6D and every 9D getter, and copies "

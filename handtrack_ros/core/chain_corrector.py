@@ -203,6 +203,10 @@ class ChainCorrector:
     plain 6D's relative heading at the initial-pose orientation: ``delta0 + beta_child -
     beta_parent``."""
 
+    # a window's gates for all constraints at once (:meth:`_gates_at_once`; False: one
+    # after the other, :meth:`_gates_in_turn`, the same numbers; tests compare the two)
+    gates_at_once = True
+
     def __init__(self, chain: Chain, rate: float, params: ChainParams | None = None,
                  mount: np.ndarray | None = None, initial_heading: np.ndarray | None = None):
         self.chain = chain
@@ -226,6 +230,7 @@ class ChainCorrector:
         self.J = len(js)
         self.par = np.array([j.parent for j in js], dtype=int)
         self.chi = np.array([j.child for j in js], dtype=int)
+        self._pc = np.stack([self.par, self.chi], -1).astype(float)     # (chain_sample)
         self.mount = (np.tile([1.0, 0.0, 0.0, 0.0], (S, 1)) if mount is None
                       else np.asarray(mount, dtype=float))
         if self.mount.shape != (S, 4):
@@ -448,35 +453,46 @@ class ChainCorrector:
             return
         # plain 6D's relative heading at the initial-pose orientation (see the class)
         self._plain = self.delta0 + self.beta[self.chi] - self.beta[self.par]
-        turn = qfrom_axis_angle(self.n_imu, -self.beta)
-        if self.E:             # the offsets turn their segments' frames (after beta's turn)
-            E0 = self.off_j.size
-            if E0:             # each joint's own offset turns its child only
-                c = self.chi[self.off_j]
-                own = self.st_axis[np.arange(E0), c]
-                rot = np.tile([1.0, 0.0, 0.0, 0.0], (self.S, 1))
-                rot[c] = qfrom_axis_angle(own, self.eps[:E0])
-                turn = qmul(turn, rot)
-            for e in range(E0, self.E):       # the common tilt turns every segment
-                turn = qmul(turn, qfrom_axis_angle(self.st_axis[e],
-                                                   np.full(self.S, self.eps[e])))
-            # the own offsets' axes in their child's IMU frame, the tilt's per segment, and
-            # the joint axes: one rotation call for all (elementwise: the same numbers)
-            J, S, c = self.J, self.S, self.chi[self.off_j]
-            nt = self.E - E0
-            q = np.concatenate([turn[self.par], turn[self.chi], turn[c]]
-                               + [turn] * nt)
-            v = np.concatenate([self._ax_p0, self._ax_c0, self.st_axis[np.arange(E0), c]]
-                               + [self.st_axis[e] for e in range(E0, self.E)])
-            r = qrotate(q, v)
-            self.ax_p, self.ax_c = r[:J], r[J:2 * J]
-            self._own_imu = r[2 * J:2 * J + E0]
-            self._tilt_imu = [r[2 * J + E0 + k * S:2 * J + E0 + (k + 1) * S]
-                              for k in range(nt)]
-        else:
+        if not self.E:
+            turn = qfrom_axis_angle(self.n_imu, -self.beta)
             self.ax_p = qrotate(turn[self.par], self._ax_p0)
             self.ax_c = qrotate(turn[self.chi], self._ax_c0)
-        self._levers(turn)
+            self._levers(turn)
+            return
+        # the offsets turn their segments' frames (after beta's turn): each joint's own
+        # offset its child only, the common tilt every segment; the rotations of beta, the
+        # own offsets and the tilts in one call (elementwise: the same numbers)
+        J, S, E0 = self.J, self.S, self.off_j.size
+        nt = self.E - E0
+        c = self.chi[self.off_j]
+        own = self.st_axis[np.arange(E0), c]
+        rots = qfrom_axis_angle(
+            np.concatenate([self.n_imu, own] + [self.st_axis[e] for e in range(E0, self.E)]),
+            np.concatenate([-self.beta, self.eps[:E0]]
+                           + [np.full(S, self.eps[e]) for e in range(E0, self.E)]))
+        turn = rots[:S]
+        if E0:                 # (the other segments' turn by the identity: themselves)
+            turn = turn.copy()
+            turn[c] = qmul(turn[c], rots[S:S + E0])
+        for k in range(nt):
+            turn = qmul(turn, rots[S + E0 + k * S:S + E0 + (k + 1) * S])
+        # the own offsets' axes in their child's IMU frame, the tilt's per segment, the
+        # joint axes and the lever arms (_levers): one rotation call for all
+        lev = self.p.turn_levers and self.uses['acc'].any()
+        q = np.concatenate([turn[self.par], turn[self.chi], turn[c]] + [turn] * nt
+                           + ([turn[self.par], turn[self.chi]] if lev else []))
+        v = np.concatenate([self._ax_p0, self._ax_c0, own]
+                           + [self.st_axis[e] for e in range(E0, self.E)]
+                           + ([self._r_p0, self._r_c0] if lev else []))
+        r = qrotate(q, v)
+        self.ax_p, self.ax_c = r[:J], r[J:2 * J]
+        self._own_imu = r[2 * J:2 * J + E0]
+        i = 2 * J + E0 + nt * S
+        self._tilt_imu = [r[2 * J + E0 + k * S:2 * J + E0 + (k + 1) * S] for k in range(nt)]
+        if lev:
+            self.r_p, self.r_c = r[i:i + J], r[i + J:i + 2 * J]
+        else:
+            self.r_p, self.r_c = self._r_p0, self._r_c0
 
     def _levers(self, turn: np.ndarray) -> None:
         """The lever arms in the IMU frames, turned with their segments' frames
@@ -912,13 +928,35 @@ class ChainCorrector:
                 m = {c: (np.where(still[:, None, None], 0.0, Y),
                          np.where(still[:, None], 0.0, y), np.where(still, 0.0, r),
                          np.where(still, 0, n)) for c, (Y, y, r, n) in m.items()}
-        c = 1.0 / p.correlated
         k = 4 + self.E if self.beta_on else 2
+        names = [name for name in _CONS + (('off',) if self.E else ())
+                 + (('tilt',) if self.tilt_j.size else ())]
+        res = self._gates_at_once(m, names, k) if self.gates_at_once else None
+        if res is None:
+            res = self._gates_in_turn(m, names, k)
+        Ysum, ysum, switched = res
+        # a joint reset to 6D in this window takes none of it (linearised at the old state)
+        Ysum[switched] = 0.0
+        ysum[switched] = 0.0
+        if self.beta_on:
+            self._update_full(Ysum, ysum)
+            self._predict_full(T, rest_t)
+        else:
+            self._update(Ysum, ysum)
+            self._predict(T, rest_t)
+        self.windows_done += 1
+
+    def _gates_in_turn(self, m, names, k):
+        """The consistency gates of the window's constraints ``names``, one after the
+        other (each one's relock or a constraint switched off changes the covariance that
+        the next one is gated on); returns (Ysum (J, k, k), ysum (J, k), the joints
+        switched off now)."""
+        p = self.p
+        c = 1.0 / p.correlated
         Ysum = np.zeros((self.J, k, k))
         ysum = np.zeros((self.J, k))
         switched = np.zeros(self.J, dtype=bool)
-        for name in _CONS + (('off',) if self.E else ()) + (('tilt',) if self.tilt_j.size
-                                                            else ()):
+        for name in names:
             Y, y, r, n = m[name]
             cnt = self.counts[name]
             # the state the constraint is gated on: delta, the offset, beta_child
@@ -966,16 +1004,92 @@ class ChainCorrector:
             ysum += s[:, None] * y
             if not L:              # the offsets and tilts do not decide a joint's trust
                 switched |= self._history(name, inform, rej_r | rej_i)
-        # a joint reset to 6D in this window takes none of it (linearised at the old state)
-        Ysum[switched] = 0.0
-        ysum[switched] = 0.0
-        if self.beta_on:
-            self._update_full(Ysum, ysum)
-            self._predict_full(T, rest_t)
-        else:
-            self._update(Ysum, ysum)
-            self._predict(T, rest_t)
-        self.windows_done += 1
+        return Ysum, ysum, switched
+
+    def _gates_at_once(self, m, names, k):
+        """:meth:`_gates_in_turn` for all constraints at once (the same numbers), or None
+        without having changed anything when one of them relocks or is switched off (the
+        next ones would be gated on the covariance that changes: then in turn)."""
+        p = self.p
+        J = self.J
+        c = 1.0 / p.correlated
+        Ls = [{'off': 4, 'tilt': 2}.get(name, 0) for name in names]
+        ci = np.arange(len(names))[:, None]
+        lc = np.stack([self._lead(L) for L in Ls])                   # (C, J)
+        Ys = np.stack([m[name][0] for name in names])                # (C, J, k, k)
+        ys = np.stack([m[name][1] for name in names])
+        Yl = Ys[ci, np.arange(J), lc, lc]
+        yl = ys[ci, np.arange(J), lc]
+        en = np.stack([self.enabled[name] for name in names])
+        inform = en & (Yl > p.min_information)
+        called = inform.any(axis=1)         # (the constraints _gates_in_turn looks at)
+        Ysum = np.zeros((J, k, k))
+        ysum = np.zeros((J, k))
+        switched = np.zeros(J, dtype=bool)
+        if not called.any():
+            return Ysum, ysum, switched
+        Y00 = np.maximum(Yl, 1e-12)
+        scale = np.ones(Yl.shape)
+        rej_r = np.zeros(Yl.shape, dtype=bool)
+        rej_i = rej_r
+        if p.gates:
+            rs = np.stack([m[name][2] for name in names])
+            ns = np.stack([m[name][3] for name in names])
+            rss = c * np.maximum(rs - yl ** 2 / Y00, 0.0)
+            dof = np.maximum(c * ns - 1.0, 1.0)
+            q = np.full(dof.shape, np.inf)
+            q[inform] = chi2_upper(1.0 - p.gate_alpha, dof[inform])
+            rej_r = inform & (rss > q)
+            down = inform & ~rej_r & (rss > dof)
+            scale = np.where(down, dof / np.maximum(rss, 1e-12), 1.0)
+            nu = -yl / Y00
+            var = 1.0 / (c * scale * Y00) + self._var_gated_all(Ls)
+            rej_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
+            prev = np.stack([self._streak[name] for name in names])
+            streak = np.where(rej_i, prev + 1, 0)
+            if (rej_i & (streak >= max(1, p.relock))).any():
+                return None                 # a relock: in turn
+            streak = np.where(called[:, None], streak, prev)
+            hist = [i for i, L in enumerate(Ls) if L == 0 and called[i]]
+            if hist:                        # _history's rings, on copies
+                hn = [names[i] for i in hist]
+                h = np.stack([self._hist[name] for name in hn])      # (H, D, J)
+                ptr = np.stack([self._hist_i[name] for name in hn])  # (H, J)
+                hi, hj = np.nonzero(inform[hist])
+                h[hi, ptr[hi, hj], hj] = (rej_r | rej_i)[hist][hi, hj]
+                ptr[hi, hj] = (ptr[hi, hj] + 1) % h.shape[1]
+                seen = np.sum(h >= 0, axis=1)
+                share = np.sum(h == 1, axis=1) / np.maximum(seen, 1)
+                enough = en[hist] & (seen >= max(1, p.disable_min))
+                if (enough & inform[hist] & (share > p.disable_share)).any():
+                    return None             # a constraint switched off: in turn
+                self.trusted = self.trusted | (enough & (share <= p.probation_share)).any(0)
+                for r, name in enumerate(hn):
+                    self._hist[name], self._hist_i[name] = h[r], ptr[r]
+        acc_ = inform & ~rej_r & ~rej_i
+        s = np.where(acc_, c * scale, 0.0)
+        for i, name in enumerate(names):
+            if not called[i]:
+                continue
+            cnt = self.counts[name]
+            cnt['windows'] += inform[i]
+            if p.gates:
+                cnt['downweighted'] += down[i]
+                cnt['rejected_residual'] += rej_r[i]
+                cnt['rejected_innovation'] += rej_i[i]
+                self._streak[name] = streak[i]
+            cnt['used'] += acc_[i]
+            Ysum += s[i, :, None, None] * Ys[i]
+            ysum += s[i, :, None] * ys[i]
+        return Ysum, ysum, switched
+
+    def _var_gated_all(self, Ls: list) -> np.ndarray:
+        """(C, J) :meth:`_var_gated` of each state L in ``Ls``."""
+        if not self.beta_on:
+            return np.stack([self._var_gated(L) for L in Ls])
+        dg = np.diagonal(self.P)
+        idx = np.stack([np.arange(self.J) if L == 0 else self._gated_index(L) for L in Ls])
+        return dg[idx]
 
     def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> np.ndarray:
         """Remember the outcome of each informative window; switch a constraint off whose
@@ -1057,12 +1171,8 @@ class ChainCorrector:
             return
         E = self.E
         nx = 2 * J + S + E
-        ar = np.arange(J)
-        cols = [ar, J + ar, 2 * J + self.chi, 2 * J + self.par]
-        cols += [np.full(J, 2 * J + S + e) for e in range(E)]
-        idx = np.stack(cols, -1)
+        idx, flat, lim = self._full_layout()
         # scattered sums in the order of the entries (np.add.at's numbers, cheaper)
-        flat = (idx[:, :, None] * nx + idx[:, None, :]).ravel()
         Yf = np.bincount(flat, weights=Y.ravel(), minlength=nx * nx).reshape(nx, nx)
         yf = np.bincount(idx.ravel(), weights=y.ravel(), minlength=nx)
         P = self.P.copy()
@@ -1070,11 +1180,7 @@ class ChainCorrector:
             P[J:2 * J, J:2 * J] = np.eye(J)     # dummy rate variances; no information
         Pn = np.linalg.inv(np.linalg.inv(P) + Yf)
         Pn = 0.5 * (Pn + Pn.T)
-        dx = -Pn @ yf
-        lim = np.concatenate([np.full(J, p.max_step),
-                              np.full(J, p.max_step / max(p.window, 1e-9)),
-                              np.full(S + E, p.max_step)])
-        dx = np.clip(dx, -lim, lim)
+        dx = np.clip(-Pn @ yf, -lim, lim)
         if not p.rate_state:
             dx[J:2 * J] = 0.0
             Pn[J:2 * J, :] = 0.0
@@ -1088,6 +1194,27 @@ class ChainCorrector:
         if E:
             self.eps = self.eps + dx[2 * J + S:]
         self._axes()
+
+    def _full_layout(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """For :meth:`_update_full`: each joint's indices in the full state (J, 4 + E),
+        those of its (4 + E)^2 entries in the flat (nx * nx) matrix, and the largest step
+        of each state; kept while E and the largest steps stay."""
+        J, S, E = self.J, self.S, self.E
+        key = (E, self.p.max_step, self.p.window)
+        if getattr(self, '_layout_key', None) != key:
+            nx = 2 * J + S + E
+            ar = np.arange(J)
+            cols = [ar, J + ar, 2 * J + self.chi, 2 * J + self.par]
+            cols += [np.full(J, 2 * J + S + e) for e in range(E)]
+            idx = np.stack(cols, -1)
+            flat = (idx[:, :, None] * nx + idx[:, None, :]).ravel()
+            p = self.p
+            lim = np.concatenate([np.full(J, p.max_step),
+                                  np.full(J, p.max_step / max(p.window, 1e-9)),
+                                  np.full(S + E, p.max_step)])
+            self._layout = (idx, flat, lim)
+            self._layout_key = key
+        return self._layout
 
     def _bound(self, dx: np.ndarray, P: np.ndarray) -> np.ndarray:
         """The step dx of the full state with every offset state kept within
@@ -1178,32 +1305,62 @@ class ChainCorrector:
                       rest: np.ndarray, valid: np.ndarray | None = None) -> np.ndarray:
         """:meth:`update`, returning the joint offsets delta (J,) of the sample."""
         valid = np.ones(self.S, dtype=bool) if valid is None else np.asarray(valid, bool)
-        prev = self._push(np.asarray(gyr, dtype=float), valid)
         rest = np.asarray(rest, dtype=bool)
+        kern = self.kernels
+        if kern is not None and hasattr(kern, 'chain_sample'):
+            out = self._sample_compiled(kern, q6, gyr, acc, rest, valid)
+            if out is not None:
+                return out
+        prev = self._push(np.asarray(gyr, dtype=float), valid)
         mv = self._joint_moving(rest) if rest.any() else None     # None: every joint moves
         return self._sample(q6, gyr, acc, prev, valid, mv)
+
+    def _sample_compiled(self, kern, q6, gyr, acc, rest, valid) -> np.ndarray | None:
+        """:meth:`_push` and :meth:`_sample` by ``kern.chain_sample`` (the same numbers);
+        None, nothing done, when an input is not an array the kernel takes (then numpy)."""
+        i = self._n
+        j = i // self.d if i % self.d == 0 else -1
+        out = np.empty(self.J)
+        try:
+            kern.chain_sample(q6, gyr, acc, rest, valid, self._ring, *self._buf, self._tau,
+                              self._rest_t, self.x, self.trusted, self._plain, self._pc, out,
+                              (self.S, self.J, self.d, self.W, self._g % self.d, j),
+                              1.0 / self.rate)
+        except (TypeError, ValueError):
+            return None
+        self._g += 1
+        self._advance(j)
+        return out
 
     def _sample(self, q6, gyr, acc, prev, valid, mv) -> np.ndarray:
         """The correction (joint offsets) of one sample, then buffer it (a full window is
         measured)."""
         out = self._delta_out(self._tau)
         i = self._n
-        if i % self.d == 0:
-            j = i // self.d
+        j = i // self.d if i % self.d == 0 else -1
+        if j >= 0:
             bq, bg, ba, bp, bv, bt = self._buf
             bq[j], bg[j], ba[j], bp[j], bv[j], bt[j] = q6, gyr, acc, prev, valid, self._tau
-            k = j + 1
-            if k % self.sub == 0 or k == self.W:        # a block is complete: measure it
-                a = (k - 1) // self.sub * self.sub
-                part = self._measure(bq[a:k], bg[a:k], ba[a:k], bp[a:k], bv[a:k], bt[a:k],
-                                     bq[0])
-                self._tot = part if a == 0 else self._add(self._tot, part)
         dt = 1.0 / self.rate
         if mv is None:
             self._tau = self._tau + dt
         else:
             self._tau = self._tau + dt * mv
             self._rest_t = self._rest_t + dt * ~mv
+        self._advance(j)
+        return out
+
+    def _advance(self, j: int) -> None:
+        """After a sample went into row j of the window's buffer (-1: not measured): a
+        block complete is measured, a window complete is ended (:meth:`_window`)."""
+        if j >= 0:
+            k = j + 1
+            if k % self.sub == 0 or k == self.W:        # a block is complete: measure it
+                bq, bg, ba, bp, bv, bt = self._buf
+                a = (k - 1) // self.sub * self.sub
+                part = self._measure(bq[a:k], bg[a:k], ba[a:k], bp[a:k], bv[a:k], bt[a:k],
+                                     bq[0])
+                self._tot = part if a == 0 else self._add(self._tot, part)
         self._n += 1
         if self._n == self.span:
             tot = self._tot
@@ -1214,7 +1371,6 @@ class ChainCorrector:
             self._n = 0
             self._tau = np.zeros(self.J)
             self._rest_t = np.zeros(self.J)
-        return out
 
     # ------------------------------------------------------------------ batch
     def batch(self, q6: np.ndarray, gyr: np.ndarray, acc: np.ndarray, rest: np.ndarray,

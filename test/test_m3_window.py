@@ -19,6 +19,7 @@ import pytest
 
 from handtrack_ros.core import compiled
 from handtrack_ros.core.chain_corrector import ChainCorrector, ChainParams, fuse_6d
+from handtrack_ros.core.m3 import M3Params
 from handtrack_ros.core.model import load_subject
 from handtrack_ros.core.pipeline import HandTracker, run_batch
 from handtrack_ros.core.quaternion import qmul, qz
@@ -126,13 +127,17 @@ def test_compiled_sample_step_equals_numpy():
     assert np.array_equal(c._ring, d._ring, equal_nan=True) and c._g == d._g == 300
 
 
-def test_m3_streaming_equals_batch_with_faults_over_windows():
+@pytest.mark.parametrize('tilt', [False, True])
+def test_m3_streaming_equals_batch_with_faults_over_windows(tilt):
+    """M3's defaults (the MCP offsets and the common tilt: the offsets' sums block by
+    block) and with the hinges' whole axis residual (``hinge_tilt``: its sums too)."""
     imu = synthetic_imu(n=1600)             # a strip unplugged at 9-10 s, one NaN rate
     imu.gyr[600:640, 9] = np.nan            # a NaN run
     imu.acc[800, 4] = [1e3, 0.0, 0.0]       # a bad acc sample
     imu.mag[1100, 6] = np.nan               # and a bad mag sample
-    batch = run_batch(imu, MODEL, ('M3',))['M3']
-    tr = HandTracker(MODEL, imu.rate, mag_rate=imu.mag_rate, method='M3')
+    mp = M3Params(hinge_tilt=tilt)
+    batch = run_batch(imu, MODEL, ('M3',), m3_params=mp)['M3']
+    tr = HandTracker(MODEL, imu.rate, mag_rate=imu.mag_rate, method='M3', m3_params=mp)
     worst, compared = 0.0, 0
     for k in range(len(imu)):
         a = tr.update(imu.t[k], imu.gyr[k], imu.acc[k], imu.mag[k], imu.present[k])
@@ -144,7 +149,7 @@ def test_m3_streaming_equals_batch_with_faults_over_windows():
     assert worst <= 1e-12, worst
     assert compared > 1000
     cc = tr.fusion.m3.chain
-    assert cc.windows_done >= 10
+    assert cc.windows_done >= 10 and cc.E > 0 and (cc.tilt_j.size > 0) == tilt
     # the corrector did move the result away from plain 6D's headings
     m2 = run_batch(imu, MODEL, ('M2',))['M2']
     assert np.nanmax(np.abs(batch.fingertips - m2.fingertips)) > 1e-4

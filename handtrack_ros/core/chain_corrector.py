@@ -437,6 +437,7 @@ class ChainCorrector:
         self._ring = np.full((self.d, self.S, 3), np.nan)
         self._g = 0
         self._n = 0
+        self._xsum = None           # the offsets' / tilt's sums of the window's blocks
         self._tau = np.zeros(J)
         self._rest_t = np.zeros(J)
         W, S = self.W, self.S
@@ -574,14 +575,48 @@ class ChainCorrector:
 
     def _extras(self, tot, qa, gyr, valid, tau):
         """A whole window's measurements (``tot``, summed over its blocks) with the
-        offsets' slopes and the hinges' whole axis residual added, from the window's
-        measured samples at once (numpy; once per window, batch as streaming: the same
-        sums)."""
+        offsets' slopes and the hinges' whole axis residual added: their sums over the
+        window's measured samples (qa .. tau) summed block by block as the blocks were
+        measured (:meth:`_extra_sums`, batch as streaming: the same sums), or over the
+        samples given at once when there are none."""
         if self.E:
             tot = self._with_offsets(tot, qa, gyr, valid, tau)
         if self.tilt_j.size:
             tot = self._with_tilt(tot, qa, gyr, valid, tau)
+        self._xsum = None
         return tot
+
+    def _offset_js(self) -> np.ndarray:
+        """The joints the offsets touch: those with an own offset, with the common tilt
+        every 2d joint (its constraint on)."""
+        js = (np.flatnonzero(self.uses['2d']) if self.n_tilt else self.off_j)
+        return js[self.enabled['2d'][js]]
+
+    def _offset_sums(self, js, qa, gyr, valid, tau):
+        kern = self.kernels
+        if kern is not None and hasattr(kern, 'chain_offsets'):
+            return self._offset_sums_compiled(kern, js, qa, gyr, valid, tau)
+        return self._offset_sums_numpy(js, qa, gyr, valid, tau)
+
+    def _extra_sums(self, qa, gyr, valid, tau, into: dict | None) -> dict:
+        """The sums of :meth:`_with_offsets` and :meth:`_with_tilt` over one block's
+        measured samples, added to those of the window's blocks before (``into``; None:
+        the window's first block): sums over samples, so that the window's are its
+        blocks' (within rounding), measured as the blocks are, not all at its end."""
+        out = {}
+        if self.E:
+            js = self._offset_js()
+            if js.size:
+                out['off'] = (js,) + tuple(self._offset_sums(js, qa, gyr, valid, tau))
+        if self.tilt_j.size:
+            out['tilt'] = self._tilt_sums(qa, gyr, valid, tau)
+        if into is None:
+            return out
+        for key, v in out.items():
+            w = into[key]
+            out[key] = ((v[0],) + tuple(a + b for a, b in zip(w[1:], v[1:])) if key == 'off'
+                        else tuple(a + b for a, b in zip(w, v)))
+        return out
 
     def _pair_frames(self, js, qa, gyr, valid, tau):
         """What :meth:`_with_tilt` and :meth:`_offset_sums_numpy` take for the joints
@@ -617,9 +652,18 @@ class ChainCorrector:
         vertical part sees it to second order only. Constraint 'tilt' (its two horizontal
         components per sample, on delta, rho, beta_child, beta_parent; numpy)."""
         m, ex = out
+        xs = self._xsum.get('tilt') if self._xsum else None
+        Yt, yt, rt, nt = xs if xs is not None else self._tilt_sums(qa, gyr, valid, tau)
+        m = dict(m)
+        m['tilt'] = (Yt, yt, rt, nt)
+        return m, ex
+
+    def _tilt_sums(self, qa, gyr, valid, tau):
+        """:meth:`_with_tilt`'s sums (Yt (J, k, k), yt (J, k), rt, nt (J,)) over the
+        samples given."""
         p = self.p
         J = self.J
-        k = next(iter(m.values()))[0].shape[-1]
+        k = 4 + self.E
         js = self.tilt_j
         par, chi, cz, sz, rz, qp, qc, ok, moving, u, v = self._pair_frames(
             js, qa, gyr, valid, tau)
@@ -647,9 +691,7 @@ class ChainCorrector:
         yt[js] = np.einsum('nt,ntca,ntc->ta', w, H, e)
         rt[js] = np.einsum('nt,ntc,ntc->t', w, e, e)
         nt[js] = 2 * np.count_nonzero(use, axis=0)
-        m = dict(m)
-        m['tilt'] = (Yt, yt, rt, nt)
-        return m, ex
+        return Yt, yt, rt, nt
 
     def _with_offsets(self, out, qa, gyr, valid, tau):
         """The measurements on (delta, rho, beta_child, beta_parent) widened by the
@@ -672,15 +714,14 @@ class ChainCorrector:
             wide[name] = (Yw, yw, r, n)
         # the joints the offsets touch: those with an own offset, with the common tilt
         # every 2d joint
-        js = (np.flatnonzero(self.uses['2d']) if self.n_tilt else self.off_j)
-        js = js[self.enabled['2d'][js]]
+        js = self._offset_js()
         if not js.size:
             return wide, ex
-        kern = self.kernels
-        if kern is not None and hasattr(kern, 'chain_offsets'):
-            Ye, ye, Yo, yo, ro, no = self._offset_sums_compiled(kern, js, qa, gyr, valid, tau)
+        xs = self._xsum.get('off') if self._xsum else None
+        if xs is not None and np.array_equal(xs[0], js):     # summed block by block
+            Ye, ye, Yo, yo, ro, no = xs[1:]
         else:
-            Ye, ye, Yo, yo, ro, no = self._offset_sums_numpy(js, qa, gyr, valid, tau)
+            Ye, ye, Yo, yo, ro, no = self._offset_sums(js, qa, gyr, valid, tau)
         Yw, yw, r, n = wide['2d']
         if p.offset_from_2d:
             Yw[js, :, 4:] = Ye
@@ -906,6 +947,9 @@ class ChainCorrector:
             part = self._measure(qa[a:b], gyr[a:b], acc[a:b], prev[a:b], valid[a:b],
                                  tau[a:b], qa[0])
             tot = part if tot is None else self._add(tot, part)
+            if self.E or self.tilt_j.size:
+                self._xsum = self._extra_sums(qa[a:b], gyr[a:b], valid[a:b], tau[a:b],
+                                              None if a == 0 else self._xsum)
         return tot
 
     @staticmethod
@@ -1361,6 +1405,9 @@ class ChainCorrector:
                 part = self._measure(bq[a:k], bg[a:k], ba[a:k], bp[a:k], bv[a:k], bt[a:k],
                                      bq[0])
                 self._tot = part if a == 0 else self._add(self._tot, part)
+                if self.E or self.tilt_j.size:
+                    self._xsum = self._extra_sums(bq[a:k], bg[a:k], bv[a:k], bt[a:k],
+                                                  None if a == 0 else self._xsum)
         self._n += 1
         if self._n == self.span:
             tot = self._tot

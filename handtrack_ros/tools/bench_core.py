@@ -469,7 +469,8 @@ def standby_frames(model, imu: ImuStreams, n: int) -> list[str]:
 # the steps of a frame that ends one of M3's windows (ChainCorrector), in the order
 # printed: (method, label); a step another tree does not have is left out
 M3_END_STEPS = (('_measure', 'the last sub-block (_measure)'),
-                ('_extras', "offsets' / tilt's sums (_extras)"),
+                ('_extra_sums', "its offsets' / tilt's sums (_extra_sums)"),
+                ('_extras', "offsets' / tilt's window sums (_extras)"),
                 ('_window', 'the window step (_window)'),
                 ('_update_full', '  of which the update (_update_full)'),
                 ('_update', '  of which the update (_update)'),
@@ -520,7 +521,7 @@ def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:
         idx = np.flatnonzero(en)
         lines.append(f'  the {idx.size} frames ending a window, per step (median over them, '
                      f'us; mean per frame over all {n} frames in brackets):')
-        top = [s for s in ('_measure', '_extras', '_window') if s in tm.ns]
+        top = [s for s in ('_measure', '_extra_sums', '_extras', '_window') if s in tm.ns]
         for s, label in steps:
             v = [per[i][s] for i in idx]
             if not any(v):          # not called here (e.g. _update without the betas)

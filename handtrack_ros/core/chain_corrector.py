@@ -1059,12 +1059,12 @@ class ChainCorrector:
         c = 1.0 / p.correlated
         Ls = [{'off': 4, 'tilt': 2}.get(name, 0) for name in names]
         ci = np.arange(len(names))[:, None]
-        lc = np.stack([self._lead(L) for L in Ls])                   # (C, J)
-        Ys = np.stack([m[name][0] for name in names])                # (C, J, k, k)
-        ys = np.stack([m[name][1] for name in names])
+        lc = np.array([self._lead(L) for L in Ls])                   # (C, J)
+        Ys = np.array([m[name][0] for name in names])                # (C, J, k, k)
+        ys = np.array([m[name][1] for name in names])
         Yl = Ys[ci, np.arange(J), lc, lc]
         yl = ys[ci, np.arange(J), lc]
-        en = np.stack([self.enabled[name] for name in names])
+        en = np.array([self.enabled[name] for name in names])
         inform = en & (Yl > p.min_information)
         called = inform.any(axis=1)         # (the constraints _gates_in_turn looks at)
         Ysum = np.zeros((J, k, k))
@@ -1077,8 +1077,8 @@ class ChainCorrector:
         rej_r = np.zeros(Yl.shape, dtype=bool)
         rej_i = rej_r
         if p.gates:
-            rs = np.stack([m[name][2] for name in names])
-            ns = np.stack([m[name][3] for name in names])
+            rs = np.array([m[name][2] for name in names])
+            ns = np.array([m[name][3] for name in names])
             rss = c * np.maximum(rs - yl ** 2 / Y00, 0.0)
             dof = np.maximum(c * ns - 1.0, 1.0)
             q = np.full(dof.shape, np.inf)
@@ -1089,7 +1089,7 @@ class ChainCorrector:
             nu = -yl / Y00
             var = 1.0 / (c * scale * Y00) + self._var_gated_all(Ls)
             rej_i = inform & ~rej_r & (nu * nu / var > self._q_innov)
-            prev = np.stack([self._streak[name] for name in names])
+            prev = np.array([self._streak[name] for name in names])
             streak = np.where(rej_i, prev + 1, 0)
             if (rej_i & (streak >= max(1, p.relock))).any():
                 return None                 # a relock: in turn
@@ -1097,8 +1097,8 @@ class ChainCorrector:
             hist = [i for i, L in enumerate(Ls) if L == 0 and called[i]]
             if hist:                        # _history's rings, on copies
                 hn = [names[i] for i in hist]
-                h = np.stack([self._hist[name] for name in hn])      # (H, D, J)
-                ptr = np.stack([self._hist_i[name] for name in hn])  # (H, J)
+                h = np.array([self._hist[name] for name in hn])      # (H, D, J)
+                ptr = np.array([self._hist_i[name] for name in hn])  # (H, J)
                 hi, hj = np.nonzero(inform[hist])
                 h[hi, ptr[hi, hj], hj] = (rej_r | rej_i)[hist][hi, hj]
                 ptr[hi, hj] = (ptr[hi, hj] + 1) % h.shape[1]
@@ -1130,9 +1130,9 @@ class ChainCorrector:
     def _var_gated_all(self, Ls: list) -> np.ndarray:
         """(C, J) :meth:`_var_gated` of each state L in ``Ls``."""
         if not self.beta_on:
-            return np.stack([self._var_gated(L) for L in Ls])
+            return np.array([self._var_gated(L) for L in Ls])
         dg = np.diagonal(self.P)
-        idx = np.stack([np.arange(self.J) if L == 0 else self._gated_index(L) for L in Ls])
+        idx = np.array([np.arange(self.J) if L == 0 else self._gated_index(L) for L in Ls])
         return dg[idx]
 
     def _history(self, name: str, inform: np.ndarray, rejected: np.ndarray) -> np.ndarray:

@@ -1287,25 +1287,29 @@ class ChainCorrector:
         return dx
 
     def _predict_full(self, T: np.ndarray, rest_t: np.ndarray) -> None:
-        """:meth:`_predict` on (delta, rho, beta) (the betas are constant)."""
+        """:meth:`_predict` on (delta, rho, beta) (the betas are constant): ``F P F^T``
+        with F the identity but for ``delta_j += T_j rho_j`` and ``rho_j *= a_j`` (the
+        rate's forgetting at rest), written as the rows and columns it changes."""
         p = self.p
         J = self.J
-        ar = np.arange(J)
-        F = np.eye(self.P.shape[0])
-        q = np.zeros(self.P.shape[0])
+        nx = self.P.shape[0]
+        q = np.zeros(nx)
         q[:J] = p.drift ** 2 * T
+        P = self.P.copy()
         if p.rate_state:
-            F[ar, J + ar] = T
             q[J:2 * J] = p.bias_rw ** 2 * T
+            a = None
             if p.rest_forget > 0:
                 a = np.exp(-rest_t / p.rest_forget)
-                F[J + ar, J + ar] = a
                 q[J:2 * J] += (1.0 - a * a) * (p.bias_rw ** 2 * p.rest_forget)
-        if p.rate_state:
             self.x[:, 0] = self.x[:, 0] + T * self.x[:, 1]
-            self.x[:, 1] = F[J + ar, J + ar] * self.x[:, 1]
-        P = F @ self.P @ F.T
-        P[np.arange(len(q)), np.arange(len(q))] += q
+            P[:J] += T[:, None] * P[J:2 * J]           # F P: the rows
+            P[:, :J] += P[:, J:2 * J] * T              # (F P) F^T: the columns
+            if a is not None:
+                self.x[:, 1] = a * self.x[:, 1]
+                P[J:2 * J] *= a[:, None]
+                P[:, J:2 * J] *= a
+        P[np.arange(nx), np.arange(nx)] += q
         self.P = P
         self.t_moving += T
 

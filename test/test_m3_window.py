@@ -17,7 +17,10 @@ import functools
 import numpy as np
 import pytest
 
-from handtrack_ros.core import compiled
+try:
+    from handtrack_ros.core import _fastframe
+except ImportError:              # not built: numpy only
+    _fastframe = None
 from handtrack_ros.core.chain_corrector import ChainCorrector, ChainParams, fuse_6d
 from handtrack_ros.core.m3 import M3Params
 from handtrack_ros.core.model import load_subject
@@ -94,13 +97,13 @@ def test_gates_at_once_equal_gates_in_turn(mount_deg):
     assert np.ptp(ha, axis=0)[1:].max() > 1e-3          # it did correct something
 
 
-@pytest.mark.skipif(compiled.kernels is None, reason='compiled kernels not built')
+@pytest.mark.skipif(_fastframe is None, reason='compiled kernels not built')
 def test_compiled_sample_step_equals_numpy():
     r, q6, rest, valid, h0 = _chain_session()
     n = 4000
     p = ChainParams(measure_rate=50.0)      # every second sample buffered
     out = {}
-    for kern in (compiled.kernels, None):
+    for kern in (_fastframe, None):
         c = ChainCorrector(r.chain, 100.0, p, initial_heading=h0)
         c.kernels = kern
         h = np.array([c.update_joints(q6[i], r.gyr[i], r.acc[i], rest[i], valid[i])
@@ -118,6 +121,7 @@ def test_compiled_sample_step_equals_numpy():
     assert np.ptp(a[0], axis=0).max() > 1e-3
     # an input the kernel does not take (float32 rates): numpy's step, the same numbers
     c = ChainCorrector(r.chain, 100.0, p, initial_heading=h0)
+    c.kernels = _fastframe
     d = ChainCorrector(r.chain, 100.0, p, initial_heading=h0)
     d.kernels = None
     for i in range(300):

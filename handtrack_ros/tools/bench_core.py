@@ -472,12 +472,14 @@ M3_END_STEPS = (('_measure', 'the last sub-block (_measure)'),
                 ('_extra_sums', "its offsets' / tilt's sums (_extra_sums)"),
                 ('_extras', "offsets' / tilt's window sums (_extras)"),
                 ('_window', 'the window step (_window)'),
+                ('_gates_at_once', '  of which the gates at once (_gates_at_once)'),
+                ('_gates_in_turn', '  of which the gates in turn (_gates_in_turn)'),
+                ('_history', '    of which the histories (_history)'),
                 ('_update_full', '  of which the update (_update_full)'),
                 ('_update', '  of which the update (_update)'),
                 ('_axes', '    of which axes, levers (_axes)'),
                 ('_predict_full', '  of which the prediction (_predict_full)'),
-                ('_predict', '  of which the prediction (_predict)'),
-                ('_history', '  of which the histories (_history)'))
+                ('_predict', '  of which the prediction (_predict)'))
 
 
 def m3_blocks(model, imu: ImuStreams, n: int) -> list[str]:

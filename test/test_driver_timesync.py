@@ -184,3 +184,39 @@ def test_host_clock_stepping_forward_is_followed_not_slewed():
     assert np.all(np.diff(st) > 0)
     assert abs((st[4000] - true[4000]) * 1e-9) < 5e-3
     assert abs((st[5999] - true[5999]) * 1e-9) < 1e-3
+
+
+@pytest.mark.parametrize('late_ms', [3.7, 9.2, 25.0])
+def test_reads_late_at_start_up_then_on_time_keep_half_a_period_apart(late_ms):
+    """The driver's first reads come ``late_ms`` late (a loaded machine at start-up: the
+    running minimum is that latency), then they come on time: the stamps come down to
+    the true times by up to half a period per frame, never closer than that (before: a
+    step of 10 - 9.2 = 0.8 ms, 1 ns from 10 ms on), and are on time again after it."""
+    n = 400
+    dev = np.arange(n) * 10_000
+    true = H0 + np.arange(n) * 10_000_000
+    recv = true + 300_000
+    recv[:20] += int(late_ms * 1e6)
+    ts = TimeSync()
+    st = np.array([ts.update(int(d), int(r), k) for k, (d, r) in enumerate(zip(dev, recv))])
+    step = np.diff(st[3:]) * 1e-9
+    assert step.min() >= 0.005, step.min()
+    assert step.max() < 0.0101
+    catch_up = int(np.ceil(late_ms / 5.0)) + 1
+    err = (st - true) * 1e-9
+    assert np.abs(err[20 + catch_up:] - 0.3e-3).max() < 0.05e-3
+
+
+def test_host_clock_stepping_back_a_little_keeps_half_a_period_apart():
+    """The host clock steps back 0.2 s (less than reset_threshold_s: the same time line):
+    the stamps never go back, and advance by half a period per frame until the device
+    time line catches up with them (before: 1 ns steps for 0.2 s, 20 frames)."""
+    dev, true, recv = simulate(n=2000, skew=0.0, jitter=1e-3, seed=9)
+    recv = recv.copy()
+    recv[1000:] -= 200_000_000
+    ts = TimeSync()
+    st = np.array([ts.update(int(dev[k]), int(recv[k]), k & 0xFFFF) for k in range(2000)])
+    step = np.diff(st[3:]) * 1e-9
+    assert step.min() >= 0.005 * (1 - 1e-6), step.min()
+    # caught up after 0.2 s / 5 ms = 40 frames (the fit's later course is not this test's)
+    assert abs((st[1040] - (true[1040] - 200_000_000)) * 1e-9) < 1e-3

@@ -181,7 +181,13 @@ def test_imu_driver_stuck_then_jumping_clock_dds(tmp_path):
         st = np.array([stamp_ns(m) for m in msgs], dtype=np.int64)
         d = np.diff(st) * 1e-9
         assert np.all(d > 0)
-        assert d.min() > 1e-3, f'stamp step {d.min() * 1e3:.4f} ms'
+        # at least half a period apart once the device clock has given the period (its
+        # third step; the driver's first reads on a loaded machine may come late, and the
+        # stamps come down from that latency by half a period per frame: driver.md)
+        k = 3 + int(np.argmin(d[3:]))
+        assert np.diff(st)[3:].min() >= 5_000_000, \
+            (f'stamp step {d[k] * 1e3:.4f} ms at {k} of {len(d)}:',
+             (d[max(k - 5, 0):k + 6] * 1e3).round(3).tolist())
         assert d.max() < 0.2, f'stamp jump {d.max():.3f} s'
         assert np.median(d) == pytest.approx(0.01, abs=5e-4)
         # the span of the stamps is the span of the frames, not 10 s more

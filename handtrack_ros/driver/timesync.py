@@ -17,11 +17,17 @@ two or three bins of minima a few milliseconds apart, a plain line gives thousan
 And the offset applied to the stamps may grow by at most ``slew_ppm`` (plus the skew) of the
 device time elapsed: a fit pulled up by a reader held up for a whole bin, or the switch from
 the running minimum to the first fit, is taken up as a slew of the stamps' rate (0.05 % at
-the default), never as a jump. A lower offset (a lower latency seen) is taken at once, as
-before; the stamps stay strictly increasing. A rise of more than ``reset_threshold_s`` is
-the host clock stepping forward (not an estimate's noise): it is taken at once.
+the default), never as a jump. A lower offset (a lower latency seen) is taken as fast as
+the spacing below allows. A rise of more than ``reset_threshold_s`` is the host clock
+stepping forward (not an estimate's noise): it is taken at once.
 
-Stamps are strictly increasing (each at least 1 ns after the previous one). The uint32
+Stamps are strictly increasing, and once the device clock has given the sample period (its
+third step), each is at least half a period after the previous one: a fit that must come
+down (the first reads of a loaded machine came late, then one comes on time; the host
+clock stepped back a little) is taken up by up to half a period per frame, instead of
+squeezing stamps closer (down to 1 ns: a "1 GHz" rate for whoever differentiates over
+the stamps). So a stall of X ms before a frame that shows the true latency delays its
+stamp by X - period / 2 at most and only for X / (period / 2) frames. The uint32
 wrap (every 71.6 min) is unwrapped. If the *host* clock jumps backwards by more than
 ``reset_threshold_s`` (e.g. a simulated clock restarting), the monotonic guard is released,
 since the old stamps no longer belong to the same time line.
@@ -255,8 +261,12 @@ class TimeSync:
                 off = min(off, lim)
         self._applied = (d, off)
         stamp = self._ref_host + int(round((d + off) * 1e9)) - self.fixed_delay_ns
-        if self._last_stamp is not None and stamp <= self._last_stamp:
-            stamp = self._last_stamp + 1
+        last = self._last_stamp
+        if last is not None:
+            # at least half a sample period after the previous stamp (module doc)
+            gap = int(self._period_med * 500.0) if self._period_med else 1
+            if stamp < last + gap:
+                stamp = last + gap
         self._last_stamp = stamp
         return stamp
 

@@ -31,7 +31,26 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSPro
 
 from .runtime import declare
 
-__all__ = ['OutputContract', 'controller_qos', 'declare_output_contract', 'LatencyMonitor']
+__all__ = ['OutputContract', 'controller_qos', 'declare_output_contract', 'LatencyMonitor',
+           'matched_counts']
+
+
+def matched_counts(publishers, subscriptions) -> dict[str, int]:
+    """Diagnostics values of a node's per-frame data topics as DDS matched them:
+    ``subscribers_min`` / ``subscribers_max``, the least and most readers matched by one of
+    its ``publishers``, and ``publishers_min``, the least writers matched by one of its
+    ``subscriptions`` (omitted without any). A message on a volatile topic reaches the
+    readers matched when it is published only: a reader that another process sees, and a
+    writer that has not matched it yet, miss what comes before (start-up discovery on a
+    loaded machine takes seconds)."""
+    out = {}
+    subs = [p.get_subscription_count() for p in publishers]
+    if subs:
+        out.update(subscribers_min=min(subs), subscribers_max=max(subs))
+    pubs = [s.get_publisher_count() for s in subscriptions]
+    if pubs:
+        out['publishers_min'] = min(pubs)
+    return out
 
 
 def _duration(seconds: float) -> Duration:

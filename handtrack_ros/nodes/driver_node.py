@@ -36,6 +36,7 @@ from handtrack_ros.driver.messages import imu_topic, mag_topic, MessageBuilder
 from handtrack_ros.driver.protocol import FullScale
 from handtrack_ros.driver.stream import DriverStream, strip_state, STRIPS
 from handtrack_ros.driver.timesync import TimeSync
+from handtrack_ros.nodes.contract import matched_counts
 from handtrack_ros.nodes.portloop import PortLoop
 from handtrack_ros.nodes.rawmsg import RawSampleMessages
 from handtrack_ros.nodes.runtime import (check_input_file, check_output_file,
@@ -258,6 +259,9 @@ class ImuDriverNode(Node):
             'sample_rate_hz': f'{ts.rate_hz:.3f}', 'clock_stuck': ts.clock_stuck,
             'clock_stuck_frames': ts.clock_stuck_frames, 'clock_back': ts.clock_back,
             'clock_ahead': ts.clock_ahead, 'clock_restarts': ts.clock_restarts,
+            # readers matched by the IMU topics' writers (least, most): what a message
+            # published now reaches (a volatile topic's reader matched later misses it)
+            **matched_counts(self._pub_imu + self._pub_mag, ()),
         }
         link.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
         self._clock_faults_seen = ts.clock_faults

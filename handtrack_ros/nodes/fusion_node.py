@@ -37,6 +37,7 @@ from ..core.model import FINGERS, SEGMENTS, SubjectError, load_subject
 from ..core.pipeline import FusionStage
 from ..ros_conv import quat_to_msg_fields
 from .assembly import AssembledFrame, FrameAssembler
+from .contract import matched_counts
 from .rawmsg import RawFormatError, RawTemplate, parse_imu, parse_mag
 from .runtime import (check_input_file, check_output_file, check_parameter_keys,
                       declare_frame_prefix,
@@ -443,6 +444,7 @@ class SegmentFusionNode(Node):
                       stale_frames_total=a.reasons['stale'],
                       overflow_frames_total=a.reasons['overflow'],
                       skipped_frames_total=a.skipped, frame_wait_periods=a.wait_periods)
+        values.update(matched_counts((self.pub9, self.pub6, self.pub3), self.subs))
         level = DIAG_OK
         msg = f'{rate:.1f} Hz'
         if a.frames == 0:

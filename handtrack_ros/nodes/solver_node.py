@@ -35,7 +35,7 @@ from ..core.quaternion import dq_translation_part, qrotate
 from ..ros_conv import msg_to_quat, quat_to_msg_fields
 from .fusion_node import pose_array_template
 from .rawmsg import RawFormatError, RawLayout, RawTemplate, parse_pose_array
-from .contract import declare_output_contract, LatencyMonitor
+from .contract import declare_output_contract, LatencyMonitor, matched_counts
 from .runtime import (check_input_file, check_output_file, check_parameter_keys, declare,
                       declare_frame_prefix, diag_array_cdr, diag_hardware_id, diag_name,
                       DIAG_OK, DIAG_WARN, latched_qos, method_change, output_qos,
@@ -432,6 +432,8 @@ class HandSolverNode(Node):
         lat = self.latency.window()
         values.update(lat or {})
         values['late_samples_total'] = self.latency.total_late
+        values.update(matched_counts((self.pub_tips, self.pub_joints),
+                                     (self.sub9, self.sub6, self.sub3)))
         invalid = [f for f, v in zip(FINGERS, self._last_valid) if not v]
         if self._win_frames == 0:
             level, text = DIAG_WARN, 'no orientation frames'

@@ -26,7 +26,7 @@ from ..core.session import ImuStreams, Session
 from ..io.npz import save_npz
 
 __all__ = ['LiveChain', 'ChainRecorder', 'Recorded', 'load_send_log', 'frame_index', 'first_frame',
-           'map_stamps',
+           'map_stamps', 'separate_chain_matched',
            'proc_cpu_seconds', 'ros_env', 'save_session_npz']
 
 REPO = Path(__file__).resolve().parents[2]
@@ -357,10 +357,47 @@ class ChainRecorder:
             self.spin_for(settle)
         return ok
 
+    def wait_matched(self, want: dict[str, dict[str, int]],
+                     timeout: float = 30.0) -> tuple[bool, str]:
+        """Wait until the chain's writers and readers have matched each other, as the
+        nodes themselves report it: the newest status ``<node>: <what>`` of each key of
+        ``want`` has at least the given matched counts (``subscribers_min``,
+        ``subscribers_max``, ``publishers_min``: nodes/contract.py ``matched_counts``), and
+        each of this recorder's readers has matched a writer. Seeing every endpoint from
+        here (:meth:`wait_graph`) does not say that the driver's writers have matched the
+        fusion node's readers: what is published before is lost on the way (volatile), on
+        a loaded machine the first seconds of a session. Returns (ok, the counts seen)."""
+        ns = self.node.get_namespace().rstrip('/')
+        seen: dict[str, dict[str, str]] = {}
+
+        def ready() -> bool:
+            for d in self.data.diagnostics[-200:]:
+                if d[1].startswith(ns + '/'):
+                    seen[d[1][len(ns) + 1:]] = d[4]
+            for name, counts in want.items():
+                v = seen.get(name, {})
+                if any(int(v.get(k, -1)) < n for k, n in counts.items()):
+                    return False
+            return all(s.get_publisher_count() > 0 for s in self.subs)
+        ok = self.spin_for(timeout, ready)
+        unmatched = [s.topic_name for s in self.subs if s.get_publisher_count() == 0]
+        return ok, '; '.join(
+            [f'{n}: ' + ', '.join(f'{k} {seen.get(n, {}).get(k, "none")}' for k in c)
+             for n, c in want.items()] + [f'unmatched here: {unmatched}'])
+
     def close(self) -> None:
         self.executor.shutdown(timeout_sec=1.0)
         self.node.destroy_node()
         self._rclpy.try_shutdown(context=self.context)
+
+
+def separate_chain_matched(raw: bool) -> dict[str, dict[str, int]]:
+    """The matched counts of imu_driver -> segment_fusion -> hand_solver -> a
+    :class:`ChainRecorder` (``raw``: it reads all raw IMU topics, else the forearm's) for
+    :meth:`ChainRecorder.wait_matched`."""
+    return {'imu_driver: serial link': {'subscribers_min': 1 + raw, 'subscribers_max': 2},
+            'segment_fusion: frames': {'subscribers_min': 1, 'publishers_min': 1},
+            'hand_solver: tracking': {'subscribers_min': 1, 'publishers_min': 1}}
 
 
 def load_send_log(path: str | Path) -> dict[str, np.ndarray]:

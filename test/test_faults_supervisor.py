@@ -19,15 +19,19 @@ import numpy as np
 import pytest
 
 from handtrack_ros.core.model import SEGMENTS
-from handtrack_ros.tools.live_chain import ChainRecorder, LiveChain, save_session_npz
+from handtrack_ros.tools.live_chain import (ChainRecorder, LiveChain, save_session_npz,
+                                            separate_chain_matched)
 from handtrack_ros.tools.synthetic import synthetic_session
 
 RATE = 100.0
 MAG_EVERY = 2
-FAULT_FROM, FAULT_N = 600, 10           # calls of the patched stage that raise
+FAULT_N = 10                            # calls of the patched stage that raise
+# the fault starts with the first call after the test has seen this many frames of
+# valid fingertips in a row (the chain aligned and tracking: what the fault interrupts)
+TRACKING_FRAMES = 60
 # the three-process chain runs at 50 Hz: on a 2-core machine shared with other tests its
 # frame assembly stays clear of the overload that blanks frames at 100 Hz (issue 10, 1.)
-SEP_RATE, SEP_FAULT_FROM = 50.0, 300
+SEP_RATE = 50.0
 DIAG = 0.25
 SUPERVISION = {'diagnostics_period': DIAG, 'supervisor.no_data_warn': 0.5,
                'supervisor.no_data_error': 1.5}
@@ -43,16 +47,23 @@ def domain():
 
 
 PATCH_STAGE = '''
+import os
 from handtrack_ros.core import pipeline
 _log = open({log!r}, 'w')
 _n = [0]
 _t = [0.0]
+_k0 = [None]
 _fusion_update = pipeline.FusionStage.update
 _solver_update = pipeline.SolverStage.update
 
 
 def _raise(i):
-    if {k0} <= i < {k1}:
+    # FAULT_N calls from the first one after the test created the trigger file
+    if _k0[0] is None:
+        if not os.path.exists({go!r}):
+            return
+        _k0[0] = i
+    if i < _k0[0] + {n}:
         _log.write(repr(_t[0]) + '\\n')
         _log.flush()
         raise RuntimeError(f'injected fault at call {{i}}')
@@ -94,6 +105,11 @@ def feed(self, data, host_ns):
 
 stream.DriverStream.feed = feed
 '''
+
+
+def trigger(fault_log: Path) -> Path:
+    """The file whose creation starts the injected fault (PATCH_STAGE)."""
+    return fault_log.with_suffix('.go')
 
 
 def wrapper(tmp_path: Path, module: str, patch: str) -> Path:
@@ -203,11 +219,27 @@ def assert_silence_reported(rec: ChainRecorder, node: str, t_stop: int, t_cont: 
     assert after and all('no ' not in d[3] for d in after), [(d[2], d[3]) for d in after]
 
 
+def tracking(rec: ChainRecorder, frames: int) -> bool:
+    """The last ``frames`` fingertip messages received are valid, every finger."""
+    tips = rec.data.tips
+    return len(tips) >= frames and all(all(t[3]) for t in tips[-frames:])
+
+
 def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
-    """Play until the fault has passed and 1.5 s more, then SIGSTOP the device (the port stays open, no byte comes) and
-    wait until every node reported the silence at ERROR, and let it stream again for a
-    second; returns the stop and continue times (ns)."""
+    """Play until the chain tracks (TRACKING_FRAMES valid frames in a row), start the
+    fault (the trigger file next to ``fault_log``), play until it has passed and 1.5 s
+    more, then SIGSTOP the device (the port stays open, no byte comes) and wait until
+    every node reported the silence at ERROR, and let it stream again for a second;
+    returns the stop and continue times (ns)."""
     chain.start_device(npz, link, None, ['--loop'])
+    # the session loops (a new initial pose each lap): 60 s are several chances to align
+    if not rec.spin_for(60.0, lambda: tracking(rec, TRACKING_FRAMES)):
+        st = [(d[1], d[4]['state']) for d in rec.data.diagnostics if 'state' in d[4]]
+        raise AssertionError(
+            f'the chain never tracked for {TRACKING_FRAMES} frames before the fault: '
+            f'{len(rec.data.tips)} fingertip messages, initial-pose events '
+            f'{len(rec.data.events)}, last state {st[-1] if st else None}')
+    trigger(fault_log).touch()
     end = time.monotonic() + 60.0
     after = None
     while time.monotonic() < end and (after is None or time.monotonic() < after):
@@ -240,7 +272,7 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
     link = tmp_path / 'ttyHAND'
     fault_log = tmp_path / 'fault.txt'
     script = wrapper(tmp_path, 'handtrack_ros.nodes.fusion_node', PATCH_STAGE.format(
-        log=str(fault_log), k0=SEP_FAULT_FROM, k1=SEP_FAULT_FROM + FAULT_N, stage='fusion'))
+        log=str(fault_log), go=str(trigger(fault_log)), n=FAULT_N, stage='fusion'))
     nodes = ('imu_driver', 'segment_fusion', 'hand_solver')
     with LiveChain(domain, tmp_path / 'logs') as chain:
         rec = ChainRecorder(domain, raw=False)
@@ -257,6 +289,8 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
                                    'segment_orientations_m3': (1, 1),
                                    'fingertips': (1, 1)}, 30.0), \
                 chain.log('segment_fusion')[-3000:]
+            ok, seen = rec.wait_matched(separate_chain_matched(False), 60.0)
+            assert ok, 'the chain did not match up: ' + seen
             t_stop, t_cont = run_and_silence(chain, rec, link, npz, fault_log, nodes)
             for n in nodes:
                 assert chain.alive(n), chain.log(n)[-3000:]
@@ -294,7 +328,7 @@ def test_composed_raising_solver_stage(tmp_path, domain):
     link = tmp_path / 'ttyHAND'
     fault_log = tmp_path / 'fault.txt'
     script = wrapper(tmp_path, 'handtrack_ros.nodes.composed', PATCH_STAGE.format(
-        log=str(fault_log), k0=FAULT_FROM, k1=FAULT_FROM + FAULT_N, stage='solver'))
+        log=str(fault_log), go=str(trigger(fault_log)), n=FAULT_N, stage='solver'))
     with LiveChain(domain + 1, tmp_path / 'logs') as chain:
         rec = ChainRecorder(domain + 1, raw=False, raw_stamps=False)
         try:

@@ -16,7 +16,8 @@ import pytest
 from handtrack_ros.core.model import FINGERS, SEGMENTS, load_subject
 from handtrack_ros.core.pipeline import run_batch
 from handtrack_ros.tools.live_chain import (ChainRecorder, LiveChain, first_frame,
-                                            frame_index, load_send_log, save_session_npz)
+                                            frame_index, load_send_log, save_session_npz,
+                                            separate_chain_matched)
 from handtrack_ros.tools.synthetic import synthetic_session
 
 RATE = 100.0
@@ -65,6 +66,16 @@ def _incomplete_frames(data) -> int:
                 and 'incomplete_frames_total' in d[4]], default=0)
 
 
+def _drained(data, t_end: int) -> bool:
+    """The driver's frame count reported after ``t_end`` (ns, perf_counter) is in the
+    raw stamps received, and the newest of them in the fingertips."""
+    link = [d for d in data.diagnostics[-100:]
+            if d[1] == '/hand/imu_driver: serial link' and d[0] > t_end]
+    return bool(link and data.tips and data.raw_order) and \
+        len(data.raw_order) >= int(link[-1][4]['frames']) and \
+        data.tips[-1][0] >= data.raw_order[-1]
+
+
 def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
     session = synthetic_session(duration, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
     npz = save_session_npz(session.imu, tmp_path / 'session.npz')
@@ -81,6 +92,10 @@ def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
                       'fingertips': (1, 1), 'initial_pose_event': (1, 1)}
             assert rec.wait_graph(topics, 30.0), 'graph did not come up: ' + \
                 chain.log('segment_fusion')[-2000:] + chain.log('hand_solver')[-2000:]
+            # and every writer has matched its readers: else the first frames are lost in
+            # DDS discovery (seen under load: the first 40-110 frames, at any link)
+            ok, seen = rec.wait_matched(separate_chain_matched(raw), 60.0)
+            assert ok, 'the chain did not match up: ' + seen
             extra = ['--loop', '--run-time', str(duration + TAIL)]
             for u in unplug:
                 extra += ['--unplug', u]
@@ -90,7 +105,12 @@ def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
                 rec.spin_for(0.2)
                 if not chain.alive('virtual_device'):
                     break
-            rec.spin_for(1.0)
+            # until what the driver received has come out of the solver (a loaded chain
+            # and this recorder lag): its frame count after the device ended, as many raw
+            # stamps here, and a fingertip of the newest
+            t_end = time.perf_counter_ns()
+            rec.spin_for(30.0, lambda: _drained(rec.data, t_end))
+            rec.spin_for(0.2)
             chain.stop('virtual_device')
             return session, rec.data, load_send_log(send_log), chain
         finally:
@@ -159,7 +179,9 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     st, recv, tips, valid = data.tip_arrays()
     keep = np.isin(st, stamps)
     st, recv, valid = st[keep], recv[keep], valid[keep]
-    assert len(st) == n - j0
+    miss = np.flatnonzero(~np.isin(stamps, st))
+    assert len(st) == n - j0, (len(st), n - j0, 'missing frames', miss[:5].tolist(),
+                               miss[-5:].tolist(), len(data.tips))
     idx = frame_index(st, stamps, RATE) + j0
     assert (idx >= j0).all()
     order = np.argsort(idx)

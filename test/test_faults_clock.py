@@ -164,8 +164,16 @@ def test_imu_driver_stuck_then_jumping_clock_dds(tmp_path):
         driver = spawn('handtrack_ros.nodes.driver_node', [
             '--ros-args', '-p', f'port:={link}', '-p', 'reconnect_interval:=0.1',
             '-p', 'diagnostics_period:=0.5'], 81, tmp_path / 'driver.log')
-        # stuck from 7 s for 1.5 s, then +10 s ahead from 10 s of playback (after DDS
-        # discovery, which can take seconds on a loaded machine)
+
+        def matched():
+            # the driver is up and its writers have matched the listener's readers (and
+            # those the writers): what is published before is not delivered (volatile)
+            s = listener.status('serial link')
+            return s is not None and int(s[2].get('subscribers_max', 0)) >= 1 and \
+                all(sub.get_publisher_count() > 0 for sub, _ in listener._data)
+        assert wait_for(matched, 60), (listener.status('serial link'),
+                                       (tmp_path / 'driver.log').read_text())
+        # stuck from 7 s for 1.5 s, then +10 s ahead from 10 s of playback
         device = spawn('handtrack_ros.nodes.virtual_device', [
             '--link', str(link), '--duration', '14', '--clock-fault', 'stuck:7:1.5',
             '--clock-fault', 'ahead:10:10'], None, tmp_path / 'device.log')

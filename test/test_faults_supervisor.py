@@ -215,8 +215,15 @@ def assert_silence_reported(rec: ChainRecorder, node: str, t_stop: int, t_cont: 
         if age >= 0.5:
             assert f'no {WHAT[node]} for {age:.1f} s' in text, text
     assert any(0.5 <= a < 1.5 for a in ages) and max(ages) >= 1.5, ages
-    after = [d for d in allst if d[0] > t_cont + 6e8]
-    assert after and all('no ' not in d[3] for d in after), [(d[2], d[3]) for d in after]
+    # from the first status after the device continued that has data again (a loaded
+    # node reports it a second or more later: run_and_silence waits for it), none says
+    # "no ..." any more
+    back = [k for k, d in enumerate(allst)
+            if d[0] > t_cont and float(d[4]['data_age_s']) < 0.5]
+    assert back, [(d[2], d[3]) for d in allst if d[0] > t_cont]
+    after = allst[back[0]:]
+    assert len(after) >= 2 and all('no ' not in d[3] for d in after), \
+        [(d[2], d[3]) for d in after]
 
 
 def tracking(rec: ChainRecorder, frames: int) -> bool:
@@ -229,8 +236,8 @@ def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
     """Play until the chain tracks (TRACKING_FRAMES valid frames in a row), start the
     fault (the trigger file next to ``fault_log``), play until it has passed and 1.5 s
     more, then SIGSTOP the device (the port stays open, no byte comes) and wait until
-    every node reported the silence at ERROR, and let it stream again for a second;
-    returns the stop and continue times (ns)."""
+    every node reported the silence at ERROR, and let it stream again until every node
+    has reported data again; returns the stop and continue times (ns)."""
     chain.start_device(npz, link, None, ['--loop'])
     # the session loops (a new initial pose each lap): 60 s are several chances to align
     if not rec.spin_for(60.0, lambda: tracking(rec, TRACKING_FRAMES)):
@@ -257,7 +264,13 @@ def run_and_silence(chain, rec, link, npz, fault_log: Path, node_names):
             for d in statuses(rec, f'{n}: supervisor')) for n in node_names))
     os.killpg(chain.procs['virtual_device'].pid, signal.SIGCONT)
     t_cont = time.perf_counter_ns()
-    rec.spin_for(1.5)
+
+    def streaming_again(n: str) -> bool:
+        # a status with data again, and two more after it
+        sup = [d for d in statuses(rec, f'{n}: supervisor') if d[0] > t_cont]
+        back = [k for k, d in enumerate(sup) if float(d[4]['data_age_s']) < 0.5]
+        return bool(back) and len(sup) - back[0] >= 3
+    rec.spin_for(30.0, lambda: all(streaming_again(n) for n in node_names))
     return t_stop, t_cont
 
 

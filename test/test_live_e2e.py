@@ -208,19 +208,32 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     back = ~unplugged & tracking & (idx > end * RATE)
     assert back.sum() > 100
     assert not valid[back, f2].any()
-    # the diagnostics said so while it was out, and not before or after
+    # the diagnostics said so while it was out, and not after. Judged by their order, not
+    # by receive-time windows: a loaded chain's statuses describe frames a second old
+    # (a status received 0.3 s into the unplug said 'all strips present'); causality
+    # bounds them: none can say the strip is out before the device unplugged it, or back
+    # before it was plugged back
     t_send = dict(zip(log['index'].tolist(), log['send_mono_ns'].tolist()))
     t0, t1 = t_send[int(start * RATE)], t_send[int(end * RATE) - 1]
     strips = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: strips']
-    during = [d for d in strips if t0 + 3e8 < d[0] < t1]
-    after = [d for d in strips if d[0] > t1 + 6e8]
-    assert during and all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
-                          for d in during)
+    out = [k for k, d in enumerate(strips) if 'F2' in d[4]['missing_strips_now']]
+    assert out, [d[4]['missing_strips_now'] for d in strips]
+    k0, k1 = out[0], out[-1]
+    assert strips[k0][0] > t0
+    assert all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
+               for d in strips[k0:k1 + 1]), [d[4]['missing_strips_now'] for d in strips]
+    after = strips[k1 + 1:]
     assert after and all(d[4]['missing_strips_now'] == 'none' for d in after)
+    t_back = after[0][0]
+    assert t_back > t1
     gates = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: gates'
-             and d[0] > t1 + 6e8]
+             and d[0] > t_back]
     assert gates and all(d[4]['awaiting_initial_pose'] == 'F2p F2m F2d'
                          and d[4]['filter_resets_total'] == '3' for d in gates)
-    solver = [d for d in data.diagnostics if d[1] == '/hand/hand_solver: tracking'
-              and t0 + 3e8 < d[0] < t1]
-    assert solver and all('F2' in d[3] for d in solver)
+    # hand_solver: from its first status naming F2 (after the unplug) until the strip is
+    # plugged back, every status names it (frames of the unplug, in order)
+    solver = [d for d in data.diagnostics if d[1] == '/hand/hand_solver: tracking']
+    named = [k for k, d in enumerate(solver) if 'F2' in d[3]]
+    assert named and solver[named[0]][0] > t0
+    assert all('F2' in d[3] for d in solver[named[0]:] if d[0] < t1), \
+        [d[3] for d in solver]

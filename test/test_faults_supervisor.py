@@ -296,8 +296,9 @@ def test_separate_chain_raising_fusion_stage(tmp_path, domain):
             start_script(chain, 'segment_fusion', script,
                          {'rate': SEP_RATE, 'rate_from_stamps': 'false',
                           'mag_rate': SEP_RATE / MAG_EVERY, **SUPERVISION})
+            # a recorder stalled under load loses no fingertips to keep-last 5
             chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
-                             {'method': 'M2', **SUPERVISION})
+                             {'method': 'M2', 'output_depth': 500, **SUPERVISION})
             assert rec.wait_graph({'forearm/imu/data_raw': (1, 2),
                                    'segment_orientations_m3': (1, 1),
                                    'fingertips': (1, 1)}, 30.0), \

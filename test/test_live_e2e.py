@@ -22,6 +22,7 @@ from handtrack_ros.tools.synthetic import synthetic_session
 
 RATE = 100.0
 MAG_EVERY = 2
+OUTPUT_DEPTH = 500                      # 5 s of fingertips and joint_states
 
 
 def _start_chain(chain: LiveChain, link, diag_period: float = 1.0):
@@ -31,8 +32,12 @@ def _start_chain(chain: LiveChain, link, diag_period: float = 1.0):
     chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
                      {'rate': RATE, 'rate_from_stamps': False, 'mag_rate': RATE / MAG_EVERY,
                       'diagnostics_period': diag_period})
+    # output_depth: the recorder (this process, on a loaded machine) may stall for a second;
+    # fingertips' keep-last 5 of the FES contract would drop what it has not taken yet
+    # (seen: 20 frames lost between 7.6 and 8.2 s), and the test judges the chain's losses
     chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
-                     {'method': 'M2', 'diagnostics_period': diag_period})
+                     {'method': 'M2', 'diagnostics_period': diag_period,
+                      'output_depth': OUTPUT_DEPTH})
 
 
 # s played past the session (a second lap), so that closing the port at the end of

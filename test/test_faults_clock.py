@@ -164,8 +164,16 @@ def test_imu_driver_stuck_then_jumping_clock_dds(tmp_path):
         driver = spawn('handtrack_ros.nodes.driver_node', [
             '--ros-args', '-p', f'port:={link}', '-p', 'reconnect_interval:=0.1',
             '-p', 'diagnostics_period:=0.5'], 81, tmp_path / 'driver.log')
-        # stuck from 7 s for 1.5 s, then +10 s ahead from 10 s of playback (after DDS
-        # discovery, which can take seconds on a loaded machine)
+
+        def matched():
+            # the driver is up and its writers have matched the listener's readers (and
+            # those the writers): what is published before is not delivered (volatile)
+            s = listener.status('serial link')
+            return s is not None and int(s[2].get('subscribers_max', 0)) >= 1 and \
+                all(sub.get_publisher_count() > 0 for sub, _ in listener._data)
+        assert wait_for(matched, 60), (listener.status('serial link'),
+                                       (tmp_path / 'driver.log').read_text())
+        # stuck from 7 s for 1.5 s, then +10 s ahead from 10 s of playback
         device = spawn('handtrack_ros.nodes.virtual_device', [
             '--link', str(link), '--duration', '14', '--clock-fault', 'stuck:7:1.5',
             '--clock-fault', 'ahead:10:10'], None, tmp_path / 'device.log')
@@ -181,7 +189,13 @@ def test_imu_driver_stuck_then_jumping_clock_dds(tmp_path):
         st = np.array([stamp_ns(m) for m in msgs], dtype=np.int64)
         d = np.diff(st) * 1e-9
         assert np.all(d > 0)
-        assert d.min() > 1e-3, f'stamp step {d.min() * 1e3:.4f} ms'
+        # at least half a period apart once the device clock has given the period (its
+        # third step; the driver's first reads on a loaded machine may come late, and the
+        # stamps come down from that latency by half a period per frame: driver.md)
+        k = 3 + int(np.argmin(d[3:]))
+        assert np.diff(st)[3:].min() >= 5_000_000, \
+            (f'stamp step {d[k] * 1e3:.4f} ms at {k} of {len(d)}:',
+             (d[max(k - 5, 0):k + 6] * 1e3).round(3).tolist())
         assert d.max() < 0.2, f'stamp jump {d.max():.3f} s'
         assert np.median(d) == pytest.approx(0.01, abs=5e-4)
         # the span of the stamps is the span of the frames, not 10 s more

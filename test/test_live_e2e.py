@@ -16,11 +16,13 @@ import pytest
 from handtrack_ros.core.model import FINGERS, SEGMENTS, load_subject
 from handtrack_ros.core.pipeline import run_batch
 from handtrack_ros.tools.live_chain import (ChainRecorder, LiveChain, first_frame,
-                                            frame_index, load_send_log, save_session_npz)
+                                            frame_index, load_send_log, save_session_npz,
+                                            separate_chain_matched)
 from handtrack_ros.tools.synthetic import synthetic_session
 
 RATE = 100.0
 MAG_EVERY = 2
+OUTPUT_DEPTH = 500                      # 5 s of fingertips and joint_states
 
 
 def _start_chain(chain: LiveChain, link, diag_period: float = 1.0):
@@ -30,8 +32,12 @@ def _start_chain(chain: LiveChain, link, diag_period: float = 1.0):
     chain.start_node('segment_fusion', 'handtrack_ros.nodes.fusion_node',
                      {'rate': RATE, 'rate_from_stamps': False, 'mag_rate': RATE / MAG_EVERY,
                       'diagnostics_period': diag_period})
+    # output_depth: the recorder (this process, on a loaded machine) may stall for a second;
+    # fingertips' keep-last 5 of the FES contract would drop what it has not taken yet
+    # (seen: 20 frames lost between 7.6 and 8.2 s), and the test judges the chain's losses
     chain.start_node('hand_solver', 'handtrack_ros.nodes.solver_node',
-                     {'method': 'M2', 'diagnostics_period': diag_period})
+                     {'method': 'M2', 'diagnostics_period': diag_period,
+                      'output_depth': OUTPUT_DEPTH})
 
 
 # s played past the session (a second lap), so that closing the port at the end of
@@ -65,6 +71,16 @@ def _incomplete_frames(data) -> int:
                 and 'incomplete_frames_total' in d[4]], default=0)
 
 
+def _drained(data, t_end: int) -> bool:
+    """The driver's frame count reported after ``t_end`` (ns, perf_counter) is in the
+    raw stamps received, and the newest of them in the fingertips."""
+    link = [d for d in data.diagnostics[-100:]
+            if d[1] == '/hand/imu_driver: serial link' and d[0] > t_end]
+    return bool(link and data.tips and data.raw_order) and \
+        len(data.raw_order) >= int(link[-1][4]['frames']) and \
+        data.tips[-1][0] >= data.raw_order[-1]
+
+
 def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
     session = synthetic_session(duration, RATE, rest=4.0, seed=3, mag_every=MAG_EVERY)
     npz = save_session_npz(session.imu, tmp_path / 'session.npz')
@@ -81,6 +97,10 @@ def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
                       'fingertips': (1, 1), 'initial_pose_event': (1, 1)}
             assert rec.wait_graph(topics, 30.0), 'graph did not come up: ' + \
                 chain.log('segment_fusion')[-2000:] + chain.log('hand_solver')[-2000:]
+            # and every writer has matched its readers: else the first frames are lost in
+            # DDS discovery (seen under load: the first 40-110 frames, at any link)
+            ok, seen = rec.wait_matched(separate_chain_matched(raw), 60.0)
+            assert ok, 'the chain did not match up: ' + seen
             extra = ['--loop', '--run-time', str(duration + TAIL)]
             for u in unplug:
                 extra += ['--unplug', u]
@@ -90,7 +110,12 @@ def _run(tmp_path, domain, duration, unplug=(), diag_period=1.0, raw=True):
                 rec.spin_for(0.2)
                 if not chain.alive('virtual_device'):
                     break
-            rec.spin_for(1.0)
+            # until what the driver received has come out of the solver (a loaded chain
+            # and this recorder lag): its frame count after the device ended, as many raw
+            # stamps here, and a fingertip of the newest
+            t_end = time.perf_counter_ns()
+            rec.spin_for(30.0, lambda: _drained(rec.data, t_end))
+            rec.spin_for(0.2)
             chain.stop('virtual_device')
             return session, rec.data, load_send_log(send_log), chain
         finally:
@@ -159,7 +184,9 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     st, recv, tips, valid = data.tip_arrays()
     keep = np.isin(st, stamps)
     st, recv, valid = st[keep], recv[keep], valid[keep]
-    assert len(st) == n - j0
+    miss = np.flatnonzero(~np.isin(stamps, st))
+    assert len(st) == n - j0, (len(st), n - j0, 'missing frames', miss[:5].tolist(),
+                               miss[-5:].tolist(), len(data.tips))
     idx = frame_index(st, stamps, RATE) + j0
     assert (idx >= j0).all()
     order = np.argsort(idx)
@@ -186,19 +213,32 @@ def test_unplugged_strip_is_flagged_and_resumes(tmp_path, domain):
     back = ~unplugged & tracking & (idx > end * RATE)
     assert back.sum() > 100
     assert not valid[back, f2].any()
-    # the diagnostics said so while it was out, and not before or after
+    # the diagnostics said so while it was out, and not after. Judged by their order, not
+    # by receive-time windows: a loaded chain's statuses describe frames a second old
+    # (a status received 0.3 s into the unplug said 'all strips present'); causality
+    # bounds them: none can say the strip is out before the device unplugged it, or back
+    # before it was plugged back
     t_send = dict(zip(log['index'].tolist(), log['send_mono_ns'].tolist()))
     t0, t1 = t_send[int(start * RATE)], t_send[int(end * RATE) - 1]
     strips = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: strips']
-    during = [d for d in strips if t0 + 3e8 < d[0] < t1]
-    after = [d for d in strips if d[0] > t1 + 6e8]
-    assert during and all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
-                          for d in during)
+    out = [k for k, d in enumerate(strips) if 'F2' in d[4]['missing_strips_now']]
+    assert out, [d[4]['missing_strips_now'] for d in strips]
+    k0, k1 = out[0], out[-1]
+    assert strips[k0][0] > t0
+    assert all('F2' in d[3] and d[4]['missing_strips_now'] == 'F2'
+               for d in strips[k0:k1 + 1]), [d[4]['missing_strips_now'] for d in strips]
+    after = strips[k1 + 1:]
     assert after and all(d[4]['missing_strips_now'] == 'none' for d in after)
+    t_back = after[0][0]
+    assert t_back > t1
     gates = [d for d in data.diagnostics if d[1] == '/hand/segment_fusion: gates'
-             and d[0] > t1 + 6e8]
+             and d[0] > t_back]
     assert gates and all(d[4]['awaiting_initial_pose'] == 'F2p F2m F2d'
                          and d[4]['filter_resets_total'] == '3' for d in gates)
-    solver = [d for d in data.diagnostics if d[1] == '/hand/hand_solver: tracking'
-              and t0 + 3e8 < d[0] < t1]
-    assert solver and all('F2' in d[3] for d in solver)
+    # hand_solver: from its first status naming F2 (after the unplug) until the strip is
+    # plugged back, every status names it (frames of the unplug, in order)
+    solver = [d for d in data.diagnostics if d[1] == '/hand/hand_solver: tracking']
+    named = [k for k, d in enumerate(solver) if 'F2' in d[3]]
+    assert named and solver[named[0]][0] > t0
+    assert all('F2' in d[3] for d in solver[named[0]:] if d[0] < t1), \
+        [d[3] for d in solver]

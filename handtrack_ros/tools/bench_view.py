@@ -157,12 +157,7 @@ class ViewProbe:
                 'msg_hz': (s[b, 2] - s[a, 2]) / dt, 'window': dt}
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, 2)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, 9)
+        _stop_session(self.proc)
         self.fh.close()
         if self.child is not None:
             self.child.close()
@@ -239,13 +234,19 @@ class Child:
         return False
 
     def close(self) -> None:
-        if self.proc.poll() is None:
-            os.killpg(self.proc.pid, 2)
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(self.proc.pid, 9)
+        _stop_session(self.proc)
         self.fh.close()
+
+
+def _stop_session(proc: subprocess.Popen) -> None:
+    """SIGINT to the process group of ``proc`` (started in a session of its own), SIGKILL
+    after 10 s."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, 2)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, 9)
 
 
 def _lower_self(increment: int = 10) -> None:

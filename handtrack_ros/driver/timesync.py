@@ -263,8 +263,9 @@ class TimeSync:
         stamp = self._ref_host + int(round((d + off) * 1e9)) - self.fixed_delay_ns
         last = self._last_stamp
         if last is not None:
-            # at least half a sample period after the previous stamp (module doc)
-            gap = int(self._period_med * 500.0) if self._period_med else 1
+            # at least half a sample period after the previous stamp (module doc);
+            # _period_med is in us: half of it in ns is us * 1e3 / 2
+            gap = int(self._period_med * 1e3 / 2) if self._period_med else 1
             if stamp < last + gap:
                 stamp = last + gap
         self._last_stamp = stamp
